@@ -1,0 +1,54 @@
+"""`bootstap <command> ...`: the single entry point.
+
+Each command lives in its own module and is imported only when it is asked for, so
+`bootstap inspect` does not pay for importing the trainer. Hydra commands (train,
+pretrain, eval, eval-unlabeled) receive the remaining arguments as Hydra overrides.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+# command -> (module, function, one-line help)
+COMMANDS: dict[str, tuple[str, str, str]] = {
+    "train": ("bootstap.train_app", "main", "BootsTAP finetuning (Hydra app)"),
+    "pretrain": ("bootstap.pretrain_app", "main", "supervised pretraining on synthetic clips (Hydra app)"),
+    "eval": ("bootstap.eval_app", "main", "TAP-Vid evaluation on a labeled set (Hydra app)"),
+    "eval-unlabeled": ("bootstap.eval_unlabeled_app", "main", "label-free metrics on real video (Hydra app)"),
+    "track": ("bootstap.track_cmd", "main", "track points in a video; writes npz/json, overlay video, contact sheet"),
+    "ingest": ("bootstap.data.ingest", "main", "videos / MCAP logs -> tar shards of fixed-length clips"),
+    "inspect": ("bootstap.data.inspect", "main", "describe the camera topics of an MCAP file or a video's streams"),
+    "export": ("bootstap.export_cmd", "main", "convert a checkpoint between the project, official npz and torch formats"),
+}
+
+
+def usage() -> str:
+    lines = ["usage: bootstap <command> [args...]", "", "commands:"]
+    width = max(len(c) for c in COMMANDS)
+    for name, (_, _, text) in COMMANDS.items():
+        lines.append(f"  {name.ljust(width)}  {text}")
+    lines.append("")
+    lines.append("Run `bootstap <command> --help` for a command's options.")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(usage())
+        return 0
+    name, rest = argv[0], argv[1:]
+    if name not in COMMANDS:
+        print(f"bootstap: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
+        return 2
+    module_name, func_name, _ = COMMANDS[name]
+    module = importlib.import_module(module_name)
+    # Hydra and argparse both read sys.argv; present them the command's own view.
+    sys.argv = [f"bootstap {name}", *rest]
+    result = getattr(module, func_name)(rest)
+    return int(result or 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

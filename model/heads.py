@@ -1,0 +1,70 @@
+"""Prediction heads, the truncated soft-argmax, and the certainty rule (method.md §A.7–A.8)."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+SOFT_ARGMAX_WINDOW = 20  # bins kept either side of the argmax
+SOFT_ARGMAX_BETA = 0.5  # logits x 0.5 ("temperature 2")
+
+
+def make_head(width: int, out: int) -> nn.Sequential:
+    """Linear(W,256), LN, GELU, Linear(256,256), LN, GELU, Linear(256,out): keys 0,1,3,4,6."""
+    return nn.Sequential(
+        nn.Linear(width, 256), nn.LayerNorm(256), nn.GELU(),
+        nn.Linear(256, 256), nn.LayerNorm(256), nn.GELU(),
+        nn.Linear(256, out),
+    )
+
+
+def soft_argmax(logits: torch.Tensor) -> torch.Tensor:
+    """Truncated soft-argmax over the last axis: bin-centre coordinate (index + 0.5)."""
+    n = logits.shape[-1]
+    index = torch.arange(n, device=logits.device, dtype=logits.dtype)
+    window = (index - logits.argmax(-1, keepdim=True)).abs() <= SOFT_ARGMAX_WINDOW
+    probs = F.softmax(logits * SOFT_ARGMAX_BETA, dim=-1) * window
+    probs = probs / probs.sum(-1, keepdim=True)
+    return (probs * index).sum(-1) + 0.5
+
+
+def decode_tracks(track_logits: torch.Tensor, bins_y: int) -> torch.Tensor:
+    """[..., bins_y + bins_x] logits (y first) -> [..., 2] (y, x) positions."""
+    return torch.stack([soft_argmax(track_logits[..., :bins_y]), soft_argmax(track_logits[..., bins_y:])], dim=-1)
+
+
+def _window(coord: torch.Tensor, probs: torch.Tensor, radius: int):
+    """17-bin window of `probs` around `coord`, clamped inside [0, n) like JAX dynamic_slice."""
+    n = probs.shape[-1]
+    size = 2 * radius + 1
+    start = torch.floor(coord - radius - 0.5).long().clamp(0, max(n - size, 0))
+    idx = start[..., None] + torch.arange(size, device=probs.device)
+    return probs.gather(-1, idx), idx.to(coord.dtype) + 0.5
+
+
+def tracker_certainty(coord_yx: torch.Tensor, track_logits: torch.Tensor, radius: int = 8,
+                      bins_y: int | None = None) -> torch.Tensor:
+    """Probability mass within `radius` px of the prediction: [..., 2], [..., By+Bx] -> [..., 1]."""
+    if bins_y is None:
+        bins_y = track_logits.shape[-1] // 2
+    coord_yx = coord_yx.float()
+    logits = track_logits.float()
+    py, cy = _window(coord_yx[..., 0], F.softmax(logits[..., :bins_y], -1), radius)
+    px, cx = _window(coord_yx[..., 1], F.softmax(logits[..., bins_y:], -1), radius)
+    dy = (cy - coord_yx[..., :1]).square()
+    dx = (cx - coord_yx[..., 1:]).square()
+    inside = (dy[..., :, None] + dx[..., None, :]) <= radius**2 + 1e-8
+    return ((py[..., :, None] * px[..., None, :]) * inside).sum((-1, -2))[..., None]
+
+
+def visibility(visible_logits: torch.Tensor, tracks: torch.Tensor | None = None,
+               track_logits: torch.Tensor | None = None, use_certainty: bool = False,
+               radius: int = 8) -> torch.Tensor:
+    """Visible decision: logit > 0, or sigmoid(logit) * certainty > 0.5 (bool, trailing axis dropped)."""
+    if not use_certainty:
+        return visible_logits[..., 0] > 0
+    if tracks is None or track_logits is None:
+        raise ValueError("use_certainty=True needs tracks and track_logits")
+    c = tracker_certainty(tracks, track_logits, radius)
+    return (torch.sigmoid(visible_logits.float()) * c)[..., 0] > 0.5

@@ -1,0 +1,101 @@
+"""`bootstap track VIDEO [t,x,y ...]`: predictions (npz + JSON), an overlay video and a contact sheet."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bootstap.viz import contact_sheet, draw_tracks, write_png, write_video
+from model.checkpoint import CheckpointError
+from model.tracker import Tracker, grid_points, iter_video_frames
+from model.weights import load_model
+
+
+def parse_query(text: str) -> tuple[float, float, float]:
+    try:
+        t, x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"query {text!r} is not 't,x,y' (frame index, x px, y px)") from None
+    return t, x, y
+
+
+def video_fps(path: Path) -> float:
+    import av
+
+    with av.open(str(path)) as c:
+        rate = c.streams.video[0].average_rate
+    return float(rate) if rate else 20.0
+
+
+def main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="bootstap track", description=(
+        "Track points through a video. Queries are 't,x,y': frame index, then x and y in input pixels "
+        "(raster convention: the top-left pixel's centre is 0.5,0.5). Without queries, a grid at frame 0."))
+    p.add_argument("video", type=Path)
+    p.add_argument("queries", nargs="*", type=parse_query)
+    p.add_argument("--checkpoint", default=None, help="any checkpoint `bootstap export` reads (default: bundled)")
+    p.add_argument("--grid", type=int, default=8, help="n x n query grid at frame 0 when no queries are given")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default outputs/track/<video name>)")
+    p.add_argument("--offline", action="store_true", help="whole clip at once instead of frame by frame")
+    p.add_argument("--certainty", action="store_true", help="occlusion by visibility x certainty (method §A.8)")
+    p.add_argument("--support-grid", type=int, default=0, help="n x n support points tracked jointly, not output")
+    p.add_argument("--max-frames", type=int, default=None)
+    p.add_argument("--device", default="cpu")
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
+
+    if not args.video.is_file():
+        print(f"bootstap track: {args.video}: no such video file", file=sys.stderr)
+        return 2
+    try:
+        model, source = load_model(args.checkpoint)
+    except CheckpointError as e:
+        print(f"bootstap track: {e}", file=sys.stderr)
+        return 2
+    try:
+        frames = []
+        for i, f in enumerate(iter_video_frames(args.video)):
+            if args.max_frames is not None and i >= args.max_frames:
+                break
+            frames.append(f)
+    except ValueError as e:
+        print(f"bootstap track: {e}", file=sys.stderr)
+        return 2
+    if not frames:
+        print(f"bootstap track: {args.video}: no decodable frames", file=sys.stderr)
+        return 2
+    video = np.stack(frames)
+    size = video.shape[1:3]
+    queries = np.array(args.queries, np.float32) if args.queries else grid_points(size, args.grid)
+    bad = (queries[:, 0] >= len(video)) | (queries[:, 1] < 0) | (queries[:, 1] > size[1]) | (queries[:, 2] < 0) | (queries[:, 2] > size[0])
+    if bad.any():
+        print(f"bootstap track: query {queries[bad][0].tolist()} is outside the video "
+              f"({len(video)} frames, {size[1]}x{size[0]} px)", file=sys.stderr)
+        return 2
+    tracker = Tracker(model, device=args.device, use_certainty=args.certainty, support_grid=args.support_grid)
+    t0 = time.perf_counter()
+    result = tracker.track(video, queries, online=not args.offline)
+    elapsed = time.perf_counter() - t0
+
+    out = args.out or Path("outputs/track") / args.video.stem
+    out.mkdir(parents=True, exist_ok=True)
+    np.savez(out / "tracks.npz", tracks=result.tracks, visible=result.visible, visible_prob=result.visible_prob,
+             queries=queries)
+    (out / "tracks.json").write_text(json.dumps({
+        "video": str(args.video), "checkpoint": source, "frames": len(video), "size_hw": list(size),
+        "convention": "queries (t, x, y); tracks (x, y) input raster pixels; visible per frame",
+        "queries": queries.tolist(), "tracks": np.round(result.tracks, 3).tolist(),
+        "visible": result.visible.tolist()}))
+    overlay = draw_tracks(video, result.tracks, result.visible, query_times=queries[:, 0].astype(int))
+    write_video(out / "overlay.mp4", overlay, fps=video_fps(args.video))
+    write_png(out / "contact_sheet.png", contact_sheet(overlay))
+    print(f"tracked {len(queries)} points over {len(video)} frames in {elapsed:.1f} s "
+          f"({len(video) / elapsed:.1f} frames/s, {source}); wrote {out}/tracks.npz, tracks.json, overlay.mp4, "
+          "contact_sheet.png")
+    return 0

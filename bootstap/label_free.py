@@ -16,6 +16,9 @@ Per clip, from one run on the clean clip, one on an augmented view and one on th
   visible frames. It is not in the brief's list; it is here because a tracker that never moves
   scores zero cycle error and zero jitter, and this is the number that exposes it.
 
+Views: `AffineJpegView` (default; a similarity warp drifting over the clip + JPEG) or the
+training augmentation through `pipeline_view_fn(AugmentConfig(...))`.
+
 Queries: uniform in space, half of them at t = 0 and half at t in [1, T-2]; every random draw
 comes from a generator seeded by (seed, clip index), so two runs on the same data agree.
 """
@@ -101,6 +104,49 @@ class AffineJpegView:
                 frame = cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
             view[t] = frame
         return view, mats, (out_h, out_w)
+
+
+class PipelineView:
+    """`ViewFn` rendering views with the training augmentation (`augment.ViewPipeline`).
+
+    `out_size=None` renders each view at its clip's size (the config's `out_size` is replaced);
+    an (H, W) renders at that size. The matrices are `ViewParams.matrices` (clip raster (x, y) ->
+    view raster). With the default AugmentConfig the warp is constant over the clip, and a tracker
+    that never moves then has zero equivariance error; use `time_varying=True` (or the drifting
+    `AffineJpegView`, the default of `evaluate_unlabeled`) to catch it.
+    """
+
+    def __init__(self, cfg: Any, out_size: tuple[int, int] | None = None) -> None:
+        from augment import AugmentConfig, ViewPipeline
+
+        if not isinstance(cfg, AugmentConfig):
+            raise TypeError(f"expected an augment.AugmentConfig, got {type(cfg).__name__}")
+        cfg.validate()
+        self.cfg, self.out_size = cfg, None if out_size is None else (int(out_size[0]), int(out_size[1]))
+        self._pipeline_cls = ViewPipeline
+        self._pipes: dict[tuple[int, int], Any] = {}
+
+    def __repr__(self) -> str:
+        return f"PipelineView(out_size={self.out_size or 'clip size'}, cfg={self.cfg})"
+
+    def pipeline(self, size: tuple[int, int]) -> Any:
+        size = self.out_size or (int(size[0]), int(size[1]))
+        if size not in self._pipes:
+            self._pipes[size] = self._pipeline_cls(dataclasses.replace(self.cfg, out_size=size))
+        return self._pipes[size]
+
+    def __call__(self, video: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+        view, params = self.pipeline(video.shape[1:3])(video, rng)
+        return view, np.asarray(params.matrices, dtype=np.float64), tuple(int(s) for s in params.out_size)
+
+
+def pipeline_view_fn(cfg: Any = None, out_size: tuple[int, int] | None = None) -> PipelineView:
+    """The real augmentation as a `ViewFn` (default `AugmentConfig()`: crop + JPEG); see `PipelineView`."""
+    if cfg is None:
+        from augment import AugmentConfig
+
+        cfg = AugmentConfig()
+    return PipelineView(cfg, out_size)
 
 
 def apply_matrices(points_xy: np.ndarray, matrices: np.ndarray) -> np.ndarray:

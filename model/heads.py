@@ -37,6 +37,7 @@ def decode_tracks(track_logits: torch.Tensor, bins_y: int) -> torch.Tensor:
 def _window(coord: torch.Tensor, probs: torch.Tensor, radius: int):
     """17-bin window of `probs` around `coord`, clamped inside [0, n) like JAX dynamic_slice."""
     n = probs.shape[-1]
+    radius = int(round(radius))
     size = 2 * radius + 1
     start = torch.floor(coord - radius - 0.5).long().clamp(0, max(n - size, 0))
     idx = start[..., None] + torch.arange(size, device=probs.device)

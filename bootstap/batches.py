@@ -1,0 +1,227 @@
+"""From data sources to training batches: the real (teacher/student) and synthetic streams.
+
+Real clip -> teacher view (the whole frame resized to the model size) + student view
+(`augment.ViewPipeline` on the source-resolution clip) + the matrices from teacher pixels to
+student pixels. Synthetic clip -> video, queries and ground truth at the model size. Bad
+clips (non-finite or malformed) get weight 0 and stay in the batch, so every rank takes the
+same steps. Everything here is resumable through `state_dict` / `load_state_dict`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from typing import Any, Iterator
+
+import cv2
+import numpy as np
+import torch
+
+from augment import AugmentConfig, ViewPipeline
+from bootstap.config import DataConf
+from bootstap.data.synthetic import SyntheticConfig, SyntheticRealSource, SyntheticSource, target_domain_config
+from bootstap.data.types import ClipSampling, LabeledClip, SkipLog
+from bootstap.step import Batch, RealBatch, SynBatch
+
+log = logging.getLogger(__name__)
+
+
+def resize_frames(frames: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    h, w = size
+    if frames.shape[1:3] == (h, w):
+        return frames
+    interp = cv2.INTER_AREA if frames.shape[1] >= h else cv2.INTER_LINEAR
+    return np.stack([cv2.resize(f, (w, h), interpolation=interp) for f in frames])
+
+
+def to_model_range(frames: np.ndarray) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(frames)).float().div_(127.5).sub_(1.0)
+
+
+class RoundRobin:
+    """Alternates between several clip sources (one per kind of input), resumable."""
+
+    def __init__(self, sources: list[Any]):
+        self.sources = sources
+        self.iters: list[Iterator | None] = [None] * len(sources)
+        self.turn = 0
+        self.skips = SkipLog("real")
+
+    def __iter__(self):
+        while True:
+            i = self.turn % len(self.sources)
+            self.turn += 1
+            if self.iters[i] is None:
+                self.iters[i] = iter(self.sources[i])
+            yield next(self.iters[i])
+
+    def state_dict(self) -> dict:
+        return {"turn": self.turn, "sources": [s.state_dict() for s in self.sources]}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.turn = int(state["turn"])
+        for s, st in zip(self.sources, state["sources"]):
+            s.load_state_dict(st)
+        self.iters = [None] * len(self.sources)
+
+
+def _split_specs(specs: list[str]) -> dict[str, list[str]]:
+    kinds: dict[str, list[str]] = {"video": [], "shards": [], "mcap": []}
+    for s in specs:
+        low = s.lower()
+        kinds["shards" if ".tar" in low else "mcap" if low.endswith(".mcap") else "video"].append(s)
+    return kinds
+
+
+def build_real_source(d: DataConf, image_size: tuple[int, int], seed: int, rank: int, world: int,
+                      specs: list[str] | None = None):
+    """The unlabeled stream: user video / shards / MCAP, or the built-in target-domain generator."""
+    specs = list(d.real if specs is None else specs)
+    kw = dict(seed=seed, rank=rank, world_size=world)
+    if not specs:
+        h, w = image_size
+        cfg = target_domain_config(height=2 * h, width=2 * w, length=d.clip_len, **d.target_generator)
+        return SyntheticRealSource(cfg, **kw)
+    sampling = ClipSampling(length=d.clip_len, stride=d.stride, fps=d.fps, pad_short=d.pad_short,
+                            max_side=d.max_side)
+    sources = []
+    kinds = _split_specs(specs)
+    if kinds["video"]:
+        from bootstap.data.video import VideoClipSource
+
+        sources.append(VideoClipSource(kinds["video"], sampling=sampling, **kw))
+    if kinds["shards"]:
+        from bootstap.data.shards import ShardClipSource
+
+        sources.append(ShardClipSource(kinds["shards"], sampling=sampling, **kw))
+    if kinds["mcap"]:
+        from bootstap.data.mcap_source import McapClipSource
+
+        sources.append(McapClipSource(kinds["mcap"], topics=d.topics, sampling=sampling, **kw))
+    return sources[0] if len(sources) == 1 else RoundRobin(sources)
+
+
+def generator_config(d: DataConf, image_size: tuple[int, int], num_points: int) -> SyntheticConfig:
+    h, w = image_size
+    base = dict(height=h, width=w, length=d.syn_clip_len or d.clip_len, num_points=num_points)
+    base.update(d.generator)
+    return SyntheticConfig(**base)
+
+
+def build_syn_source(d: DataConf, image_size: tuple[int, int], seed: int, rank: int, world: int):
+    if d.synthetic == "generator":
+        return SyntheticSource(generator_config(d, image_size, d.num_queries), seed=seed, rank=rank, world_size=world)
+    kind, _, path = d.synthetic.partition(":")
+    if kind == "kubric":
+        from bootstap.data.kubric import KubricSource
+
+        return KubricSource(path, length=d.syn_clip_len or d.clip_len, num_points=d.num_queries,
+                            size=tuple(image_size), seed=seed, rank=rank, world_size=world)
+    from bootstap.data.tapvid import TapVidSource
+
+    return TapVidSource(path, size=tuple(image_size), num_points=d.num_queries, seed=seed, rank=rank, world_size=world)
+
+
+def prepare_real(frames: np.ndarray, image_size: tuple[int, int], pipeline: ViewPipeline,
+                 rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """Teacher view, student view and teacher->student matrices for one clip."""
+    h, w = image_size
+    src_h, src_w = frames.shape[1:3]
+    teacher = resize_frames(frames, image_size)
+    view, params = pipeline(frames, rng)
+    to_teacher = np.diag([w / src_w, h / src_h, 1.0])
+    matrices = params.matrices_from((src_h, src_w)) @ np.linalg.inv(to_teacher)
+    ok = np.isfinite(matrices).all() and view.shape[1:3] == (h, w)
+    return {"teacher": teacher, "student": view, "matrices": matrices.astype(np.float32), "weight": float(ok)}
+
+
+def prepare_syn(clip: LabeledClip, image_size: tuple[int, int], num_queries: int) -> dict[str, np.ndarray]:
+    """Model-size video and (t, y, x) queries / (y, x) tracks, exactly `num_queries` of them."""
+    h, w = image_size
+    src_h, src_w = clip.video.shape[1:3]
+    sy, sx = h / src_h, w / src_w
+    video = resize_frames(clip.video, image_size)
+    n = clip.tracks.shape[0]
+    idx = np.arange(num_queries) % max(n, 1)
+    weight = np.ones(num_queries, np.float32) if n else np.zeros(num_queries, np.float32)
+    if n == 0:
+        q = np.zeros((num_queries, 3), np.float32)
+        yx = np.zeros((clip.video.shape[0], num_queries, 2), np.float32)
+        vis = np.zeros((clip.video.shape[0], num_queries), bool)
+    else:
+        q = clip.query_points[idx] * np.array([1.0, sy, sx], np.float32)
+        tracks = clip.tracks[idx]  # [Q, T, 2] (x, y)
+        yx = np.stack([tracks[..., 1] * sy, tracks[..., 0] * sx], -1).transpose(1, 0, 2)
+        vis = ~clip.occluded[idx].T
+    bad = ~np.isfinite(yx).all() or ~np.isfinite(q).all()
+    if bad:
+        weight[:] = 0
+        yx, q = np.nan_to_num(yx), np.nan_to_num(q)
+    if n and len(np.unique(idx)) < num_queries:
+        weight[len(np.unique(idx)):] = 0  # repeated (padding) queries do not count twice
+    return {"video": video, "query_points": q.astype(np.float32), "tracks_yx": yx.astype(np.float32),
+            "visible": vis, "weight": weight}
+
+
+class BatchMaker:
+    """Draws per-rank batches: `real` real clips + `syn` synthetic clips each step."""
+
+    def __init__(self, d: DataConf, aug: AugmentConfig, image_size: tuple[int, int], n_real: int, n_syn: int,
+                 seed: int, rank: int = 0, world: int = 1):
+        self.image_size, self.n_real, self.n_syn = tuple(image_size), n_real, n_syn
+        self.num_queries = d.num_queries
+        self.pipeline = ViewPipeline(dataclasses.replace(aug, out_size=tuple(image_size)))
+        self.real = build_real_source(d, image_size, seed, rank, world) if n_real else None
+        self.syn = build_syn_source(d, image_size, seed, rank, world) if n_syn else None
+        self._real_it = self._syn_it = None
+        self.rng = np.random.default_rng([seed, rank, 17])
+        self.bad_clips = 0
+
+    def _next(self, which: str):
+        it = getattr(self, f"_{which}_it")
+        if it is None:
+            it = iter(getattr(self, which))
+            setattr(self, f"_{which}_it", it)
+        return next(it)
+
+    def next_batch(self) -> Batch:
+        real = syn = None
+        if self.n_real:
+            items = [prepare_real(self._next("real").frames, self.image_size, self.pipeline, self.rng)
+                     for _ in range(self.n_real)]
+            self.bad_clips += sum(1 for i in items if i["weight"] == 0)
+            real = RealBatch(
+                teacher_video=to_model_range(np.stack([i["teacher"] for i in items])),
+                student_video=to_model_range(np.stack([i["student"] for i in items])),
+                matrices=torch.from_numpy(np.stack([i["matrices"] for i in items])),
+                weight=torch.tensor([i["weight"] for i in items], dtype=torch.float32))
+        if self.n_syn:
+            items = [prepare_syn(self._next("syn"), self.image_size, self.num_queries) for _ in range(self.n_syn)]
+            syn = SynBatch(
+                video=to_model_range(np.stack([i["video"] for i in items])),
+                query_points=torch.from_numpy(np.stack([i["query_points"] for i in items])),
+                tracks_yx=torch.from_numpy(np.stack([i["tracks_yx"] for i in items])),
+                visible=torch.from_numpy(np.stack([i["visible"] for i in items])),
+                weight=torch.from_numpy(np.stack([i["weight"] for i in items])))
+        return Batch(real, syn)
+
+    def skipped(self) -> int:
+        n = self.bad_clips
+        for s in (self.real, self.syn):
+            if s is not None and getattr(s, "skips", None) is not None:
+                n += s.skips.total
+        return n
+
+    def state_dict(self) -> dict:
+        return {"real": self.real.state_dict() if self.real else None,
+                "syn": self.syn.state_dict() if self.syn else None,
+                "rng": self.rng.bit_generator.state, "bad_clips": self.bad_clips}
+
+    def load_state_dict(self, state: dict) -> None:
+        if self.real is not None and state.get("real") is not None:
+            self.real.load_state_dict(state["real"])
+        if self.syn is not None and state.get("syn") is not None:
+            self.syn.load_state_dict(state["syn"])
+        self.rng.bit_generator.state = state["rng"]
+        self.bad_clips = int(state.get("bad_clips", 0))
+        self._real_it = self._syn_it = None

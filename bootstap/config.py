@@ -1,0 +1,229 @@
+"""Typed configuration for `bootstap train` / `bootstap pretrain`.
+
+Each Hydra group has a dataclass schema registered in the ConfigStore, so a misspelt key
+or a wrong type fails when the config is composed, before any work starts. Cross-field
+checks (`validate`) run at start-up with messages saying what to change. Below the CLI
+edge only these dataclasses travel (no DictConfig).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import glob
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Dict, List, Optional
+
+from hydra.core.config_store import ConfigStore
+
+from augment.config import AugmentConfig
+from bootstap.losses import LossWeights
+from bootstap.pseudo_labels import PseudoLabelConfig
+
+
+@dataclass
+class ModelConf:
+    checkpoint: Optional[str] = None  # any file model.load_checkpoint reads; null = bundled small model
+    # size of a randomly initialised model (only used when no checkpoint is given and none is bundled)
+    image_size: List[int] = field(default_factory=lambda: [64, 64])
+    width: int = 128
+    depth: int = 4
+    num_heads: int = 4
+    lru_width: int = 256
+    use_checkpointing: bool = False  # activation checkpointing of every block
+    forget_gate_clip: Optional[List[float]] = None  # e.g. [0.0, 0.1] for long videos (paper §4)
+    broadcast_query: bool = False  # query features on every frame after the query (method §H.1)
+
+
+@dataclass
+class DataConf:
+    real: List[str] = field(default_factory=list)  # video files/folders, shard globs (*.tar), MCAP files
+    topics: Optional[List[str]] = None  # MCAP topics (names or globs); null = every camera topic
+    held_out: List[str] = field(default_factory=list)  # real videos kept out of training, for label-free eval
+    synthetic: str = "generator"  # generator | kubric:<root> | tapvid:<pickle>
+    real_ratio: float = 0.5  # share of each batch that is real (pseudo-labelled) clips
+    batch_size: int = 2  # clips per step (all ranks together), real + synthetic
+    num_queries: int = 32  # queries per clip (teacher queries on the real stream)
+    clip_len: int = 16  # frames per real clip
+    syn_clip_len: Optional[int] = None  # frames per synthetic clip (null = clip_len)
+    stride: int = 1
+    fps: Optional[float] = None
+    max_side: Optional[int] = 480  # decode cap for real video (longer side)
+    pad_short: bool = False
+    num_workers: int = 0  # 0 = prepare batches in the training process (exact resume)
+    seed: int = 0
+    generator: Dict[str, Any] = field(default_factory=dict)  # SyntheticConfig overrides
+    target_generator: Dict[str, Any] = field(default_factory=dict)  # stand-in real stream when data.real is empty
+
+
+@dataclass
+class OptimConf:
+    lr: float = 1e-4
+    weight_decay: float = 0.01
+    betas: List[float] = field(default_factory=lambda: [0.9, 0.999])
+    eps: float = 1e-8
+    warmup_steps: int = 100
+    final_lr_ratio: float = 0.0
+    grad_clip: float = 1.0
+    accum_steps: int = 1
+    decay_norm_and_bias: bool = False
+
+
+@dataclass
+class EmaConf:
+    momentum: float = 0.99  # at step 0
+    final_momentum: float = 0.99  # at the last step (cosine ramp in between)
+
+
+@dataclass
+class LossConf(LossWeights):
+    real_weight: float = 1.0  # lambda for the pseudo-labelled stream
+    syn_weight: float = 1.0
+
+
+@dataclass
+class DistConf:
+    backend: str = "auto"  # auto (nccl on CUDA, gloo on CPU) | nccl | gloo
+    fsdp: bool = False
+    timeout_min: int = 30
+
+
+@dataclass
+class LoggingConf:
+    log_every: int = 1
+    tensorboard: bool = True
+    panel_every: int = 0  # teacher-vs-student panel PNG every N steps (0 = off)
+    progress: bool = True
+
+
+@dataclass
+class TrainerConf:
+    steps: int = 30
+    device: str = "auto"  # auto | cpu | cuda
+    precision: str = "auto"  # auto (bf16 on CUDA, fp32 on CPU) | fp32 | bf16
+    checkpoint_every: int = 10
+    keep_last: int = 2
+    max_nonfinite: int = 5
+    seed: int = 0
+    compile: bool = False
+    threads: int = 0  # torch intra-op threads (0 = torch default)
+    init_checkpoint_required: bool = False  # fail instead of falling back to a random model
+
+
+@dataclass
+class EvalConf:
+    every: int = 0  # steps between evaluations (0 = only at the end when sets are configured)
+    labeled: Optional[str] = "generator"  # generator | TAP-Vid pickle | null
+    num_videos: int = 4
+    query_mode: str = "first"
+    unlabeled_clips: int = 2  # held-out real clips for the label-free metrics (data.held_out)
+    num_queries: int = 32
+    best_metric: Optional[str] = None  # e.g. eval/labeled/average_jaccard: keep checkpoints/best
+    best_mode: str = "max"
+
+
+@dataclass
+class ExperimentConf:
+    name: str = "default"
+    notes: str = ""
+
+
+@dataclass
+class TrainConf:
+    model: ModelConf = field(default_factory=ModelConf)
+    data: DataConf = field(default_factory=DataConf)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    optim: OptimConf = field(default_factory=OptimConf)
+    ema: EmaConf = field(default_factory=EmaConf)
+    loss: LossConf = field(default_factory=LossConf)
+    pseudo_label: PseudoLabelConfig = field(default_factory=PseudoLabelConfig)
+    dist: DistConf = field(default_factory=DistConf)
+    logging: LoggingConf = field(default_factory=LoggingConf)
+    trainer: TrainerConf = field(default_factory=TrainerConf)
+    eval: EvalConf = field(default_factory=EvalConf)
+    experiment: ExperimentConf = field(default_factory=ExperimentConf)
+    mode: str = "finetune"  # finetune (BootsTAP) | pretrain (supervised synthetic only)
+
+
+GROUPS = {
+    "model": ModelConf, "data": DataConf, "augment": AugmentConfig, "optim": OptimConf, "ema": EmaConf,
+    "loss": LossConf, "pseudo_label": PseudoLabelConfig, "dist": DistConf, "logging": LoggingConf,
+    "trainer": TrainerConf, "eval": EvalConf, "experiment": ExperimentConf,
+}
+
+
+def register() -> None:
+    cs = ConfigStore.instance()
+    cs.store(name="train_schema", node=TrainConf)
+    for group, schema in GROUPS.items():
+        cs.store(group=group, name=f"{group}_schema", node=schema)
+
+
+class ConfigError(ValueError):
+    pass
+
+
+def _expand(spec: str) -> list[str]:
+    path = spec.split("::", 1)[0]
+    return glob.glob(path) if any(c in path for c in "*?[{") else ([path] if os.path.exists(path) else [])
+
+
+def validate(cfg: TrainConf, world_size: int = 1) -> None:
+    """Cross-field checks with a message saying what to change."""
+    d, t, o = cfg.data, cfg.trainer, cfg.optim
+    if cfg.mode not in ("finetune", "pretrain"):
+        raise ConfigError(f"mode must be finetune or pretrain, got {cfg.mode!r}")
+    if d.batch_size % world_size:
+        raise ConfigError(f"data.batch_size={d.batch_size} is not divisible by the world size {world_size}; "
+                          f"set data.batch_size to a multiple of {world_size}")
+    if not 0.0 <= d.real_ratio <= 1.0:
+        raise ConfigError(f"data.real_ratio must lie in [0, 1], got {d.real_ratio}")
+    if d.clip_len < 2 or (d.syn_clip_len is not None and d.syn_clip_len < 2):
+        raise ConfigError("data.clip_len and data.syn_clip_len must be >= 2 frames")
+    if d.num_queries < 1:
+        raise ConfigError(f"data.num_queries must be >= 1, got {d.num_queries}")
+    n_points = d.generator.get("num_points")
+    if n_points is not None and d.num_queries > n_points:
+        raise ConfigError(f"data.num_queries={d.num_queries} exceeds the generator's num_points={n_points}; "
+                          "lower data.num_queries or raise data.generator.num_points")
+    for spec in list(d.real) + list(d.held_out):
+        if not _expand(spec):
+            raise ConfigError(f"data source {spec!r} does not exist (data.real / data.held_out)")
+    if d.synthetic != "generator":
+        kind, _, path = d.synthetic.partition(":")
+        if kind not in ("kubric", "tapvid") or not path:
+            raise ConfigError(f"data.synthetic must be generator, kubric:<root> or tapvid:<pickle>, got {d.synthetic!r}")
+        if not os.path.exists(path):
+            raise ConfigError(f"data.synthetic path {path!r} does not exist")
+    if cfg.model.checkpoint and not Path(cfg.model.checkpoint).is_file():
+        raise ConfigError(f"model.checkpoint {cfg.model.checkpoint!r} does not exist")
+    if cfg.dist.fsdp:
+        raise ConfigError("dist.fsdp=true is not implemented yet (the EMA teacher needs shard-local updates); "
+                          "use DDP (dist.fsdp=false)")
+    if t.steps < 1:
+        raise ConfigError(f"trainer.steps must be >= 1, got {t.steps}")
+    if o.warmup_steps >= t.steps and t.steps > 1:
+        raise ConfigError(f"optim.warmup_steps={o.warmup_steps} must be below trainer.steps={t.steps}")
+    if o.accum_steps < 1 or o.lr <= 0:
+        raise ConfigError("optim.accum_steps must be >= 1 and optim.lr > 0")
+    for name in ("momentum", "final_momentum"):
+        if not 0.0 <= getattr(cfg.ema, name) <= 1.0:
+            raise ConfigError(f"ema.{name} must lie in [0, 1], got {getattr(cfg.ema, name)}")
+    if t.keep_last < 1 or t.checkpoint_every < 1:
+        raise ConfigError("trainer.keep_last and trainer.checkpoint_every must be >= 1")
+    if t.precision not in ("auto", "fp32", "bf16") or t.device not in ("auto", "cpu", "cuda"):
+        raise ConfigError("trainer.precision must be auto|fp32|bf16 and trainer.device auto|cpu|cuda")
+    if cfg.eval.query_mode not in ("first", "strided") or cfg.eval.best_mode not in ("max", "min"):
+        raise ConfigError("eval.query_mode must be first|strided and eval.best_mode max|min")
+    if cfg.mode == "finetune" and d.real_ratio == 0.0:
+        raise ConfigError("mode=finetune with data.real_ratio=0 trains no real data; use `bootstap pretrain`")
+    per_rank = d.batch_size // world_size
+    real = round(per_rank * d.real_ratio) if cfg.mode == "finetune" else 0
+    if cfg.mode == "finetune" and real == 0:
+        raise ConfigError(f"data.real_ratio={d.real_ratio} gives no real clip per rank (batch {per_rank}); "
+                          "raise data.batch_size or data.real_ratio")
+
+
+def as_dict(cfg: Any) -> dict:
+    return dataclasses.asdict(cfg)

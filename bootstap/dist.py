@@ -1,0 +1,72 @@
+"""Process-group setup from torchrun / SLURM environment variables, rank helpers."""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import os
+
+import torch
+import torch.distributed as dist
+
+
+@dataclasses.dataclass
+class DistInfo:
+    rank: int = 0
+    world_size: int = 1
+    local_rank: int = 0
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+    @property
+    def enabled(self) -> bool:
+        return self.world_size > 1
+
+
+def env_info() -> DistInfo:
+    """Rank and world size from torchrun (RANK/WORLD_SIZE/LOCAL_RANK) or SLURM (SLURM_PROCID/NTASKS)."""
+    env = os.environ
+    if "WORLD_SIZE" in env:
+        return DistInfo(int(env.get("RANK", 0)), int(env["WORLD_SIZE"]), int(env.get("LOCAL_RANK", 0)))
+    if "SLURM_NTASKS" in env and int(env["SLURM_NTASKS"]) > 1:
+        return DistInfo(int(env["SLURM_PROCID"]), int(env["SLURM_NTASKS"]), int(env.get("SLURM_LOCALID", 0)))
+    return DistInfo()
+
+
+def init(backend: str = "auto", device_type: str = "cpu", timeout_min: int = 30) -> DistInfo:
+    info = env_info()
+    if info.enabled and not dist.is_initialized():
+        if backend == "auto":
+            backend = "nccl" if device_type == "cuda" else "gloo"
+        if "MASTER_ADDR" not in os.environ:  # SLURM without torchrun: first node of the allocation
+            os.environ.setdefault("MASTER_ADDR", os.environ.get("SLURM_LAUNCH_NODE_IPADDR", "127.0.0.1"))
+            os.environ.setdefault("MASTER_PORT", "29500")
+        os.environ.setdefault("RANK", str(info.rank))
+        os.environ.setdefault("WORLD_SIZE", str(info.world_size))
+        dist.init_process_group(backend, timeout=datetime.timedelta(minutes=timeout_min))
+        if device_type == "cuda":
+            torch.cuda.set_device(info.local_rank)
+    return info
+
+
+def barrier() -> None:
+    if dist.is_initialized():
+        dist.barrier()
+
+
+def mean_across_ranks(values: dict[str, float]) -> dict[str, float]:
+    """Average scalar metrics over ranks (identity when not distributed)."""
+    if not dist.is_initialized() or not values:
+        return values
+    keys = sorted(values)
+    t = torch.tensor([float(values[k]) for k in keys], dtype=torch.float64)
+    dist.all_reduce(t)
+    t /= dist.get_world_size()
+    return dict(zip(keys, t.tolist()))
+
+
+def shutdown() -> None:
+    if dist.is_initialized():
+        dist.destroy_process_group()

@@ -1,0 +1,248 @@
+"""The training loop: build, resume, step, and the cadence of logging, evaluation and checkpoints.
+
+Shared by `bootstap train` (BootsTAP finetuning) and `bootstap pretrain` (supervised,
+synthetic only). The step math lives in `bootstap.step`; this module owns I/O.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import random
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from bootstap import checkpoint as ckpt
+from bootstap import dist
+from bootstap.batches import BatchMaker
+from bootstap.config import TrainConf, validate
+from bootstap.losses import LossWeights
+from bootstap.step import StepConfig, TrainState, build_optimizer, train_step
+from bootstap.teacher import EmaTeacher
+from bootstap.train_log import MetricLogger
+from model.checkpoint import export_checkpoint
+from model.weights import SMALL_SYNTHETIC, load_model
+
+log = logging.getLogger("bootstap")
+
+
+def code_version() -> str:
+    try:
+        root = Path(__file__).resolve().parents[1]
+        return subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
+                              timeout=5).stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def pick_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ValueError("trainer.device=cuda but no CUDA device is available")
+    return torch.device(name)
+
+
+def autocast_dtype(precision: str, device: torch.device) -> torch.dtype | None:
+    if precision == "bf16" or (precision == "auto" and device.type == "cuda"):
+        return torch.bfloat16
+    return None
+
+
+def build_model(cfg: TrainConf):
+    m = cfg.model
+    overrides = dict(use_checkpointing=m.use_checkpointing, broadcast_query=m.broadcast_query,
+                     forget_gate_clip=tuple(m.forget_gate_clip) if m.forget_gate_clip else None)
+    if m.checkpoint is None and not SMALL_SYNTHETIC.is_file():
+        if cfg.trainer.init_checkpoint_required:
+            raise ValueError(f"no model.checkpoint given and the bundled model {SMALL_SYNTHETIC} is absent")
+        overrides.update(image_size=tuple(m.image_size), width=m.width, depth=m.depth, num_heads=m.num_heads,
+                         lru_width=m.lru_width)
+    return load_model(m.checkpoint, **overrides)
+
+
+class _Stop:
+    """SIGTERM / SIGUSR1 (preemption): finish the step, save, exit cleanly."""
+
+    def __init__(self):
+        self.requested = None
+        for sig in (signal.SIGTERM, signal.SIGUSR1):
+            try:
+                signal.signal(sig, self._handle)
+            except ValueError:  # not the main thread
+                pass
+
+    def _handle(self, signum, frame):
+        self.requested = signal.Signals(signum).name
+
+
+def _rng_state(gen: torch.Generator) -> dict:
+    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate(),
+            "generator": gen.get_state(),
+            "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None}
+
+
+def _set_rng_state(state: dict, gen: torch.Generator) -> None:
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["python"])
+    gen.set_state(state["generator"])
+    if state.get("cuda") is not None and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def step_config(cfg: TrainConf) -> StepConfig:
+    loss = LossWeights(**{f.name: getattr(cfg.loss, f.name) for f in dataclasses.fields(LossWeights)})
+    return StepConfig(total_steps=cfg.trainer.steps, lr=cfg.optim.lr, warmup_steps=cfg.optim.warmup_steps,
+                      final_lr_ratio=cfg.optim.final_lr_ratio, grad_clip=cfg.optim.grad_clip,
+                      momentum_start=cfg.ema.momentum, momentum_end=cfg.ema.final_momentum,
+                      num_queries=cfg.data.num_queries, real_weight=cfg.loss.real_weight,
+                      syn_weight=cfg.loss.syn_weight, loss=loss, pseudo_label=cfg.pseudo_label,
+                      max_nonfinite=cfg.trainer.max_nonfinite)
+
+
+def train(cfg: TrainConf, run_dir: Path, config_yaml: str) -> dict:
+    """Run (or resume) training in `run_dir`. Returns the last logged metrics."""
+    device = pick_device(cfg.trainer.device)
+    info = dist.init(cfg.dist.backend, device.type, cfg.dist.timeout_min)
+    validate(cfg, info.world_size)
+    if cfg.trainer.threads:
+        torch.set_num_threads(cfg.trainer.threads)
+    run_dir = Path(run_dir)
+    ckpt_root = run_dir / "checkpoints"
+    torch.manual_seed(cfg.trainer.seed)
+    np.random.seed(cfg.trainer.seed)
+    random.seed(cfg.trainer.seed)
+
+    student, source = build_model(cfg)
+    student.to(device)
+    log.info("model: %s (%s parameters, image %s)", source, f"{sum(p.numel() for p in student.parameters()):,}",
+             student.image_size)
+    teacher = EmaTeacher(student).to(device)  # before any DDP wrapping
+    wrapped = student
+    if info.enabled:
+        from torch.nn.parallel import DistributedDataParallel as DDP
+
+        wrapped = DDP(student, device_ids=[info.local_rank] if device.type == "cuda" else None)
+    if cfg.trainer.compile:
+        wrapped = torch.compile(wrapped)
+    opt = build_optimizer(student, cfg.optim.lr, cfg.optim.weight_decay, cfg.optim.betas, cfg.optim.eps,
+                          cfg.optim.decay_norm_and_bias)
+    gen = torch.Generator().manual_seed(cfg.trainer.seed * 1000 + info.rank)
+    # pretraining keeps the EMA too: it is what gets exported
+    state = TrainState(student=wrapped, teacher=teacher, optimizer=opt, generator=gen)
+    scfg = step_config(cfg)
+    scfg.autocast_dtype = autocast_dtype(cfg.trainer.precision, device)
+
+    per_rank = cfg.data.batch_size // info.world_size
+    n_real = round(per_rank * cfg.data.real_ratio) if cfg.mode == "finetune" else 0
+    maker = BatchMaker(cfg.data, cfg.augment, student.image_size, n_real, per_rank - n_real,
+                       cfg.data.seed + 7919 * info.rank, info.rank, info.world_size)
+
+    latest = ckpt.latest(ckpt_root)
+    if latest is not None:
+        saved = ckpt.load(latest)
+        student.load_state_dict(saved["student"])
+        teacher.module.load_state_dict(saved["teacher"])
+        opt.load_state_dict(saved["optimizer"])
+        state.step = saved["step"]
+        state.nonfinite_total = saved.get("nonfinite_total", 0)
+        state.nonfinite_in_row = saved.get("nonfinite_in_row", 0)
+        maker.load_state_dict(saved["data"][info.rank] if info.rank < len(saved["data"]) else saved["data"][0])
+        _set_rng_state(saved["rng"][min(info.rank, len(saved["rng"]) - 1)], gen)
+        log.info("resumed from %s (step %d)", latest, state.step)
+
+    logger = MetricLogger(run_dir, cfg.trainer.steps, info.is_main, cfg.logging.tensorboard)
+    stop = _Stop()
+    evaluator = _Evaluator(cfg, student.image_size, device) if cfg.eval.every or cfg.eval.best_metric else None
+    last: dict = {}
+
+    def save() -> None:
+        payload_data = [maker.state_dict()]
+        rngs = [_rng_state(gen)]
+        if info.enabled:  # gather every rank's data and RNG state so each resumes its own stream
+            gathered: list = [None] * info.world_size
+            torch.distributed.all_gather_object(gathered, (payload_data[0], rngs[0]))
+            payload_data, rngs = [g[0] for g in gathered], [g[1] for g in gathered]
+        if info.is_main:
+            ckpt.save(ckpt_root, state.step, {
+                "student": student.state_dict(), "teacher": teacher.module.state_dict(),
+                "optimizer": opt.state_dict(), "step": state.step, "data": payload_data, "rng": rngs,
+                "nonfinite_total": state.nonfinite_total, "nonfinite_in_row": state.nonfinite_in_row,
+            }, config_yaml, {"step": state.step, "code_version": code_version(), "model_source": source,
+                             "world_size": info.world_size}, keep=cfg.trainer.keep_last)
+        dist.barrier()
+
+    while state.step < cfg.trainer.steps:
+        t0 = time.perf_counter()
+        micro = [maker.next_batch().to(device) for _ in range(cfg.optim.accum_steps)]
+        t_data = time.perf_counter() - t0
+        metrics = train_step(state, micro, scfg)
+        metrics["data_skipped"] = float(maker.skipped())
+        t_step = time.perf_counter() - t0
+        metrics = dist.mean_across_ranks(metrics)
+        if state.step % cfg.logging.log_every == 0 or state.step == cfg.trainer.steps:
+            logger.log(state.step, metrics, t_step, t_data, cfg.data.batch_size * cfg.optim.accum_steps)
+        last = metrics
+        if cfg.logging.panel_every and state.step % cfg.logging.panel_every == 0 and info.is_main:
+            from bootstap.panel import write_panel
+
+            write_panel(run_dir / "panels" / f"step-{state.step:07d}.png", teacher, student, micro[0], logger,
+                        state.step)
+        if evaluator is not None and cfg.eval.every and state.step % cfg.eval.every == 0 and info.is_main:
+            evaluator.run(teacher.module, state.step, logger, run_dir)
+        if state.step % cfg.trainer.checkpoint_every == 0 or state.step == cfg.trainer.steps or stop.requested:
+            save()
+        if stop.requested:
+            log.warning("%s received: saved step %d, exiting", stop.requested, state.step)
+            logger.close()
+            return last
+
+    if info.is_main:
+        if evaluator is not None and not cfg.eval.every:
+            evaluator.run(teacher.module, state.step, logger, run_dir)
+        export_dir = run_dir / "export"
+        meta = {"steps": state.step, "code_version": code_version(), "init": source, "mode": cfg.mode}
+        export_checkpoint(teacher.module, export_dir / "teacher.pt", "bootstap", meta)
+        export_checkpoint(teacher.module, export_dir / "teacher_ckpt.npz", "npz")
+        export_checkpoint(teacher.module, export_dir / "teacher_torch.pt", "torch")
+        (export_dir / "README.txt").write_text(
+            "teacher.pt: bootstap format (model.load_checkpoint / bootstap --checkpoint)\n"
+            "teacher_ckpt.npz: official JAX layout (tapnext_torch_utils.restore_model_from_jax_checkpoint)\n"
+            "teacher_torch.pt: official torch state dict (TAPNext(...).load_state_dict(strict=True))\n")
+        log.info("exported the teacher to %s", export_dir)
+    logger.close()
+    return last
+
+
+class _Evaluator:
+    """Evaluation during training (labeled set and held-out real clips), keeps the best checkpoint."""
+
+    def __init__(self, cfg: TrainConf, image_size, device):
+        from bootstap.eval_hook import build_eval_sets
+
+        self.cfg, self.device = cfg, device
+        self.sets = build_eval_sets(cfg, image_size)
+        self.best = None
+
+    def run(self, model, step: int, logger: MetricLogger, run_dir: Path) -> None:
+        from bootstap.eval_hook import run_eval
+
+        metrics = run_eval(model, self.sets, num_queries=self.cfg.eval.num_queries,
+                           query_mode=self.cfg.eval.query_mode, device=self.device, seed=self.cfg.trainer.seed)
+        logger.log_eval(step, metrics)
+        key = self.cfg.eval.best_metric
+        if key and key in metrics:
+            v = metrics[key]
+            better = self.best is None or (v > self.best if self.cfg.eval.best_mode == "max" else v < self.best)
+            if better:
+                self.best = v
+                export_checkpoint(model, run_dir / "checkpoints" / "best" / "teacher.pt", "bootstap",
+                                  {"step": step, key: v})
+                (run_dir / "checkpoints" / "best" / "metric.json").write_text(json.dumps({"step": step, key: v}))

@@ -1,0 +1,231 @@
+"""Teacher pseudo-labels mapped into the student's view (method.md §E.4 steps 2-7).
+
+Coordinates: teacher queries/tracks are (t, y, x) / (y, x) in teacher model pixels (the
+clean full frame resized to the model resolution). `matrices` [B, T, 3, 3] map teacher
+raster (x, y, 1) to student-view raster (x, y, 1). Distances and thresholds are in bins
+(pixels at 256x256), so a small model keeps the benchmark's scale.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import torch
+
+from bootstap.losses import Targets
+from model.heads import tracker_certainty
+
+TeacherFn = Callable[[torch.Tensor, torch.Tensor], tuple]  # (video, queries) -> (tracks, logits, vis, ...)
+
+
+@dataclasses.dataclass
+class PseudoLabelConfig:
+    query_sampling: str = "uniform"  # uniform | grid | features
+    p_first: float = 0.8  # share of teacher queries at t = 0 (else uniform in [1, T-1])
+    use_certainty: bool = True  # confident-visible = sigmoid(vis) * certainty > 0.5 (else sigmoid(vis) > 0.5)
+    certainty_radius: float = 8.0  # bins
+    ignore_low: float = 0.2  # sigmoid(vis) in [ignore_low, ignore_high] -> no visibility loss
+    ignore_high: float = 0.8
+    reverse_teacher: bool = False  # also run the teacher on the reversed clip: labels before the query
+    p_same_query: float = 0.5  # student query at the teacher's query frame with this probability
+    margin: float = 1.0  # student-view margin (pixels) for "inside the view"
+    cycle_filter: bool = True
+    cycle_threshold: float = 4.0  # bins
+
+    def __post_init__(self) -> None:
+        if self.query_sampling not in ("uniform", "grid", "features"):
+            raise ValueError(f"pseudo_label.query_sampling must be uniform, grid or features, got {self.query_sampling!r}")
+        for name in ("p_first", "p_same_query", "ignore_low", "ignore_high"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"pseudo_label.{name} must lie in [0, 1], got {v}")
+        if self.ignore_low > self.ignore_high:
+            raise ValueError(f"pseudo_label.ignore_low {self.ignore_low} > ignore_high {self.ignore_high}")
+        if self.cycle_threshold <= 0 or self.certainty_radius <= 0:
+            raise ValueError("pseudo_label.cycle_threshold and certainty_radius must be > 0")
+
+
+def sample_queries(b: int, t: int, q: int, size: tuple[int, int], cfg: PseudoLabelConfig, gen: torch.Generator,
+                   video: torch.Tensor | None = None) -> torch.Tensor:
+    """Teacher queries [B, Q, 3] (t, y, x): times by the t=0 / t>0 mixture, positions by cfg."""
+    h, w = size
+    first = torch.rand(b, q, generator=gen) < cfg.p_first
+    later = torch.randint(1, max(t, 2), (b, q), generator=gen) if t > 1 else torch.zeros(b, q, dtype=torch.long)
+    times = torch.where(first, torch.zeros_like(later), later).float()
+    if cfg.query_sampling == "uniform":
+        yx = torch.rand(b, q, 2, generator=gen) * torch.tensor([h, w], dtype=torch.float32)
+    elif cfg.query_sampling == "grid":
+        n = int(torch.ceil(torch.tensor(q**0.5)).item())
+        gy, gx = torch.meshgrid((torch.arange(n) + 0.5) * h / n, (torch.arange(n) + 0.5) * w / n, indexing="ij")
+        grid = torch.stack([gy.flatten(), gx.flatten()], -1)
+        idx = torch.stack([torch.randperm(n * n, generator=gen)[:q] for _ in range(b)])
+        jitter = (torch.rand(b, q, 2, generator=gen) - 0.5) * torch.tensor([h / n, w / n])
+        yx = grid[idx] + jitter
+    else:
+        if video is None:
+            raise ValueError("feature-based query sampling needs the video")
+        yx = _feature_points(video, times, q, gen)
+    return torch.cat([times[..., None], yx], -1)
+
+
+def _feature_points(video: torch.Tensor, times: torch.Tensor, q: int, gen: torch.Generator) -> torch.Tensor:
+    """Shi-Tomasi corners of each query's frame (uniform fill when a frame has too few)."""
+    import cv2
+    import numpy as np
+
+    b, _, h, w, _ = video.shape
+    out = torch.rand(b, q, 2, generator=gen) * torch.tensor([h, w], dtype=torch.float32)
+    for i in range(b):
+        for t in times[i].unique().long().tolist():
+            sel = (times[i] == t).nonzero()[:, 0]
+            gray = cv2.cvtColor(((video[i, t].float().cpu().numpy() + 1) * 127.5).astype(np.uint8), cv2.COLOR_RGB2GRAY)
+            pts = cv2.goodFeaturesToTrack(gray, maxCorners=len(sel), qualityLevel=0.01, minDistance=2)
+            if pts is None:
+                continue
+            pts = torch.from_numpy(pts[:, 0, ::-1].copy()) + 0.5  # cv2 pixel index (x, y) -> raster (y, x)
+            out[i, sel[: len(pts)]] = pts[: len(sel)].float()
+    return out
+
+
+def warp_yx(yx: torch.Tensor, matrices: torch.Tensor) -> torch.Tensor:
+    """(y, x) [B, T, Q, 2] through per-frame (x, y) matrices [B, T, 3, 3] -> (y, x)."""
+    m = matrices.to(yx.dtype)
+    x, y = yx[..., 1], yx[..., 0]
+    xn = m[:, :, None, 0, 0] * x + m[:, :, None, 0, 1] * y + m[:, :, None, 0, 2]
+    yn = m[:, :, None, 1, 0] * x + m[:, :, None, 1, 1] * y + m[:, :, None, 1, 2]
+    zn = m[:, :, None, 2, 0] * x + m[:, :, None, 2, 1] * y + m[:, :, None, 2, 2]
+    return torch.stack([yn / zn, xn / zn], -1)
+
+
+@dataclasses.dataclass
+class TeacherView:
+    tracks: torch.Tensor  # [B, T, Q, 2] (y, x) teacher pixels
+    confident: torch.Tensor  # bool [B, T, Q]: confidently visible
+    ignore: torch.Tensor  # bool [B, T, Q]: too uncertain to supervise visibility
+    known: torch.Tensor  # bool [B, T, Q]: the teacher has made a prediction here
+
+
+def _confidence(tracks, logits, vis, cfg: PseudoLabelConfig, bin_size) -> tuple[torch.Tensor, torch.Tensor]:
+    p = torch.sigmoid(vis.float())[..., 0]
+    if cfg.use_certainty:
+        scale = tracks.new_tensor(bin_size)
+        cert = tracker_certainty(tracks / scale, logits, radius=cfg.certainty_radius)[..., 0]
+        conf = p * cert > 0.5
+        ignore = ((p >= cfg.ignore_low) & (p <= cfg.ignore_high)) | ((p > 0.5) & ~conf)
+    else:
+        conf = p > 0.5
+        ignore = (p >= cfg.ignore_low) & (p <= cfg.ignore_high)
+    return conf, ignore
+
+
+def _reverse(video: torch.Tensor, queries: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    t = video.shape[1]
+    return video.flip(1), torch.cat([t - 1 - queries[..., :1], queries[..., 1:]], -1)
+
+
+@torch.no_grad()
+def run_teacher(teacher: TeacherFn, video: torch.Tensor, queries: torch.Tensor, cfg: PseudoLabelConfig,
+                bin_size=(1.0, 1.0)) -> TeacherView:
+    t = video.shape[1]
+    tracks, logits, vis = teacher(video, queries)[:3]
+    conf, ignore = _confidence(tracks, logits, vis, cfg, bin_size)
+    frames = torch.arange(t, device=video.device)[None, :, None]
+    known = (frames >= queries[..., 0].round().long()[:, None, :]).expand_as(conf).clone()
+    if cfg.reverse_teacher:
+        rv, rq = _reverse(video, queries)
+        r_tracks, r_logits, r_vis = teacher(rv, rq)[:3]
+        r_conf, r_ignore = _confidence(r_tracks, r_logits, r_vis, cfg, bin_size)
+        before = ~known
+        tracks = torch.where(before[..., None], r_tracks.flip(1), tracks)
+        conf = torch.where(before, r_conf.flip(1), conf)
+        ignore = torch.where(before, r_ignore.flip(1), ignore)
+        known = torch.ones_like(known)
+    return TeacherView(tracks.float(), conf, ignore, known)
+
+
+def _pick_student_frames(cand: torch.Tensor, tq: torch.Tensor, p_same: float, gen: torch.Generator) -> torch.Tensor:
+    """t_s [B, Q]: the teacher query frame with prob p_same (when a candidate), else a random candidate."""
+    b, t, q = cand.shape
+    score = torch.where(cand, torch.rand(b, t, q, generator=gen).to(cand.device), torch.full_like(cand, -1.0, dtype=torch.float32))
+    random_pick = score.argmax(1)
+    at_query = cand.gather(1, tq[:, None, :].clamp(0, t - 1))[:, 0]
+    same = (torch.rand(b, q, generator=gen).to(cand.device) < p_same) & at_query
+    return torch.where(same, tq, random_pick)
+
+
+@dataclasses.dataclass
+class PseudoLabels:
+    query_points: torch.Tensor  # [B, Q, 3] (t, y, x) student-view pixels
+    targets: Targets  # in student-view pixels
+    track_weight: torch.Tensor  # [B, Q]: 0 = dropped track
+    stats: dict[str, float]
+
+
+@torch.no_grad()
+def make_pseudo_labels(teacher: TeacherFn, teacher_video: torch.Tensor, matrices: torch.Tensor,
+                       student_size: tuple[int, int], num_queries: int, cfg: PseudoLabelConfig,
+                       gen: torch.Generator, bin_size=(1.0, 1.0), clip_weight: torch.Tensor | None = None) -> PseudoLabels:
+    b, t, h, w, _ = teacher_video.shape
+    dev = teacher_video.device
+    q_teacher = sample_queries(b, t, num_queries, (h, w), cfg, gen, teacher_video).to(dev)
+    tv = run_teacher(teacher, teacher_video, q_teacher, cfg, bin_size)
+    yx_s = warp_yx(tv.tracks, matrices)
+    sh, sw = student_size
+    m = cfg.margin
+    inside = (yx_s[..., 0] >= m) & (yx_s[..., 0] <= sh - m) & (yx_s[..., 1] >= m) & (yx_s[..., 1] <= sw - m)
+    inside &= torch.isfinite(yx_s).all(-1)
+    cand = tv.confident & inside & tv.known
+    tq = q_teacher[..., 0].round().long()
+    t_s = _pick_student_frames(cand, tq, cfg.p_same_query, gen)
+    has_cand = cand.any(1)
+    idx = t_s[:, None, :, None].expand(b, 1, num_queries, 2)
+    q_yx_student = yx_s.gather(1, idx)[:, 0]
+    q_yx_teacher = tv.tracks.gather(1, idx)[:, 0]
+
+    keep = has_cand.clone()
+    cycle_checked = torch.zeros_like(keep)
+    if cfg.cycle_filter and (t_s != tq).any():
+        # Re-query the teacher at (t_s, its own track) and run towards the original query frame:
+        # on the reversed clip when t_s > t_q, forwards when t_s < t_q (only with reverse_teacher).
+        requery = torch.cat([t_s[..., None].float(), q_yx_teacher], -1)
+        back = torch.zeros(b, num_queries, 2, device=dev)
+        back_conf = torch.zeros(b, num_queries, dtype=torch.bool, device=dev)
+        later = t_s > tq
+        if later.any():
+            rv, rq = _reverse(teacher_video, requery)
+            rt, rl, rvis = teacher(rv, rq)[:3]
+            rc, _ = _confidence(rt, rl, rvis, cfg, bin_size)
+            at = (t - 1 - tq).clamp(0, t - 1)
+            back = torch.where(later[..., None], rt.gather(1, at[:, None, :, None].expand(b, 1, num_queries, 2))[:, 0], back)
+            back_conf = torch.where(later, rc.gather(1, at[:, None, :])[:, 0], back_conf)
+        earlier = t_s < tq
+        if earlier.any():
+            ft, fl, fvis = teacher(teacher_video, requery)[:3]
+            fc, _ = _confidence(ft, fl, fvis, cfg, bin_size)
+            at = tq.clamp(0, t - 1)
+            back = torch.where(earlier[..., None], ft.gather(1, at[:, None, :, None].expand(b, 1, num_queries, 2))[:, 0], back)
+            back_conf = torch.where(earlier, fc.gather(1, at[:, None, :])[:, 0], back_conf)
+        moved = t_s != tq
+        dist = ((back - q_teacher[..., 1:]) / back.new_tensor(bin_size)).norm(dim=-1)
+        ok = back_conf & (dist < cfg.cycle_threshold)
+        keep &= ~moved | ok
+        cycle_checked = moved & has_cand
+
+    frames = torch.arange(t, device=dev)[None, :, None]
+    after = frames >= t_s[:, None, :]
+    vis_target = tv.confident & inside & after
+    coord_mask = (vis_target & (frames > t_s[:, None, :]) & ~tv.ignore).float()
+    vis_mask = (~after | (tv.known & ~tv.ignore)).float()
+    weight = keep.float()
+    if clip_weight is not None:
+        weight = weight * clip_weight.to(weight.dtype)[:, None]
+    targets = Targets(yx=yx_s, visible=vis_target.float(), coord_mask=coord_mask * weight[:, None, :],
+                      vis_mask=vis_mask * weight[:, None, :])
+    stats = {
+        "keep_rate": weight.mean().item(),
+        "cycle_reject_rate": ((cycle_checked & ~keep).sum() / cycle_checked.sum().clamp_min(1)).item(),
+        "teacher_visible": tv.confident.float().mean().item(),
+    }
+    queries = torch.cat([t_s[..., None].float(), q_yx_student], -1)
+    return PseudoLabels(queries, targets, weight, stats)

@@ -1,0 +1,76 @@
+"""Training logs: a progress line, metrics.jsonl and TensorBoard scalars (rank 0 only)."""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from pathlib import Path
+
+log = logging.getLogger("bootstap")
+
+_SHOWN = ("loss", "syn/loss", "real/loss", "lr", "momentum", "keep_rate", "grad_norm")
+
+
+class MetricLogger:
+    def __init__(self, run_dir: Path, total_steps: int, enabled: bool = True, tensorboard: bool = True):
+        self.enabled = enabled
+        self.total = total_steps
+        self.path = Path(run_dir) / "metrics.jsonl"
+        self.tb = None
+        self.t_start = time.perf_counter()
+        self.steps_timed = 0
+        if enabled and tensorboard:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+
+                self.tb = SummaryWriter(str(Path(run_dir) / "tensorboard"))
+            except ImportError as e:  # tensorboard is a dependency; say so if it is missing
+                log.warning("TensorBoard logging off: %s", e)
+
+    def log(self, step: int, metrics: dict[str, float], step_time: float, data_time: float, clips: int) -> None:
+        if not self.enabled:
+            return
+        self.steps_timed += 1
+        elapsed = time.perf_counter() - self.t_start
+        eta = elapsed / self.steps_timed * max(0, self.total - step)
+        row = {"step": step, **{k: _clean(v) for k, v in metrics.items()}, "step_time": step_time,
+               "data_time": data_time, "clips_per_s": clips / max(step_time, 1e-9), "time": time.time()}
+        with open(self.path, "a") as f:
+            f.write(json.dumps(row) + "\n")
+        if self.tb is not None:
+            for k, v in row.items():
+                if k not in ("step", "time") and isinstance(v, (int, float)) and math.isfinite(v):
+                    self.tb.add_scalar(k, v, step)
+        shown = " ".join(f"{k}={metrics[k]:.4g}" for k in _SHOWN if k in metrics)
+        log.info("step %d/%d %s data=%.2fs step=%.2fs clips/s=%.2f eta=%s", step, self.total, shown, data_time,
+                 step_time, row["clips_per_s"], _hms(eta))
+
+    def log_eval(self, step: int, metrics: dict[str, float]) -> None:
+        if not self.enabled:
+            return
+        with open(self.path, "a") as f:
+            f.write(json.dumps({"step": step, **{k: _clean(v) for k, v in metrics.items()}}) + "\n")
+        if self.tb is not None:
+            for k, v in metrics.items():
+                if isinstance(v, (int, float)) and math.isfinite(v):
+                    self.tb.add_scalar(k, v, step)
+        log.info("eval step %d: %s", step, " ".join(f"{k}={v:.4g}" for k, v in metrics.items()))
+
+    def add_image(self, tag: str, image, step: int) -> None:
+        if self.tb is not None:
+            self.tb.add_image(tag, image, step, dataformats="HWC")
+
+    def close(self) -> None:
+        if self.tb is not None:
+            self.tb.close()
+
+
+def _clean(v):
+    return v if not isinstance(v, float) or math.isfinite(v) else str(v)
+
+
+def _hms(s: float) -> str:
+    s = int(s)
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"

@@ -1,0 +1,4 @@
+defaults:
+  - dist_schema
+  - _self_
+backend: auto

@@ -1,0 +1,6 @@
+defaults:
+  - eval_schema
+  - _self_
+every: 0
+labeled: generator
+num_videos: 4

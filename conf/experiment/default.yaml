@@ -1,0 +1,4 @@
+defaults:
+  - experiment_schema
+  - _self_
+name: default

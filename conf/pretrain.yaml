@@ -1,0 +1,41 @@
+# bootstap pretrain: supervised TAPNext training on the built-in generator (or Kubric / TAP-Vid).
+defaults:
+  - train_schema
+  - model: small
+  - data: default
+  - augment: default
+  - optim: adamw
+  - ema: default
+  - loss: default
+  - pseudo_label: default
+  - dist: single
+  - logging: default
+  - trainer: default
+  - eval: default
+  - experiment: default
+  - _self_
+
+mode: pretrain
+data:
+  real_ratio: 0.0
+  batch_size: 8
+  num_queries: 32
+  clip_len: 8
+optim:
+  lr: 1.0e-3
+  warmup_steps: 200
+trainer:
+  steps: 2000
+  checkpoint_every: 100
+eval:
+  every: 250
+  best_metric: eval/labeled/average_jaccard
+
+hydra:
+  run:
+    dir: outputs/pretrain/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: multirun/pretrain/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false

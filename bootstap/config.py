@@ -109,6 +109,7 @@ class TrainerConf:
     compile: bool = False
     threads: int = 0  # torch intra-op threads (0 = torch default)
     init_checkpoint_required: bool = False  # fail instead of falling back to a random model
+    stop_after: Optional[int] = None  # save and exit after this many steps in this process (time-sliced runs)
 
 
 @dataclass

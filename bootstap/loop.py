@@ -41,6 +41,15 @@ def code_version() -> str:
         return "unknown"
 
 
+def teacher_digest(model: torch.nn.Module) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    for p in model.parameters():
+        h.update(p.detach().cpu().numpy().tobytes())
+    return h.hexdigest()[:16]
+
+
 def pick_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -129,7 +138,8 @@ def train(cfg: TrainConf, run_dir: Path, config_yaml: str) -> dict:
     if info.enabled:
         from torch.nn.parallel import DistributedDataParallel as DDP
 
-        wrapped = DDP(student, device_ids=[info.local_rank] if device.type == "cuda" else None)
+        # the only buffer is the fixed sincos table: nothing to broadcast
+        wrapped = DDP(student, device_ids=[info.local_rank] if device.type == "cuda" else None, broadcast_buffers=False)
     if cfg.trainer.compile:
         wrapped = torch.compile(wrapped)
     opt = build_optimizer(student, cfg.optim.lr, cfg.optim.weight_decay, cfg.optim.betas, cfg.optim.eps,
@@ -164,22 +174,34 @@ def train(cfg: TrainConf, run_dir: Path, config_yaml: str) -> dict:
     last: dict = {}
 
     def save() -> None:
+        digests = [teacher_digest(teacher.module)]
         payload_data = [maker.state_dict()]
         rngs = [_rng_state(gen)]
         if info.enabled:  # gather every rank's data and RNG state so each resumes its own stream
             gathered: list = [None] * info.world_size
-            torch.distributed.all_gather_object(gathered, (payload_data[0], rngs[0]))
+            torch.distributed.all_gather_object(gathered, (payload_data[0], rngs[0], digests[0]))
             payload_data, rngs = [g[0] for g in gathered], [g[1] for g in gathered]
+            digests = [g[2] for g in gathered]
+            if len(set(digests)) != 1:  # teachers must stay identical without communication
+                raise RuntimeError(f"step {state.step}: EMA teachers differ across ranks: {digests}")
         if info.is_main:
             ckpt.save(ckpt_root, state.step, {
                 "student": student.state_dict(), "teacher": teacher.module.state_dict(),
                 "optimizer": opt.state_dict(), "step": state.step, "data": payload_data, "rng": rngs,
                 "nonfinite_total": state.nonfinite_total, "nonfinite_in_row": state.nonfinite_in_row,
             }, config_yaml, {"step": state.step, "code_version": code_version(), "model_source": source,
-                             "world_size": info.world_size}, keep=cfg.trainer.keep_last)
+                             "world_size": info.world_size, "teacher_digests": digests},
+                keep=cfg.trainer.keep_last)
         dist.barrier()
 
+    start_step = state.step
     while state.step < cfg.trainer.steps:
+        if cfg.trainer.stop_after is not None and state.step - start_step >= cfg.trainer.stop_after:
+            save()
+            log.info("trainer.stop_after=%d reached at step %d: saved; rerun to continue", cfg.trainer.stop_after,
+                     state.step)
+            logger.close()
+            return last
         t0 = time.perf_counter()
         micro = [maker.next_batch().to(device) for _ in range(cfg.optim.accum_steps)]
         t_data = time.perf_counter() - t0

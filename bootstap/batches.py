@@ -176,6 +176,20 @@ class BatchMaker:
         self._real_it = self._syn_it = None
         self.rng = np.random.default_rng([seed, rank, 17])
         self.bad_clips = 0
+        self.curriculum = [dict(stage) for stage in d.curriculum]
+        self.base_syn_cfg = getattr(self.syn, "cfg", None)
+        self.stage = None
+
+    def set_step(self, step: int) -> None:
+        """Apply the curriculum stage of `step` to the generator (a pure function of the step)."""
+        if not self.curriculum or self.base_syn_cfg is None:
+            return
+        stage = next((i for i, s in enumerate(self.curriculum) if step < int(s["until"])), len(self.curriculum) - 1)
+        if stage != self.stage:
+            overrides = {k: v for k, v in self.curriculum[stage].items() if k != "until"}
+            self.syn.cfg = dataclasses.replace(self.base_syn_cfg, **overrides)
+            self.stage = stage
+            log.info("curriculum stage %d from step %d: %s", stage, step, overrides)
 
     def _next(self, which: str):
         it = getattr(self, f"_{which}_it")

@@ -54,6 +54,9 @@ class DataConf:
     num_workers: int = 0  # 0 = prepare batches in the training process (exact resume)
     seed: int = 0
     generator: Dict[str, Any] = field(default_factory=dict)  # SyntheticConfig overrides
+    # synthetic-stream curriculum: [{until: STEP, <SyntheticConfig overrides, e.g. length, motion_scale>}, ...];
+    # stage i applies while step < until_i (the last stage also after its `until`)
+    curriculum: List[Dict[str, Any]] = field(default_factory=list)
     target_generator: Dict[str, Any] = field(default_factory=dict)  # stand-in real stream when data.real is empty
 
 
@@ -188,6 +191,11 @@ def validate(cfg: TrainConf, world_size: int = 1) -> None:
     if n_points is not None and d.num_queries > n_points:
         raise ConfigError(f"data.num_queries={d.num_queries} exceeds the generator's num_points={n_points}; "
                           "lower data.num_queries or raise data.generator.num_points")
+    prev = -1
+    for i, stage in enumerate(d.curriculum):
+        if "until" not in stage or int(stage["until"]) <= prev:
+            raise ConfigError(f"data.curriculum[{i}] needs an increasing integer 'until' step, got {stage}")
+        prev = int(stage["until"])
     for spec in list(d.real) + list(d.held_out):
         if not _expand(spec):
             raise ConfigError(f"data source {spec!r} does not exist (data.real / data.held_out)")

@@ -203,6 +203,7 @@ def train(cfg: TrainConf, run_dir: Path, config_yaml: str) -> dict:
             logger.close()
             return last
         t0 = time.perf_counter()
+        maker.set_step(state.step)
         micro = [maker.next_batch().to(device) for _ in range(cfg.optim.accum_steps)]
         t_data = time.perf_counter() - t0
         metrics = train_step(state, micro, scfg)
@@ -243,12 +244,33 @@ def train(cfg: TrainConf, run_dir: Path, config_yaml: str) -> dict:
     return last
 
 
+def build_eval_sets(cfg: TrainConf, image_size):
+    """Labeled clips (generator validation split or a TAP-Vid pickle) and held-out real clips."""
+    from bootstap.batches import build_real_source, generator_config
+    from bootstap.data.synthetic import validation_set
+    from bootstap.eval_hook import EvalSets, with_benchmark_queries
+
+    labeled = unlabeled = None
+    e = cfg.eval
+    if e.labeled == "generator":
+        gcfg = generator_config(cfg.data, image_size, max(cfg.data.num_queries, 64))
+        labeled = [with_benchmark_queries(c, e.query_mode) for c in validation_set(gcfg, e.num_videos)]
+    elif e.labeled:
+        from bootstap.data.tapvid import load_tapvid
+
+        labeled = load_tapvid(e.labeled, query_mode=e.query_mode)[: e.num_videos]
+    if cfg.data.held_out and e.unlabeled_clips:
+        source = build_real_source(cfg.data, image_size, seed=cfg.trainer.seed, rank=0, world=1,
+                                   specs=cfg.data.held_out)
+        it = iter(source)
+        unlabeled = [next(it).frames for _ in range(e.unlabeled_clips)]
+    return EvalSets(labeled=labeled, unlabeled=unlabeled)
+
+
 class _Evaluator:
     """Evaluation during training (labeled set and held-out real clips), keeps the best checkpoint."""
 
     def __init__(self, cfg: TrainConf, image_size, device):
-        from bootstap.eval_hook import build_eval_sets
-
         self.cfg, self.device = cfg, device
         self.sets = build_eval_sets(cfg, image_size)
         self.best = None

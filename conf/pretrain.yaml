@@ -12,8 +12,8 @@ defaults:
   - logging: default
   - trainer: default
   - eval: default
-  - experiment: default
   - _self_
+  - experiment: default  # last, so `experiment=...` presets override this file
 
 mode: pretrain
 data:

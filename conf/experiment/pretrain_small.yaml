@@ -1,0 +1,37 @@
+# @package _global_
+# The bundled small model (model/weights/small-synthetic.pt): `bootstap pretrain experiment=pretrain_small`.
+# Time-sliced on a CPU: add trainer.stop_after=N and rerun the same command with the same hydra.run.dir.
+experiment:
+  name: pretrain_small
+  notes: 64x64, width 128, depth 4, per-layer loss, clip-length and motion curriculum
+model:
+  image_size: [64, 64]
+  width: 128
+  depth: 4
+  num_heads: 4
+  lru_width: 256
+data:
+  batch_size: 8
+  num_queries: 64
+  clip_len: 16
+  curriculum:
+    - {until: 800, length: 4, motion_scale: 0.5}
+    - {until: 2000, length: 8, motion_scale: 0.75}
+    - {until: 4000, length: 8, motion_scale: 1.0}
+optim:
+  lr: 1.0e-3
+  warmup_steps: 200
+loss:
+  per_layer: true
+trainer:
+  steps: 4000
+  checkpoint_every: 100
+  keep_last: 3
+eval:
+  every: 500
+  labeled: generator
+  num_videos: 8
+  num_queries: 64
+  best_metric: eval/labeled/average_jaccard
+logging:
+  log_every: 10

@@ -1,0 +1,307 @@
+"""`bootstap ingest INPUTS... --out DIR`: MCAP files and videos -> tar shards of fixed-length clips.
+
+Each input (file, or every .mcap/video file under a folder) is one task in a process pool. A
+task cuts consecutive, non-overlapping clips of ``--clip-len`` frames from every camera stream
+(MCAP: each camera topic; video: the first video stream), optionally resampled to ``--fps`` and
+capped to ``--max-side``, encodes each as an H.264 mp4 and writes it with a JSON record
+(source, topic, start time, fps, size, frame count, per-frame timestamps) into shards named
+``<input>-<hash>-NNNNNN.tar`` (`shards.ShardWriter`: a shard appears only once complete).
+
+``DIR/manifest.json`` (written atomically after every finished input) lists the shards, clip
+counts, total duration, per-input topics and every skipped input or stream with its reason. An
+input whose path, size and mtime are recorded there is not processed again, so a rerun is a
+no-op; an input interrupted mid-way is redone from scratch (its partial shards are removed first).
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import hashlib
+import json
+import logging
+import os
+import re
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bootstap.data import av_io
+from bootstap.data.input_paths import MCAP_EXTS, VIDEO_EXTS, expand_inputs
+from bootstap.data.sampling import clip_starts, cut_clip, estimate_fps, nearest_indices, select_indices
+from bootstap.data.shards import ShardWriter, _fsync_dir
+from bootstap.data.types import Clip, ClipSampling
+
+log = logging.getLogger(__name__)
+
+MANIFEST = "manifest.json"
+BATCH_FRAMES = 256  # frames decoded at once from an MCAP stream
+
+
+def _slug(s: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_-]+", "_", s).strip("_") or "x"
+
+
+def shard_prefix(path: str) -> str:
+    p = os.path.abspath(path)
+    return f"{_slug(Path(p).stem)[:40]}-{hashlib.sha1(p.encode()).hexdigest()[:8]}"
+
+
+def _sampling(s: dict[str, Any]) -> ClipSampling:
+    return ClipSampling(length=s["clip_len"], fps=s["fps"], max_side=s["max_side"], random_start=False)
+
+
+def _emit(writer: ShardWriter, key: str, clip: Clip, meta: dict[str, Any], fps: float | None) -> float:
+    """Encode one clip into the shard; returns its duration in seconds."""
+    fps = fps or round(estimate_fps(clip.timestamps) or 30.0, 3)  # the estimate carries float noise
+    t, h, w = clip.frames.shape[:3]
+    mp4 = av_io.encode_mp4(clip.frames, fps)
+    meta = {**meta, "start": clip.start, "fps": fps, "width": w - w % 2, "height": h - h % 2, "frames": t,
+            "timestamps": [float(x) for x in clip.timestamps]}
+    writer.add(key, {"mp4": mp4, "json": json.dumps(meta, sort_keys=True).encode()})
+    return t / fps
+
+
+def _batches(sels: list) -> Any:
+    """Group consecutive clip selections so that one read covers about BATCH_FRAMES frames."""
+    batch, n = [], 0
+    for sel in sels:
+        if batch and n + len(sel.indices) > BATCH_FRAMES:
+            yield batch
+            batch, n = [], 0
+        batch.append(sel)
+        n += len(sel.indices)
+    if batch:
+        yield batch
+
+
+def _ingest_mcap(path: str, s: dict[str, Any], writer: ShardWriter, res: dict[str, Any]) -> None:
+    from bootstap.data.mcap_reader import McapFile, build_indexes, discover, read_frames
+
+    sampling = _sampling(s)
+    with McapFile(path) as mf:
+        streams, skipped, built = discover(mf, s["topics"])
+        res["skipped"] += [{"item": f"{path}:{t}", "reason": r} for t, r in skipped]
+        if not streams:
+            raise ValueError("no usable camera stream" + (f" ({skipped[0][1]})" if skipped else ""))
+        todo = [st.topic for st in streams if st.topic not in built]
+        indexes = {**built, **(build_indexes(mf, todo) if todo else {})}
+        if mf.damage:
+            res["damage"] = mf.damage
+        for st in streams:
+            idx = indexes.get(st.topic)
+            n_clips, dur = 0, 0.0
+            sels = [select_indices(idx.timestamps, sampling, start_index=k) for k in clip_starts(idx.timestamps, sampling)] if idx else []
+            if not sels:
+                res["skipped"].append({"item": st.name, "reason": f"too short for a {sampling.length}-frame clip "
+                                                                  f"({len(idx) if idx else 0} frames)"})
+            for batch in _batches(sels):
+                try:
+                    frames = read_frames(mf, idx, np.concatenate([idx.order[x.indices] for x in batch]))
+                except Exception as e:
+                    res["skipped"].append({"item": f"{st.name}@{batch[0].timestamps[0]:.3f}s", "reason": f"{type(e).__name__}: {e}"[:200]})
+                    continue
+                for x in batch:
+                    clip = cut_clip(lambda j: frames[int(idx.order[j])], idx.timestamps, sampling, start_index=x.start, source=st.name)
+                    meta = {"source": path, "topic": st.topic, "schema": st.schema, "clock": idx.clock}
+                    dur += _emit(writer, f"{_slug(st.topic)}_{n_clips:06d}", clip, meta, s["fps"])
+                    n_clips += 1
+            res["topics"][st.topic] = {"schema": st.schema, "encoding": st.encoding, "frames": len(idx) if idx else 0,
+                                       "clips": n_clips, "duration_s": round(dur, 6), "clock": idx.clock if idx else None}
+            res["clips"] += n_clips
+            res["duration_s"] += dur
+
+
+def _ingest_video(path: str, s: dict[str, Any], writer: ShardWriter, res: dict[str, Any]) -> None:
+    sampling = _sampling(s)
+    times = av_io.frame_times(path)
+    if len(times) == 0:
+        raise ValueError("no video frames")
+    sels = [select_indices(times, sampling, start_index=k) for k in clip_starts(times, sampling)]
+    if not sels:
+        raise ValueError(f"too short: {len(times)} frames for a {sampling.length}-frame clip")
+    need: dict[int, list[int]] = {}
+    for c, sel in enumerate(sels):
+        for i in set(sel.indices.tolist()):
+            need.setdefault(i, []).append(c)
+    last = [int(sel.indices.max()) for sel in sels]
+    frames: dict[int, np.ndarray] = {}
+    state = {"done": 0, "n": 0, "dur": 0.0}
+
+    def emit_ready(upto: int) -> None:
+        while state["done"] < len(sels) and upto >= last[state["done"]]:
+            sel = sels[state["done"]]
+            missing = sorted(set(sel.indices.tolist()) - frames.keys())
+            if missing:
+                res["skipped"].append({"item": f"{path}@{sel.timestamps[0]:.3f}s",
+                                       "reason": f"{len(missing)} frames undecodable (first: {missing[0]})"})
+            else:
+                clip = cut_clip(frames, times, sampling, start_index=sel.start, source=path)
+                state["dur"] += _emit(writer, f"video_{state['n']:06d}", clip, {"source": path, "topic": None}, s["fps"])
+                state["n"] += 1
+            state["done"] += 1
+            keep = {j for c in range(state["done"], len(sels)) for j in sels[c].indices.tolist()}
+            for j in [j for j in frames if j not in keep]:
+                del frames[j]
+
+    seen = -1
+    for k, (t, img) in enumerate(av_io.iter_frames(path)):
+        i = int(nearest_indices(times, [t])[0]) if t is not None else k
+        seen = i = max(i, seen + 1)  # never step back (duplicate stamps)
+        if i in need:
+            frames[i] = img
+        emit_ready(seen)
+    emit_ready(len(times))  # clips whose last frames never decoded
+    n, dur = state["n"], state["dur"]
+    if n == 0:
+        raise ValueError(f"no clip could be decoded ({len(times)} packets)")
+    res["topics"]["video"] = {"frames": len(times), "clips": n, "duration_s": round(dur, 6)}
+    res["clips"], res["duration_s"] = n, dur
+
+
+def ingest_one(path: str, kind: str, out: str, settings: dict[str, Any]) -> dict[str, Any]:
+    """One input -> its shards; never raises (failures come back as status 'skipped')."""
+    st = os.stat(path)
+    res: dict[str, Any] = {"input": os.path.abspath(path), "kind": kind, "size": st.st_size, "mtime_ns": st.st_mtime_ns,
+                           "status": "done", "shards": [], "clips": 0, "duration_s": 0.0, "topics": {}, "skipped": []}
+    prefix = shard_prefix(path)
+    for old in Path(out).glob(f"{prefix}-*.tar*"):  # leftovers of an interrupted earlier attempt
+        old.unlink()
+    writer = ShardWriter(out, prefix, settings["clips_per_shard"])
+    try:
+        (_ingest_mcap if kind == "mcap" else _ingest_video)(path, settings, writer, res)
+        res["shards"] = writer.finish()
+    except Exception as e:
+        writer.abort()
+        for sh in writer.written:
+            (Path(out) / sh["name"]).unlink(missing_ok=True)
+        res.update(status="skipped", reason=av_io.describe_error(e),
+                   shards=[], clips=0, duration_s=0.0)
+    res["duration_s"] = round(res["duration_s"], 6)
+    return res
+
+
+def _kind(path: str) -> str | None:
+    ext = Path(path).suffix.lower()
+    return "mcap" if ext in MCAP_EXTS else "video" if ext in VIDEO_EXTS else None
+
+
+def _write_json_atomic(path: Path, obj: Any) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=1, sort_keys=True)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    _fsync_dir(path.parent)
+
+
+def build_manifest(settings: dict[str, Any], inputs: dict[str, dict], missing: list[str]) -> dict[str, Any]:
+    shards, skipped = [], [{"item": m, "reason": "no such file"} for m in missing]
+    for key in sorted(inputs):
+        r = inputs[key]
+        shards += [{"name": s["name"], "clips": s["clips"], "input": key} for s in r["shards"]]
+        if r["status"] != "done":
+            skipped.append({"item": key, "reason": r.get("reason", "")})
+        skipped += r.get("skipped", [])
+    return {
+        "version": 1,
+        "settings": settings,
+        "shards": sorted(shards, key=lambda s: s["name"]),
+        "total_clips": sum(s["clips"] for s in shards),
+        "total_duration_s": round(sum(r["duration_s"] for r in inputs.values()), 6),
+        "inputs": {k: inputs[k] for k in sorted(inputs)},
+        "skipped": skipped,
+    }
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="bootstap ingest", description=__doc__.split("\n\n")[0])
+    p.add_argument("inputs", nargs="+", help="MCAP files, video files (mp4/mov/mkv/webm/avi) or folders")
+    p.add_argument("--out", required=True, help="output folder for shards and manifest.json")
+    p.add_argument("--clip-len", type=int, default=48, help="frames per clip (default 48)")
+    p.add_argument("--fps", type=float, default=None, help="resample to this rate (default: source rate)")
+    p.add_argument("--max-side", type=int, default=None, help="cap the longer image side (default: source size)")
+    p.add_argument("--topics", nargs="+", default=None, help="MCAP topics, names or globs (default: every camera topic)")
+    p.add_argument("--clips-per-shard", type=int, default=64, help="clips per tar shard (default 64)")
+    p.add_argument("--workers", type=int, default=min(4, os.cpu_count() or 1), help="worker processes")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    if not logging.getLogger().handlers:
+        logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(message)s")
+    try:
+        ClipSampling(length=args.clip_len, fps=args.fps, max_side=args.max_side)
+    except ValueError as e:
+        print(f"bootstap ingest: {e}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    settings = {"clip_len": args.clip_len, "fps": args.fps, "max_side": args.max_side, "topics": args.topics,
+                "clips_per_shard": args.clips_per_shard, "encoder": av_io.encoder_name()}
+    mpath = out / MANIFEST
+    inputs: dict[str, dict] = {}
+    if mpath.exists():
+        try:
+            prev = json.loads(mpath.read_text())
+        except Exception as e:
+            print(f"bootstap ingest: {mpath}: unreadable manifest ({e})", file=sys.stderr)
+            return 2
+        if prev.get("settings") != settings:
+            print(f"bootstap ingest: {out} was made with settings {prev.get('settings')}, not {settings}; "
+                  "use another --out", file=sys.stderr)
+            return 2
+        inputs = prev.get("inputs", {})
+    for tmp in out.glob("*.tmp"):  # an interrupted shard or manifest write
+        tmp.unlink()
+    files, missing = expand_inputs(args.inputs, MCAP_EXTS + VIDEO_EXTS)
+    todo = []
+    for f in files:
+        key, st = os.path.abspath(f), os.stat(f)
+        old = inputs.get(key)
+        if old and old["status"] in ("done", "skipped") and old["size"] == st.st_size and old["mtime_ns"] == st.st_mtime_ns and all(
+                (out / s["name"]).exists() for s in old["shards"]):
+            continue
+        kind = _kind(f)
+        if kind is None:
+            inputs[key] = {"input": key, "kind": None, "size": st.st_size, "mtime_ns": st.st_mtime_ns, "status": "skipped",
+                           "reason": "unsupported file type", "shards": [], "clips": 0, "duration_s": 0.0, "topics": {}, "skipped": []}
+            continue
+        todo.append((f, kind))
+
+    def record(res: dict[str, Any]) -> None:
+        inputs[res["input"]] = res
+        if res["status"] != "done":
+            log.warning("ingest: skipped %s: %s", res["input"], res.get("reason"))
+        _write_json_atomic(mpath, build_manifest(settings, inputs, missing))
+
+    from tqdm import tqdm
+
+    with tqdm(total=len(todo), desc="ingest", unit="file", disable=None) as bar:
+        if args.workers <= 1 or len(todo) <= 1:
+            for f, kind in todo:
+                record(ingest_one(f, kind, str(out), settings))
+                bar.update()
+        else:
+            with cf.ProcessPoolExecutor(max_workers=args.workers) as pool:
+                futs = {pool.submit(ingest_one, f, kind, str(out), settings): f for f, kind in todo}
+                for fut in cf.as_completed(futs):
+                    try:
+                        record(fut.result())
+                    except Exception as e:  # the worker process died (e.g. a decoder crash)
+                        f = futs[fut]
+                        st = os.stat(f)
+                        record({"input": os.path.abspath(f), "kind": _kind(f), "size": st.st_size, "mtime_ns": st.st_mtime_ns,
+                                "status": "failed", "reason": f"worker failed: {type(e).__name__}", "shards": [],
+                                "clips": 0, "duration_s": 0.0, "topics": {}, "skipped": []})
+                    bar.update()
+    manifest = build_manifest(settings, inputs, missing)
+    _write_json_atomic(mpath, manifest)
+    n_ok = sum(r["status"] == "done" for r in inputs.values())
+    print(f"ingest: {manifest['total_clips']} clips in {len(manifest['shards'])} shards from {n_ok} inputs "
+          f"({len(manifest['skipped'])} skipped) -> {out}")
+    return 0 if n_ok or not files else 1

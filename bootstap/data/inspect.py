@@ -1,0 +1,128 @@
+"""`bootstap inspect FILE [--json]`: the camera topics of an MCAP file, or a video's stream.
+
+MCAP: per camera topic its schema, message encoding, pixel encoding/format, message count,
+frame size, rate (median spacing of the chosen clock), time span and which clock was used;
+topics that cannot be used (depth, unsupported) with the reason; and any damage (truncated
+recording). Video: codec, size, fps, frames, duration. A missing or unreadable file prints one
+line naming it and exits with code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from bootstap.data.sampling import estimate_fps
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def describe_mcap(path: str) -> dict[str, Any]:
+    from bootstap.data.mcap_reader import McapFile, build_indexes, discover, read_frames
+
+    with McapFile(path) as mf:
+        header = None
+        try:
+            h = mf._reader.get_header()
+            header = {"profile": h.profile, "library": h.library}
+        except Exception:
+            pass
+        streams, skipped, built = discover(mf)
+        todo = [s.topic for s in streams if s.topic not in built]
+        indexes = {**built, **(build_indexes(mf, todo) if todo else {})}
+        topics = []
+        for s in streams:
+            idx = indexes.get(s.topic)
+            row: dict[str, Any] = {"topic": s.topic, "schema": s.schema, "message_encoding": s.message_encoding,
+                                   "encoding": s.encoding, "messages": len(idx.log_ns) if idx else 0,
+                                   "frames": len(idx) if idx else 0, "width": s.width or None, "height": s.height or None}
+            if idx is not None and len(idx):
+                ts = idx.timestamps
+                fps = estimate_fps(ts)
+                row.update(fps=round(fps, 3) if fps else None, start_s=float(ts[0]), end_s=float(ts[-1]),
+                           duration_s=round(float(ts[-1] - ts[0]), 6), clock=idx.clock)
+                if not row["width"]:
+                    try:
+                        img = next(iter(read_frames(mf, idx, [int(idx.order[0])]).values()))
+                        row["height"], row["width"] = int(img.shape[0]), int(img.shape[1])
+                    except Exception as e:
+                        row["size_error"] = f"{type(e).__name__}: {e}"[:120]
+            topics.append(row)
+        other = 0
+        if mf.summary is not None:
+            cams = {s.topic for s in streams} | {t for t, _ in skipped}
+            other = len({ch.topic for ch in mf.summary.channels.values()} - cams)
+        return {"file": path, "type": "mcap", "header": header, "read_mode": mf.mode, "damage": mf.damage,
+                "camera_topics": topics, "unusable_topics": [{"topic": t, "reason": r} for t, r in skipped],
+                "other_topics": other}
+
+
+def describe_video(path: str) -> dict[str, Any]:
+    from bootstap.data import av_io
+
+    return {"file": path, "type": "video", **av_io.probe(path)}
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.3f}"
+    return str(v)
+
+
+def _table(rows: list[dict[str, Any]], cols: list[tuple[str, str]]) -> str:
+    cells = [[title for _, title in cols]] + [[_fmt(r.get(k)) for k, _ in cols] for r in rows]
+    widths = [max(len(c[i]) for c in cells) for i in range(len(cols))]
+    return "\n".join("  ".join(c[i].ljust(widths[i]) for i in range(len(cols))).rstrip() for c in cells)
+
+
+def render(d: dict[str, Any]) -> str:
+    if d["type"] == "video":
+        return _table([d], [("codec", "codec"), ("width", "width"), ("height", "height"), ("fps", "fps"),
+                            ("frames", "frames"), ("duration_s", "duration [s]"), ("pix_fmt", "pix_fmt")])
+    lines = [f"{d['file']}: MCAP" + (f" (profile {d['header']['profile'] or '-'}, {d['header']['library']})" if d["header"] else "")
+             + f", read {d['read_mode']}"]
+    if d["damage"]:
+        lines.append(f"damaged: {d['damage']}; showing the messages before the damage")
+    for r in d["camera_topics"]:
+        r["size"] = f"{r['width']}x{r['height']}" if r.get("width") else None
+    if d["camera_topics"]:
+        lines.append(_table(d["camera_topics"], [
+            ("topic", "topic"), ("schema", "schema"), ("message_encoding", "enc"), ("encoding", "format"),
+            ("messages", "msgs"), ("size", "size"), ("fps", "fps"), ("duration_s", "span [s]"),
+            ("start_s", "start [s]"), ("clock", "clock")]))
+    else:
+        lines.append("no usable camera topics")
+    for u in d["unusable_topics"]:
+        lines.append(f"skipped {u['topic']}: {u['reason']}")
+    if d["other_topics"]:
+        lines.append(f"{d['other_topics']} other (non-camera) topics")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="bootstap inspect", description=__doc__.split("\n\n")[0])
+    p.add_argument("file")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    args = p.parse_args(argv)
+    path = args.file
+    if not Path(path).is_file():
+        print(f"bootstap inspect: {path}: no such file", file=sys.stderr)
+        return 2
+    try:
+        with open(path, "rb") as f:
+            magic = f.read(8)
+        is_mcap = magic == MCAP_MAGIC or Path(path).suffix.lower() == ".mcap"
+        d = describe_mcap(path) if is_mcap else describe_video(path)
+    except Exception as e:
+        from bootstap.data.av_io import describe_error
+
+        why = describe_error(e)
+        print(f"bootstap inspect: {path}: cannot read ({why})", file=sys.stderr)
+        return 2
+    print(json.dumps(d, indent=1) if args.json else render(d))
+    return 0

@@ -1,0 +1,71 @@
+"""Compressed-video packets from MCAP (`foxglove.CompressedVideo`) -> RGB frames, with PyAV.
+
+Each message holds one Annex B access unit (h264/h265) and there are no B-frames, so decode
+order is presentation order (docs/mcap.md §2.5). A packet can only be decoded after the
+keyframe that starts its group of pictures; readers therefore locate keyframes with
+`is_keyframe` and always decode from one, in message order, with one decoder per stream.
+"""
+
+from __future__ import annotations
+
+import av
+import numpy as np
+
+CODECS = {"h264": "h264", "avc": "h264", "h265": "hevc", "hevc": "hevc"}
+
+
+def codec_name(fmt: str) -> str | None:
+    """PyAV decoder name for a CompressedVideo `format` string, None when unsupported."""
+    return CODECS.get((fmt or "").strip().lower())
+
+
+def _nal_types(data: bytes, hevc: bool) -> list[int]:
+    """NAL unit types of an Annex B buffer (start codes 00 00 01 / 00 00 00 01)."""
+    out, i, n = [], 0, len(data)
+    while True:
+        i = data.find(b"\x00\x00\x01", i)
+        if i < 0 or i + 3 >= n:
+            return out
+        b = data[i + 3]
+        out.append((b >> 1) & 0x3F if hevc else b & 0x1F)
+        i += 3
+
+
+def is_keyframe(data: bytes, fmt: str) -> bool:
+    """True when the access unit can start decoding: an h264 IDR (type 5) or an h265 IRAP (16–23)."""
+    codec = codec_name(fmt)
+    if codec is None:
+        return False
+    types = _nal_types(bytes(data), hevc=codec == "hevc")
+    if codec == "hevc":
+        return any(16 <= t <= 23 for t in types)
+    return 5 in types
+
+
+class PacketDecoder:
+    """Stateful decoder for one stream; feed packets in order, get (tag, RGB frame) pairs back."""
+
+    def __init__(self, fmt: str) -> None:
+        codec = codec_name(fmt)
+        if codec is None:
+            raise ValueError(f"unsupported video format {fmt!r}")
+        self.ctx = av.CodecContext.create(codec, "r")
+        self.ctx.thread_type = "NONE"  # frame threading would delay output by several packets
+        self.errors = 0
+
+    def _frames(self, packet: av.Packet | None) -> list[tuple[int, np.ndarray]]:
+        try:
+            frames = self.ctx.decode(packet)
+        except (av.error.InvalidDataError, av.error.EOFError, ValueError):
+            self.errors += 1
+            return []
+        return [(int(f.pts) if f.pts is not None else -1, f.to_ndarray(format="rgb24")) for f in frames]
+
+    def decode(self, data: bytes, tag: int) -> list[tuple[int, np.ndarray]]:
+        """Feed one access unit labelled `tag`; returns the frames that came out, by their tag."""
+        pkt = av.Packet(bytes(data))
+        pkt.pts = pkt.dts = tag
+        return self._frames(pkt)
+
+    def flush(self) -> list[tuple[int, np.ndarray]]:
+        return self._frames(None)

@@ -1,0 +1,281 @@
+"""Tar shards in the WebDataset layout: one sample = ``KEY.mp4`` + ``KEY.json``.
+
+Reading (`ShardClipSource`): shards are given as paths, folders, globs or brace patterns
+(``data-{000..009}.tar``) and streamed sequentially (``tarfile`` mode ``r|*``, no seeking).
+Members are grouped into samples by key (the member name up to the first dot of its basename),
+as WebDataset does.
+
+* Split across readers (`partition.py`, R = world_size * num_workers readers): with at least R
+  shards, shard ``i`` (sorted by path) belongs to reader ``i % R``, which reads its shards in an
+  order shuffled per epoch. With fewer shards, every reader reads every shard (same per-epoch
+  order) and keeps the sample at global position ``p`` when ``p % R == r``; positions keep
+  counting across epochs so that every reader gets samples even when there are fewer than R.
+* A shuffle buffer of ``shuffle_buffer`` samples (still-compressed bytes) reorders each reader's
+  stream; decoding happens after the buffer, only for samples that are yielded.
+* Epochs repeat forever; shard order, buffer and random clip starts are seeded by
+  (seed, epoch, reader), so an epoch is a deterministic sequence.
+* Resume (exact, by replay): the state is (epoch, samples emitted so far in the epoch, global
+  position at the epoch start). `load_state_dict` + iteration re-reads the epoch from its start
+  and discards the first ``pos`` emitted samples without decoding them, so the next clips are
+  identical to an uninterrupted run. Cost: re-reading (not decoding) that part of the epoch.
+
+Writing (`ShardWriter`): samples go to ``NAME.tar.tmp``, which is fsynced and renamed to
+``NAME.tar`` only when the shard is complete, so a crash never leaves a partial ``.tar``.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import logging
+import os
+import tarfile
+from pathlib import Path
+from typing import Any, Iterator, Sequence
+
+import numpy as np
+
+from bootstap.data import av_io
+from bootstap.data.input_paths import expand_inputs
+from bootstap.data.partition import reader_for
+from bootstap.data.sampling import cut_clip
+from bootstap.data.types import Clip, ClipSampling, SkipLog
+
+log = logging.getLogger(__name__)
+
+VIDEO_KEYS = ("mp4", "mov", "mkv", "webm", "avi")
+
+
+def split_key(name: str) -> tuple[str, str]:
+    """'dir/abc.x.json' -> ('dir/abc', 'x.json') (WebDataset keys end at the basename's first dot)."""
+    d, base = os.path.split(name)
+    stem, _, ext = base.partition(".")
+    return (f"{d}/{stem}" if d else stem), ext.lower()
+
+
+def iter_samples(path: str) -> Iterator[dict[str, Any]]:
+    """Samples of one shard in file order: {'__key__': key, ext: bytes, ...}. On damage it yields
+    the sample in progress (its members read so far) and then raises."""
+    cur: dict[str, Any] | None = None
+    try:
+        with open(path, "rb") as f, tarfile.open(fileobj=f, mode="r|*") as tf:
+            for m in tf:
+                if not m.isfile():
+                    continue
+                key, ext = split_key(m.name)
+                data = tf.extractfile(m).read()
+                if len(data) != m.size:
+                    raise tarfile.ReadError(f"member {m.name} cut short")
+                if cur is not None and cur["__key__"] != key:
+                    done, cur = cur, None
+                    yield done
+                if cur is None:
+                    cur = {"__key__": key}
+                cur[ext] = data
+            # tarfile reads a header cut short as the end of the archive; a size that is not
+            # whole 512-byte blocks gives such a cut away
+            if os.fstat(f.fileno()).st_size % 512:
+                raise tarfile.ReadError("file cut short (size is not a whole number of 512-byte blocks)")
+    except Exception:
+        if cur is not None:
+            yield cur
+        raise
+    if cur is not None:
+        yield cur
+
+
+def _shuffled(items: Iterator[Any], size: int, rng: np.random.Generator) -> Iterator[Any]:
+    buf: list[Any] = []
+    for it in items:
+        if len(buf) < size:
+            buf.append(it)
+            continue
+        j = int(rng.integers(len(buf)))
+        out, buf[j] = buf[j], it
+        yield out
+    while buf:
+        j = int(rng.integers(len(buf)))
+        buf[j], buf[-1] = buf[-1], buf[j]
+        yield buf.pop()
+
+
+class ShardClipSource:
+    """Endless, resumable `Clip`s from tar shards; see the module docstring for the rules."""
+
+    def __init__(
+        self,
+        paths: str | Sequence[str],
+        sampling: ClipSampling | None = None,
+        seed: int = 0,
+        rank: int = 0,
+        world_size: int = 1,
+        worker: int = 0,
+        num_workers: int = 1,
+        shuffle_buffer: int = 64,
+    ) -> None:
+        self.inputs = [paths] if isinstance(paths, str) else list(paths)
+        self.sampling = sampling or ClipSampling()
+        self.seed = int(seed)
+        self.shuffle_buffer = max(1, int(shuffle_buffer))
+        self._slot = (rank, world_size, worker, num_workers)
+        self.skips = SkipLog("shards")
+        self.epoch, self.pos, self.offset = 0, 0, 0
+        self._bad_shards: set[str] = set()
+        self.shards: list[str] | None = None
+
+    def _setup(self) -> None:
+        if self.shards is not None:
+            return
+        self.reader = reader_for(*self._slot)
+        files, missing = expand_inputs(self.inputs, (".tar",))
+        for m in missing:
+            self.skips.skip(m, "no such file")
+        if not files:
+            raise ValueError(f"ShardClipSource: no tar shards found in {self.inputs}")
+        self.shards = files
+        self.by_unit = self.reader.by_unit(len(files))
+
+    def _shard_order(self, epoch: int) -> list[int]:
+        r = self.reader
+        if self.by_unit:
+            mine = r.units(len(self.shards))
+            return [mine[j] for j in np.random.default_rng([self.seed, epoch, r.index, 1]).permutation(len(mine))]
+        return [int(j) for j in np.random.default_rng([self.seed, epoch, 2]).permutation(len(self.shards))]
+
+    def _raw(self, epoch: int, counter: list[int]) -> Iterator[tuple[int, int, dict[str, Any]]]:
+        """(shard id, sample index in shard, sample) owned by this reader, before shuffling.
+        `counter[0]` counts every sample read (the global position in by-item mode)."""
+        r = self.reader
+        for sid in self._shard_order(epoch):
+            path = self.shards[sid]
+            j = -1
+            try:
+                for j, sample in enumerate(iter_samples(path)):
+                    p = self.offset + counter[0]
+                    counter[0] += 1
+                    if self.by_unit or p % r.count == r.index:
+                        yield sid, j, sample
+            except Exception as e:
+                if path not in self._bad_shards:
+                    self._bad_shards.add(path)
+                    self.skips.skip(path, f"unreadable shard after {j + 1} samples ({type(e).__name__}: {e})"[:200])
+
+    def _clip(self, epoch: int, sid: int, j: int, sample: dict[str, Any]) -> Clip | None:
+        name = f"{self.shards[sid]}:{sample['__key__']}"
+        try:
+            video = next((sample[k] for k in VIDEO_KEYS if k in sample), None)
+            if video is None:
+                raise ValueError(f"no video member (has {sorted(k for k in sample if k != '__key__')})")
+            meta = json.loads(sample["json"]) if "json" in sample else {}
+            frames, times = av_io.decode_all(video)
+            ts = meta.get("timestamps")
+            if ts is None or len(ts) != len(frames):
+                ts = float(meta.get("start", 0.0)) + (times - times[0])
+            rng = np.random.default_rng([self.seed, epoch, sid, j])
+            clip = cut_clip(frames, np.asarray(ts, dtype=np.float64), self.sampling, rng, source=name)
+            if clip is None:
+                raise ValueError(f"too short: {len(frames)} frames for a {self.sampling.length}-frame clip")
+            return clip
+        except Exception as e:
+            self.skips.skip(name, f"{type(e).__name__}: {e}"[:200])
+            return None
+
+    def __iter__(self) -> Iterator[Clip]:
+        self._setup()
+        empty_epochs = 0
+        while True:
+            counter = [0]
+            rng = np.random.default_rng([self.seed, self.epoch, self.reader.index, 3])
+            produced = 0
+            for n, (sid, j, sample) in enumerate(_shuffled(self._raw(self.epoch, counter), self.shuffle_buffer, rng)):
+                if n < self.pos:  # replaying after a restore
+                    continue
+                self.pos = n + 1
+                clip = self._clip(self.epoch, sid, j, sample)
+                if clip is not None:
+                    produced += 1
+                    yield clip
+            empty_epochs = 0 if produced else empty_epochs + 1
+            if counter[0] == 0 or empty_epochs > self.reader.count:
+                raise ValueError(f"ShardClipSource: no usable clip in {self.inputs} "
+                                 f"({counter[0]} samples read; skipped: {self.skips.items[-5:]})")
+            self.offset += counter[0] if not self.by_unit else 0
+            self.epoch, self.pos = self.epoch + 1, 0
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"epoch": self.epoch, "pos": self.pos, "offset": self.offset, "seed": self.seed,
+                "skips": self.skips.state_dict()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.epoch, self.pos, self.offset = int(state["epoch"]), int(state["pos"]), int(state.get("offset", 0))
+        self.skips.load_state_dict(state.get("skips", {}))
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+class ShardWriter:
+    """Writes samples into ``{prefix}-{000000}.tar``, ``max_samples`` per shard, each shard
+    appearing atomically (tmp + fsync + rename). `finish()` closes the last one."""
+
+    def __init__(self, out_dir: str | Path, prefix: str, max_samples: int) -> None:
+        self.out_dir, self.prefix, self.max_samples = Path(out_dir), prefix, max(1, int(max_samples))
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.written: list[dict[str, Any]] = []  # {"name", "clips"} per finished shard
+        self._tar: tarfile.TarFile | None = None
+        self._f = None
+        self._count = 0
+
+    def _open(self) -> None:
+        name = f"{self.prefix}-{len(self.written):06d}.tar"
+        self._name = name
+        self._f = open(self.out_dir / (name + ".tmp"), "wb")
+        self._tar = tarfile.open(fileobj=self._f, mode="w", format=tarfile.USTAR_FORMAT)
+        self._count = 0
+
+    def add(self, key: str, members: dict[str, bytes]) -> None:
+        if self._tar is None:
+            self._open()
+        for ext, data in members.items():
+            info = tarfile.TarInfo(f"{key}.{ext}")
+            info.size, info.mode, info.mtime = len(data), 0o644, 0
+            self._tar.addfile(info, io.BytesIO(data))
+        self._count += 1
+        if self._count >= self.max_samples:
+            self._close()
+
+    def _close(self) -> None:
+        if self._tar is None:
+            return
+        self._tar.close()
+        self._f.flush()
+        os.fsync(self._f.fileno())
+        self._f.close()
+        os.replace(self.out_dir / (self._name + ".tmp"), self.out_dir / self._name)
+        _fsync_dir(self.out_dir)
+        self.written.append({"name": self._name, "clips": self._count})
+        self._tar = self._f = None
+
+    def finish(self) -> list[dict[str, Any]]:
+        self._close()
+        return self.written
+
+    def abort(self) -> None:
+        """Drop the shard in progress (its .tmp file)."""
+        if self._tar is not None:
+            try:
+                self._tar.close()
+                self._f.close()
+            finally:
+                (self.out_dir / (self._name + ".tmp")).unlink(missing_ok=True)
+            self._tar = self._f = None

@@ -1,0 +1,406 @@
+"""Real clips from video files (PyAV) and image-folder sequences.
+
+Inputs are files (mp4, mov, mkv, webm, avi), folders (searched recursively), globs and brace
+patterns: every video file found is one stream, and every folder holding png/jpg frames is one
+stream (frames in natural sorted order, ``frame_2`` before ``frame_10``; timestamps
+``i / image_fps``).
+
+`VideoClipSource` follows the `ClipSource` protocol (types.py):
+
+* Readers (rank, DataLoader worker) split the work by `partition.py`: by stream when there are
+  at least as many streams as readers, else by clip (every reader builds the same epoch plan
+  and keeps every R-th clip). Inside a DataLoader worker the worker slot is filled in from
+  ``get_worker_info()`` when none was given.
+* An epoch plans every clip up front from the cached probes: per stream, the consecutive
+  non-overlapping clip starts of `sampling.clip_starts`; with ``random_start`` the same number
+  of clips, each at a uniformly random start. The plan is shuffled with
+  ``rng([seed, epoch(, reader)])``, so it is a pure function of the epoch and the state is
+  just (epoch, position); the next clips after `load_state_dict` are identical.
+* Probing demuxes packets only (no decoding, except the first frame as a health check) and
+  is cached per stream. A clip decodes from the keyframe before its first frame up to its
+  last frame, converting only the frames it uses.
+* Cutting (stride / fps resampling / padding / max_side) is `bootstap.data.sampling`.
+* Bad streams (unreadable, empty, no video stream, too short, decode errors) are skipped
+  through `SkipLog`, one warning each; no usable stream at all raises a ValueError naming
+  the inputs at the first iteration.
+
+Not handled: display-matrix rotation (phone videos come out as stored), non-first video
+streams, and audio.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import glob
+import hashlib
+import logging
+import os
+import re
+from pathlib import Path
+from typing import Any, Callable, Iterable, Iterator, Sequence
+
+import av
+import cv2
+import numpy as np
+
+from bootstap.data.input_paths import expand_braces
+from bootstap.data.partition import Reader, reader_for
+from bootstap.data.sampling import clip_starts, cut_clip, resize_max_side, select_indices
+from bootstap.data.types import Clip, ClipSampling, SkipLog
+
+VIDEO_EXTS = frozenset({".mp4", ".mov", ".mkv", ".webm", ".avi"})
+IMAGE_EXTS = frozenset({".png", ".jpg", ".jpeg"})
+
+log = logging.getLogger(__name__)
+
+
+class StreamError(RuntimeError):
+    """A stream cannot be probed or decoded; the message is the skip reason."""
+
+
+def _natural_key(name: str) -> list[Any]:
+    return [int(p) if p.isdigit() else p.lower() for p in re.split(r"(\d+)", name)]
+
+
+def _image_files(folder: Path) -> list[Path]:
+    files = [p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTS]
+    return sorted(files, key=lambda p: _natural_key(p.name))
+
+
+def discover(paths: Iterable[str | os.PathLike], on_skip: Callable[[str, str], None] | None = None) -> list[str]:
+    """Video files and image folders under ``paths`` (files, folders searched recursively, globs,
+    brace patterns), sorted and deduplicated. ``on_skip(path, reason)`` hears about inputs that
+    match nothing or name a file that is not a video.
+    """
+    found: set[str] = set()
+    for raw in paths:
+        for pat in expand_braces(os.fspath(raw)):
+            hits = sorted(glob.glob(pat, recursive=True)) if glob.has_magic(pat) else [pat]
+            if not hits or not Path(hits[0]).exists():
+                if on_skip is not None:
+                    on_skip(pat, "does not exist")
+                continue
+            for hit in hits:
+                p = Path(hit)
+                if p.is_file():
+                    if p.suffix.lower() in VIDEO_EXTS:
+                        found.add(str(p))
+                    elif on_skip is not None and not glob.has_magic(pat):
+                        on_skip(str(p), f"not a video file ({p.suffix or 'no extension'})")
+                elif p.is_dir():
+                    for root, dirs, files in os.walk(p):
+                        dirs.sort()
+                        if any(Path(f).suffix.lower() in IMAGE_EXTS for f in files):
+                            found.add(root)
+                        found.update(os.path.join(root, f) for f in files if Path(f).suffix.lower() in VIDEO_EXTS)
+    return sorted(found)
+
+
+@dataclasses.dataclass
+class StreamInfo:
+    """What a probe learns about one stream (cached per path)."""
+
+    path: str
+    timestamps: np.ndarray  # float64 [N] seconds, ascending
+    pts: np.ndarray | None = None  # int64 [N] container pts (video files with packet pts)
+    images: list[str] | None = None  # frame files (image folders)
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.timestamps)
+
+
+def _probe_video(path: str) -> StreamInfo:
+    try:
+        with av.open(path) as c:
+            if not c.streams.video:
+                raise StreamError("no video stream")
+            s = c.streams.video[0]
+            tb = s.time_base
+            pts: list[int] = []
+            no_pts = False
+            first = False
+            for pkt in c.demux(s):
+                # flush packets carry nothing; "discard" packets are cut by an edit list (mp4/mov)
+                # and never come out of the decoder
+                if pkt.size == 0 or getattr(pkt, "is_discard", False):
+                    continue
+                if pkt.pts is None:
+                    no_pts = True
+                else:
+                    pts.append(int(pkt.pts))
+                if not first:
+                    first = bool(pkt.decode())
+            if not first:
+                first = bool(s.decode(None))  # flush: a decoder that buffers (B-frames, 1-frame files)
+    except StreamError:
+        raise
+    except Exception as e:  # PyAV raises many types for damaged files: all mean "unreadable"
+        raise StreamError(f"unreadable: {type(e).__name__}: {e}") from None
+    if not pts and not no_pts:
+        raise StreamError("no frames")
+    if not first:
+        raise StreamError("no decodable frame")
+    if no_pts or tb is None:
+        return _probe_by_decoding(path)
+    uniq = np.unique(np.asarray(pts, dtype=np.int64))
+    ts = uniq.astype(np.float64) * (tb.numerator / tb.denominator)
+    return StreamInfo(path=path, timestamps=ts, pts=uniq)
+
+
+def _probe_by_decoding(path: str) -> StreamInfo:
+    """Fallback for streams whose packets carry no pts: decode once and count frames."""
+    try:
+        with av.open(path) as c:
+            s = c.streams.video[0]
+            rate = float(s.average_rate or s.guessed_rate or 30)
+            n = sum(1 for _ in c.decode(s))
+    except Exception as e:
+        raise StreamError(f"unreadable: {type(e).__name__}: {e}") from None
+    if n == 0:
+        raise StreamError("no frames")
+    return StreamInfo(path=path, timestamps=np.arange(n, dtype=np.float64) / rate, pts=None)
+
+
+def _probe_images(path: str, fps: float) -> StreamInfo:
+    files = [str(p) for p in _image_files(Path(path))]
+    if not files:
+        raise StreamError("no image files")
+    if _read_image(files[0]) is None:
+        raise StreamError(f"unreadable image {Path(files[0]).name}")
+    return StreamInfo(path=path, timestamps=np.arange(len(files), dtype=np.float64) / fps, images=files)
+
+
+def probe(path: str, image_fps: float = 30.0) -> StreamInfo:
+    """Frame timestamps of a video file or image folder; raises `StreamError`."""
+    if Path(path).is_dir():
+        return _probe_images(path, image_fps)
+    return _probe_video(path)
+
+
+def _read_image(path: str) -> np.ndarray | None:
+    img = cv2.imread(path, cv2.IMREAD_COLOR)
+    return None if img is None else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def _decode_video(info: StreamInfo, wanted: Sequence[int]) -> dict[int, np.ndarray]:
+    """Frames ``wanted`` (indices into info.timestamps) as RGB uint8, decoding as little as possible.
+
+    First try: seek to the keyframe at or before the first wanted frame. If that misses
+    frames (imprecise seeking in some containers), decode from the start and drop.
+    """
+    want = sorted(set(int(i) for i in wanted))
+    want_set, hi = set(want), want[-1]
+    out: dict[int, np.ndarray] = {}
+    seekable = info.pts is not None
+    for use_seek in ((True, False) if seekable and want[0] > 0 else (False,)):
+        out.clear()
+        try:
+            with av.open(info.path) as c:
+                s = c.streams.video[0]
+                if use_seek:
+                    c.seek(int(info.pts[want[0]]), stream=s, backward=True, any_frame=False)
+                count = -1
+                for fr in c.decode(s):
+                    count += 1
+                    if seekable:
+                        if fr.pts is None:
+                            continue
+                        j = int(np.searchsorted(info.pts, fr.pts))
+                        if j >= len(info.pts) or info.pts[j] != fr.pts:
+                            continue
+                    else:
+                        j = count
+                    if j in want_set and j not in out:
+                        out[j] = fr.to_ndarray(format="rgb24")
+                    if j >= hi:
+                        break
+        except Exception as e:
+            raise StreamError(f"decode error: {type(e).__name__}: {e}") from None
+        if len(out) == len(want):
+            return out
+    missing = [i for i in want if i not in out]
+    raise StreamError(f"decode error: {len(missing)} frame(s) missing, first index {missing[0]}")
+
+
+def decode_frames(info: StreamInfo, wanted: Sequence[int]) -> dict[int, np.ndarray]:
+    """Source frames by index (RGB uint8 [H,W,3]); raises `StreamError`."""
+    if info.images is None:
+        return _decode_video(info, wanted)
+    out = {}
+    for i in sorted(set(int(i) for i in wanted)):
+        img = _read_image(info.images[i])
+        if img is None:
+            raise StreamError(f"unreadable image {Path(info.images[i]).name}")
+        out[i] = img
+    return out
+
+
+def read_video(path: str | os.PathLike, max_side: int | None = None, image_fps: float = 30.0) -> tuple[np.ndarray, np.ndarray]:
+    """All frames of a video file or image folder: (uint8 [T,H,W,3] RGB, float64 [T] seconds).
+
+    Raises ValueError naming the path when it cannot be read. ``max_side`` caps the longer
+    side with an area downscale.
+    """
+    try:
+        info = probe(str(path), image_fps)
+        frames = decode_frames(info, range(info.num_frames))
+    except StreamError as e:
+        raise ValueError(f"{path}: {e}") from None
+    out = [resize_max_side(frames[i], max_side) for i in range(info.num_frames)]
+    if len({f.shape for f in out}) != 1:
+        raise ValueError(f"{path}: frame size changes within the stream")
+    return np.stack(out), info.timestamps.copy()
+
+
+class VideoClipSource:
+    """Endless, resumable stream of `Clip`s from video files and image folders."""
+
+    def __init__(self, paths: str | os.PathLike | Sequence[str | os.PathLike], sampling: ClipSampling | None = None,
+                 seed: int = 0, rank: int = 0, world_size: int = 1, worker: int = 0, num_workers: int = 1,
+                 image_fps: float = 30.0) -> None:
+        if image_fps <= 0:
+            raise ValueError(f"image_fps must be > 0, got {image_fps}")
+        reader_for(rank, world_size, worker, num_workers)  # validate the slot now
+        self.paths = [str(paths)] if isinstance(paths, (str, os.PathLike)) else [str(p) for p in paths]
+        self.sampling = sampling or ClipSampling()
+        self.seed, self.image_fps = int(seed), float(image_fps)
+        self._slot = (rank, world_size, worker, num_workers)
+        self.skips = SkipLog("video")
+        self._reader: Reader | None = None  # resolved lazily (DataLoader worker info)
+        self._all: list[str] | None = None
+        self._probes: dict[str, StreamInfo | None] = {}  # None = failed probe / too short
+        self._bad: set[str] = set()  # failed while decoding a clip
+        self._plan: tuple[int, list[tuple[int, int]]] | None = None
+        self.epoch, self.pos = 0, 0
+
+    # ---- items, probes, plan --------------------------------------------------------
+    @property
+    def reader(self) -> Reader:
+        if self._reader is None:
+            self._reader = reader_for(*self._slot)
+        return self._reader
+
+    @property
+    def all_items(self) -> list[str]:
+        """Every stream of the inputs (discovered at first use), the same list on every reader."""
+        if self._all is None:
+            self._all = discover(self.paths, self._skip)
+        return self._all
+
+    @property
+    def by_unit(self) -> bool:
+        """True: streams are split over readers; False: clips are (fewer streams than readers)."""
+        return self.reader.by_unit(len(self.all_items))
+
+    @property
+    def items(self) -> list[str]:
+        """The streams this reader opens."""
+        return [self.all_items[i] for i in self.reader.units(len(self.all_items))]
+
+    def info(self, item: str) -> StreamInfo | None:
+        """Cached probe of one stream; None (and one skip) when unusable."""
+        if item not in self._probes:
+            try:
+                info = probe(item, self.image_fps)
+                if not clip_starts(info.timestamps, self.sampling):
+                    raise StreamError(f"too short: {info.num_frames} frames for a {self.sampling.length}-frame clip")
+            except StreamError as e:
+                self._skip(item, str(e))
+                info = None
+            self._probes[item] = info
+        return self._probes[item]
+
+    def plan(self, epoch: int) -> list[tuple[int, int]]:
+        """(index into `items`, start frame) of this reader's clips of an epoch, in reading order."""
+        if self._plan is not None and self._plan[0] == epoch:
+            return self._plan[1]
+        r = self.reader
+        key = [self.seed, epoch, r.index] if self.by_unit else [self.seed, epoch]  # by item: one shared plan
+        rng = np.random.default_rng(key)
+
+        def one_pass() -> list[tuple[int, int]]:
+            out = []
+            for i, item in enumerate(self.items):
+                info = self.info(item)
+                if info is None:
+                    continue
+                starts = clip_starts(info.timestamps, self.sampling)
+                if self.sampling.random_start:
+                    starts = [select_indices(info.timestamps, self.sampling, rng).start for _ in starts]
+                out.extend((i, s) for s in starts)
+            return out
+
+        entries = one_pass()
+        if not self.by_unit and 0 < len(entries) < r.count:  # fewer clips than readers: more passes
+            for _ in range(-(-r.count // len(entries)) - 1):
+                entries += one_pass()
+        plan = [entries[k] for k in rng.permutation(len(entries))]
+        if not self.by_unit:
+            plan = [e for p, e in enumerate(plan) if r.owns_position(p, len(self.all_items))]
+        if not plan:
+            raise ValueError(
+                f"VideoClipSource: no usable video file or image folder in {self.paths} for reader "
+                f"{r.index} of {r.count} ({len(entries)} clips in all; "
+                f"skipped: {dict(self.skips.counts) or 'nothing found'})"
+            )
+        self._plan = (epoch, plan)
+        return plan
+
+    def read_clip(self, item: str, start: int) -> Clip:
+        """The clip of ``item`` starting at source frame ``start``; raises `StreamError`."""
+        info = self.info(item)
+        if info is None:
+            raise StreamError("unusable stream")
+        sel = select_indices(info.timestamps, self.sampling, start_index=start)
+        if sel is None:
+            raise StreamError(f"no clip at start {start}")
+        frames = decode_frames(info, sel.indices)
+        try:
+            clip = cut_clip(frames, info.timestamps, self.sampling, start_index=start, source=item)
+        except ValueError as e:
+            raise StreamError(str(e)) from None
+        assert clip is not None
+        return clip
+
+    # ---- iteration and state --------------------------------------------------------
+    def __iter__(self) -> Iterator[Clip]:
+        while True:
+            plan = self.plan(self.epoch)
+            if self.pos >= len(plan):
+                if all(self.items[i] in self._bad for i, _ in plan):
+                    raise ValueError(f"VideoClipSource: every stream in {self.paths} failed to decode")
+                self.epoch, self.pos = self.epoch + 1, 0
+                continue
+            i, start = plan[self.pos]
+            self.pos += 1
+            item = self.items[i]
+            if item in self._bad:
+                continue
+            try:
+                clip = self.read_clip(item, start)
+            except StreamError as e:
+                self._bad.add(item)
+                self._skip(item, str(e))
+                continue
+            yield clip
+
+    def _skip(self, item: str, reason: str) -> None:
+        # after a restore the skip log already holds this item: do not count or warn twice
+        if {"item": item, "reason": reason} not in self.skips.items:
+            self.skips.skip(item, reason)
+
+    def _fingerprint(self) -> str:
+        return hashlib.sha1("\n".join(self.all_items).encode()).hexdigest()[:16]
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"epoch": self.epoch, "pos": self.pos, "bad": sorted(self._bad), "skips": self.skips.state_dict(),
+                "items": self._fingerprint()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if state.get("items") not in (None, self._fingerprint()):
+            log.warning("VideoClipSource: the file set differs from the checkpoint's; resume is not exact")
+        self.epoch, self.pos = int(state["epoch"]), int(state["pos"])
+        self._bad = set(state.get("bad", []))
+        if "skips" in state:
+            self.skips.load_state_dict(state["skips"])

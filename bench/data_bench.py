@@ -14,6 +14,7 @@ render at the stated size. The first clip of each source (probing, indexing) is 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib.util
 import json
 import sys
@@ -85,8 +86,9 @@ def make_shards(videos: list[Path], tmp: Path) -> Path | None:
     from bootstap.data.ingest import main as ingest
 
     out = tmp / "shards"
-    rc = ingest([*map(str, videos), "--out", str(out), "--clip-len", str(T), "--max-side", str(SIDE),
-                 "--clips-per-shard", "4", "--workers", "1"])
+    with contextlib.redirect_stdout(sys.stderr):  # keep stdout clean for --json
+            rc = ingest([*map(str, videos), "--out", str(out), "--clip-len", str(T), "--max-side", str(SIDE),
+                     "--clips-per-shard", "4", "--workers", "1"])
     return out if rc == 0 and any(out.glob("*.tar")) else None
 
 

@@ -119,7 +119,8 @@ def build_syn_source(d: DataConf, image_size: tuple[int, int], seed: int, rank: 
                             size=tuple(image_size), seed=seed, rank=rank, world_size=world)
     from bootstap.data.tapvid import TapVidSource
 
-    return TapVidSource(path, size=tuple(image_size), num_points=d.num_queries, seed=seed, rank=rank, world_size=world)
+    return TapVidSource(path, size=tuple(image_size), num_points=d.num_queries, length=d.syn_clip_len or d.clip_len,
+                        seed=seed, rank=rank, world_size=world)
 
 
 def prepare_real(frames: np.ndarray, image_size: tuple[int, int], pipeline: ViewPipeline,

@@ -40,7 +40,8 @@ def iter_video_frames(path: str | Path) -> Iterator[np.ndarray]:
     with container:
         stream = container.streams.video[0]
         for frame in container.decode(stream):
-            yield frame.to_ndarray(format="rgb24")
+            # single-threaded swscale: its thread pool deadlocks in processes forked after a conversion
+            yield frame.reformat(format="rgb24", threads=1).to_ndarray()
 
 
 def grid_points(size: tuple[int, int], n: int, t: float = 0.0, margin: float = 0.0) -> np.ndarray:

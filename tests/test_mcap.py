@@ -13,10 +13,10 @@ from bootstap.data.mcap_source import McapClipSource
 from bootstap.data.types import ClipSampling
 
 try:
-    from test_mcap_helpers import (NS, T0, frame_id_of, h264_packets, jpeg, pattern, png, raw_fields, ros2_rgb_stream,
+    from test_mcap_helpers import (NS, T0, frame_id_of, jpeg, pattern, png, raw_fields, ros2_rgb_stream,
                                    truncate, write_foxglove_pb, write_json, write_no_summary, write_ros1, write_ros2)
 except ImportError:  # tests/ imported as a package
-    from tests.test_mcap_helpers import (NS, T0, frame_id_of, h264_packets, jpeg, pattern, png, raw_fields,  # noqa: F401
+    from tests.test_mcap_helpers import (NS, T0, frame_id_of, jpeg, pattern, png, raw_fields,
                                          ros2_rgb_stream, truncate, write_foxglove_pb, write_json, write_no_summary,
                                          write_ros1, write_ros2)
 
@@ -302,6 +302,16 @@ def test_readers_are_disjoint_and_cover_everything(tmp_path, n_files):
     assert all(g for g in got)
     single = _epoch0(McapClipSource([str(tmp_path)], sampling=s))
     assert sorted(single) == sorted(flat)
+
+
+def test_reader_whose_streams_are_all_unusable_falls_back(tmp_path):
+    write_ros2(tmp_path / "f0.mcap", {"/cam/a": ros2_rgb_stream(30), "/cam/b": ros2_rgb_stream(30)})
+    write_ros2(tmp_path / "f1.mcap", {"/cam/a": ros2_rgb_stream(30), "/cam/b": ros2_rgb_stream(2)})
+    s = ClipSampling(length=4, random_start=False)
+    got = [_epoch0(McapClipSource([str(tmp_path)], sampling=s, rank=r, world_size=4)) for r in range(4)]
+    owners = [{x[0].replace(f"{tmp_path}/", "") for x in g} for g in got]
+    assert owners[:3] == [{"f0.mcap:/cam/a"}, {"f0.mcap:/cam/b"}, {"f1.mcap:/cam/a"}]
+    assert len(got[3]) == 21 // 4 + (3 < 21 % 4)  # every 4th of the 3 x 7 usable clips, not a crash
 
 
 def test_clips_resume_and_reshuffle(tmp_path):

@@ -133,3 +133,49 @@ def test_damaged_and_missing_shards(tmp_path):
         next(iter(ShardClipSource(str(tmp_path / "none-{0..3}.tar"))))
     with pytest.raises(ValueError, match="no usable clip"):  # every clip shorter than asked: fail, don't spin
         next(iter(ShardClipSource(str(tmp_path / "good0-000000.tar"), sampling=ClipSampling(length=50))))
+
+
+def _child_reads(pattern_, q):
+    clip = next(iter(ShardClipSource(pattern_, sampling=ClipSampling(length=T))))
+    q.put(clip.frames.shape)
+
+
+def test_decoding_in_a_forked_worker_does_not_hang(tmp_path):
+    """DataLoader workers are forked; FFmpeg 8's swscale thread pool deadlocked a forked child
+    whose parent had converted frames before (fixed by single-threaded conversion in av_io)."""
+    import multiprocessing as mp
+
+    make_shards(tmp_path, 1, 2)
+    pat = str(tmp_path / "*.tar")
+    next(iter(ShardClipSource(pat, sampling=ClipSampling(length=T))))  # the parent decodes first
+    ctx = mp.get_context("fork")
+    q = ctx.Queue()
+    p = ctx.Process(target=_child_reads, args=(pat, q))
+    p.start()
+    p.join(timeout=30)
+    if p.is_alive():
+        p.kill()
+        pytest.fail("decoding in a forked child hung")
+    assert p.exitcode == 0 and q.get(timeout=5) == (T, 24, 32, 3)
+
+
+def _identity(x):
+    return x
+
+
+def test_dataloader_workers_take_their_own_slot(tmp_path):
+    torch_data = pytest.importorskip("torch.utils.data")
+
+    class Wrap(torch_data.IterableDataset):
+        def __init__(self, src):
+            self.src = src
+
+        def __iter__(self):
+            return iter(self.src)
+
+    make_shards(tmp_path, 5, 3)
+    src = ShardClipSource(str(tmp_path / "*.tar"), sampling=ClipSampling(length=T))
+    loader = torch_data.DataLoader(Wrap(src), batch_size=None, num_workers=2, collate_fn=_identity)
+    clips = list(itertools.islice(iter(loader), 12))  # workers alternate: 6 from each; worker 1 owns 6 samples
+    names = [c.source.rsplit(":", 1)[1] for c in clips]
+    assert len(set(names)) == 12

@@ -32,6 +32,12 @@ def encoder_name() -> str:
     return _ENCODER
 
 
+def to_rgb(frame: av.VideoFrame) -> np.ndarray:
+    """RGB uint8 [H,W,3] of a decoded frame. swscale runs single-threaded: with its thread pool
+    (FFmpeg 8), a process forked after a conversion (a DataLoader worker) deadlocks in the next one."""
+    return frame.reformat(format="rgb24", threads=1).to_ndarray()
+
+
 def describe_error(e: BaseException, limit: int = 300) -> str:
     """A one-line reason for a failed read: FFmpeg errors without their errno noise."""
     if isinstance(e, av.error.FFmpegError):
@@ -86,9 +92,8 @@ def iter_frames(src: str | os.PathLike | bytes) -> Iterator[tuple[float | None, 
     """(time in seconds or None, RGB uint8 [H,W,3]) for every decodable frame, in presentation order."""
     with _open(src) as c:
         s = c.streams.video[0]
-        s.thread_type = "AUTO"
         for fr in c.decode(s):
-            yield (float(fr.time) if fr.time is not None else None), fr.to_ndarray(format="rgb24")
+            yield (float(fr.time) if fr.time is not None else None), to_rgb(fr)
 
 
 def decode_all(src: str | os.PathLike | bytes) -> tuple[np.ndarray, np.ndarray]:
@@ -122,6 +127,7 @@ def encode_mp4(frames: np.ndarray, fps: float, crf: int = 18) -> bytes:
             s.options = {"qscale": "3"}
         for i in range(t):
             fr = av.VideoFrame.from_ndarray(np.ascontiguousarray(frames[i, :h2, :w2]), format="rgb24")
+            fr = fr.reformat(format="yuv420p", threads=1)  # see to_rgb
             for p in s.encode(fr):
                 c.mux(p)
         for p in s.encode(None):

@@ -20,6 +20,7 @@ import concurrent.futures as cf
 import hashlib
 import json
 import logging
+import multiprocessing
 import os
 import re
 import sys
@@ -104,10 +105,14 @@ def _ingest_mcap(path: str, s: dict[str, Any], writer: ShardWriter, res: dict[st
                     res["skipped"].append({"item": f"{st.name}@{batch[0].timestamps[0]:.3f}s", "reason": f"{type(e).__name__}: {e}"[:200]})
                     continue
                 for x in batch:
-                    clip = cut_clip(lambda j: frames[int(idx.order[j])], idx.timestamps, sampling, start_index=x.start, source=st.name)
-                    meta = {"source": path, "topic": st.topic, "schema": st.schema, "clock": idx.clock}
-                    dur += _emit(writer, f"{_slug(st.topic)}_{n_clips:06d}", clip, meta, s["fps"])
-                    n_clips += 1
+                    try:
+                        clip = cut_clip(lambda j: frames[int(idx.order[j])], idx.timestamps, sampling,
+                                        start_index=x.start, source=st.name)
+                        meta = {"source": path, "topic": st.topic, "schema": st.schema, "clock": idx.clock}
+                        dur += _emit(writer, f"{_slug(st.topic)}_{n_clips:06d}", clip, meta, s["fps"])
+                        n_clips += 1
+                    except Exception as e:  # e.g. the resolution changes inside the clip
+                        res["skipped"].append({"item": f"{st.name}@{x.timestamps[0]:.3f}s", "reason": av_io.describe_error(e, 200)})
             res["topics"][st.topic] = {"schema": st.schema, "encoding": st.encoding, "frames": len(idx) if idx else 0,
                                        "clips": n_clips, "duration_s": round(dur, 6), "clock": idx.clock if idx else None}
             res["clips"] += n_clips
@@ -138,9 +143,12 @@ def _ingest_video(path: str, s: dict[str, Any], writer: ShardWriter, res: dict[s
                 res["skipped"].append({"item": f"{path}@{sel.timestamps[0]:.3f}s",
                                        "reason": f"{len(missing)} frames undecodable (first: {missing[0]})"})
             else:
-                clip = cut_clip(frames, times, sampling, start_index=sel.start, source=path)
-                state["dur"] += _emit(writer, f"video_{state['n']:06d}", clip, {"source": path, "topic": None}, s["fps"])
-                state["n"] += 1
+                try:
+                    clip = cut_clip(frames, times, sampling, start_index=sel.start, source=path)
+                    state["dur"] += _emit(writer, f"video_{state['n']:06d}", clip, {"source": path, "topic": None}, s["fps"])
+                    state["n"] += 1
+                except Exception as e:
+                    res["skipped"].append({"item": f"{path}@{sel.timestamps[0]:.3f}s", "reason": av_io.describe_error(e, 200)})
             state["done"] += 1
             keep = {j for c in range(state["done"], len(sels)) for j in sels[c].indices.tolist()}
             for j in [j for j in frames if j not in keep]:
@@ -287,7 +295,9 @@ def main(argv: list[str] | None = None) -> int:
                 record(ingest_one(f, kind, str(out), settings))
                 bar.update()
         else:
-            with cf.ProcessPoolExecutor(max_workers=args.workers) as pool:
+            # spawn, not fork: a forked child inherits OpenCV/FFmpeg thread-pool locks and can deadlock
+            ctx = multiprocessing.get_context("spawn")
+            with cf.ProcessPoolExecutor(max_workers=min(args.workers, len(todo)), mp_context=ctx) as pool:
                 futs = {pool.submit(ingest_one, f, kind, str(out), settings): f for f, kind in todo}
                 for fut in cf.as_completed(futs):
                     try:

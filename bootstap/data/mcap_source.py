@@ -65,9 +65,10 @@ class McapClipSource:
         return mf
 
     def _setup(self) -> None:
-        if self._ready:
+        reader = reader_for(*self._slot)  # re-checked: a copy handed to a DataLoader worker gets its own slot
+        if self._ready and reader == self.reader:
             return
-        self.reader = reader_for(*self._slot)
+        self.reader = reader
         files, missing = expand_inputs(self.inputs, MCAP_EXTS)
         for m in missing:
             self.skips.skip(m, "no such file")
@@ -93,7 +94,23 @@ class McapClipSource:
             )
         self.streams = sorted(streams, key=lambda s: (s.path, s.topic))
         self.by_unit = self.reader.by_unit(len(self.streams))
-        mine = self.reader.units(len(self.streams))
+        self._index(self.reader.units(len(self.streams)), built)
+        if not self.indexes and self.by_unit:
+            # every stream this reader owns turned out unusable (too short, undecodable): rather than
+            # stop training, fall back to taking every R-th clip of all streams (may overlap others)
+            log.warning("mcap: reader %d/%d has no usable stream of its own; reading a share of all streams",
+                        self.reader.index, self.reader.count)
+            self.by_unit = False
+            self._index(list(range(len(self.streams))), built)
+        if not self.indexes:
+            raise ValueError(
+                f"McapClipSource: no usable stream among {len(self.streams)} in {self.inputs}; "
+                f"skipped: {self.skips.items[:10]}"
+            )
+        self._ready = True
+
+    def _index(self, mine: list[int], built: dict[tuple[str, str], StreamIndex]) -> None:
+        """Timestamps and clip starts of the given streams (unusable ones are skipped)."""
         self.indexes: dict[int, StreamIndex] = {}
         self.starts: dict[int, list[int]] = {}
         for path in sorted({self.streams[i].path for i in mine}):
@@ -106,7 +123,7 @@ class McapClipSource:
                 self.skips.skip(path, f"indexing failed: {type(e).__name__}: {e}"[:200])
             for i in ids:
                 s = self.streams[i]
-                idx = built.get((path, s.topic)) or fresh.get(s.topic)
+                idx = built[(path, s.topic)] if (path, s.topic) in built else fresh.get(s.topic)
                 if idx is None:
                     continue
                 starts = clip_starts(idx.timestamps, self.sampling)
@@ -115,12 +132,6 @@ class McapClipSource:
                                             f"{self.sampling.length}-frame clip")
                     continue
                 self.indexes[i], self.starts[i] = idx, starts
-        if not self.indexes:
-            raise ValueError(
-                f"McapClipSource: reader {self.reader.index}/{self.reader.count} has no usable stream among "
-                f"{len(mine)} assigned in {self.inputs}; skipped: {self.skips.items[:10]}"
-            )
-        self._ready = True
 
     # ---- epochs ----
     def _items(self, epoch: int) -> list[tuple[int, int, int]]:

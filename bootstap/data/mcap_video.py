@@ -11,6 +11,8 @@ from __future__ import annotations
 import av
 import numpy as np
 
+from bootstap.data.av_io import to_rgb
+
 CODECS = {"h264": "h264", "avc": "h264", "h265": "hevc", "hevc": "hevc"}
 
 
@@ -59,7 +61,7 @@ class PacketDecoder:
         except (av.error.InvalidDataError, av.error.EOFError, ValueError):
             self.errors += 1
             return []
-        return [(int(f.pts) if f.pts is not None else -1, f.to_ndarray(format="rgb24")) for f in frames]
+        return [(int(f.pts) if f.pts is not None else -1, to_rgb(f)) for f in frames]
 
     def decode(self, data: bytes, tag: int) -> list[tuple[int, np.ndarray]]:
         """Feed one access unit labelled `tag`; returns the frames that came out, by their tag."""

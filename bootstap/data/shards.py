@@ -124,9 +124,10 @@ class ShardClipSource:
         self.shards: list[str] | None = None
 
     def _setup(self) -> None:
-        if self.shards is not None:
+        reader = reader_for(*self._slot)  # re-checked: a copy handed to a DataLoader worker gets its own slot
+        if self.shards is not None and reader == self.reader:
             return
-        self.reader = reader_for(*self._slot)
+        self.reader = reader
         files, missing = expand_inputs(self.inputs, (".tar",))
         for m in missing:
             self.skips.skip(m, "no such file")

@@ -43,6 +43,7 @@ import av
 import cv2
 import numpy as np
 
+from bootstap.data.av_io import to_rgb
 from bootstap.data.input_paths import expand_braces
 from bootstap.data.partition import Reader, reader_for
 from bootstap.data.sampling import clip_starts, cut_clip, resize_max_side, select_indices
@@ -212,7 +213,7 @@ def _decode_video(info: StreamInfo, wanted: Sequence[int]) -> dict[int, np.ndarr
                     else:
                         j = count
                     if j in want_set and j not in out:
-                        out[j] = fr.to_ndarray(format="rgb24")
+                        out[j] = to_rgb(fr)
                     if j >= hi:
                         break
         except Exception as e:

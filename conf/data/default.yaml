@@ -6,4 +6,4 @@ synthetic: generator
 real_ratio: 0.5
 batch_size: 2
 num_queries: 32
-clip_len: 16
+clip_len: 8

@@ -1,6 +1,6 @@
 defaults:
   - trainer_schema
   - _self_
-steps: 30
+steps: 20
 checkpoint_every: 10
 keep_last: 2

@@ -20,7 +20,7 @@ class MetricLogger:
         self.path = Path(run_dir) / "metrics.jsonl"
         self.tb = None
         self.t_start = time.perf_counter()
-        self.steps_timed = 0
+        self.first_step: int | None = None
         if enabled and tensorboard:
             try:
                 from torch.utils.tensorboard import SummaryWriter
@@ -32,9 +32,10 @@ class MetricLogger:
     def log(self, step: int, metrics: dict[str, float], step_time: float, data_time: float, clips: int) -> None:
         if not self.enabled:
             return
-        self.steps_timed += 1
-        elapsed = time.perf_counter() - self.t_start
-        eta = elapsed / self.steps_timed * max(0, self.total - step)
+        if self.first_step is None:  # ETA from the steps of this process (resumed runs included)
+            self.first_step, self.t_start = step, time.perf_counter() - step_time
+        done = step - self.first_step + 1
+        eta = (time.perf_counter() - self.t_start) / done * max(0, self.total - step)
         row = {"step": step, **{k: _clean(v) for k, v in metrics.items()}, "step_time": step_time,
                "data_time": data_time, "clips_per_s": clips / max(step_time, 1e-9), "time": time.time()}
         with open(self.path, "a") as f:

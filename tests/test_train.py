@@ -266,3 +266,18 @@ def test_two_process_gloo_keeps_teachers_identical(tmp_path):
     assert res.returncode == 0, res.stderr[-4000:]
     meta = json.loads((ckpt.latest(run / "checkpoints") / "meta.json").read_text())
     assert meta["world_size"] == 2 and len(set(meta["teacher_digests"])) == 1
+
+
+def test_evaluation_hook_panels_and_best_checkpoint(tmp_path):
+    run = tmp_path / "run"
+    res = _run_cli(["train", *TINY_OVERRIDES, "eval.every=1", "eval.labeled=generator", "eval.num_videos=1",
+                    "eval.best_metric=eval/labeled/average_jaccard", "logging.panel_every=2",
+                    f"hydra.run.dir={run}"], cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    evals = [r for r in rows if "eval/labeled/average_jaccard" in r]
+    assert [r["step"] for r in evals] == [1, 2]
+    assert all(0.0 <= r["eval/labeled/average_jaccard"] <= 1.0 for r in evals)
+    best = json.loads((run / "checkpoints" / "best" / "metric.json").read_text())
+    assert best["eval/labeled/average_jaccard"] == max(r["eval/labeled/average_jaccard"] for r in evals)
+    assert (run / "panels" / "step-0000002.png").is_file()

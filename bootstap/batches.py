@@ -240,3 +240,56 @@ class BatchMaker:
         self.rng.bit_generator.state = state["rng"]
         self.bad_clips = int(state.get("bad_clips", 0))
         self._real_it = self._syn_it = None
+
+
+class Feed:
+    """Batches for consecutive steps, optionally prepared `prefetch` steps ahead in a thread.
+
+    Each item carries the BatchMaker state *after* producing it, so a checkpoint taken after
+    consuming step s resumes exactly at step s + 1 whatever was prefetched.
+    """
+
+    def __init__(self, maker: BatchMaker, start_step: int, accum: int, prefetch: int = 0):
+        self.maker, self.accum, self.prefetch = maker, accum, prefetch
+        self.next_step = start_step
+        self.queue = None
+        if prefetch > 0:
+            import queue
+            import threading
+
+            self.queue = queue.Queue(maxsize=prefetch)
+            self.stop = threading.Event()
+            self.thread = threading.Thread(target=self._produce, args=(start_step,), daemon=True)
+            self.thread.start()
+
+    def _make(self, step: int):
+        self.maker.set_step(step)
+        micro = [self.maker.next_batch() for _ in range(self.accum)]
+        return micro, self.maker.state_dict(), self.maker.skipped()
+
+    def _produce(self, step: int) -> None:
+        while not self.stop.is_set():
+            try:
+                item = self._make(step)
+            except BaseException as e:  # handed to the training thread, which re-raises it
+                self.queue.put(e)
+                return
+            self.queue.put(item)
+            step += 1
+
+    def next(self):
+        """(micro-batches, data state after them, skipped-item count) for the next step."""
+        item = self._make(self.next_step) if self.queue is None else self.queue.get()
+        if isinstance(item, BaseException):
+            raise item
+        self.next_step += 1
+        return item
+
+    def close(self) -> None:
+        if self.queue is not None:
+            self.stop.set()
+            while self.thread.is_alive():
+                try:
+                    self.queue.get_nowait()
+                except Exception:  # queue empty: the producer is between items
+                    self.thread.join(timeout=0.1)

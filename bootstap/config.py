@@ -51,7 +51,7 @@ class DataConf:
     fps: Optional[float] = None
     max_side: Optional[int] = 480  # decode cap for real video (longer side)
     pad_short: bool = False
-    num_workers: int = 0  # 0 = prepare batches in the training process (exact resume)
+    prefetch: int = 0  # steps of batches prepared ahead in a background thread (0 = inline); resume stays exact
     seed: int = 0
     generator: Dict[str, Any] = field(default_factory=dict)  # SyntheticConfig overrides
     # synthetic-stream curriculum: [{until: STEP, <SyntheticConfig overrides, e.g. length, motion_scale>}, ...];
@@ -185,6 +185,8 @@ def validate(cfg: TrainConf, world_size: int = 1) -> None:
         raise ConfigError(f"data.real_ratio must lie in [0, 1], got {d.real_ratio}")
     if d.clip_len < 2 or (d.syn_clip_len is not None and d.syn_clip_len < 2):
         raise ConfigError("data.clip_len and data.syn_clip_len must be >= 2 frames")
+    if d.prefetch < 0:
+        raise ConfigError(f"data.prefetch must be >= 0, got {d.prefetch}")
     if d.num_queries < 1:
         raise ConfigError(f"data.num_queries must be >= 1, got {d.num_queries}")
     n_points = d.generator.get("num_points")

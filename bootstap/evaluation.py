@@ -101,7 +101,7 @@ def evaluate_labeled(
         row: dict[str, Any] = {"source": clip.source}
         row.update({k: float(v[0]) for k, v in scores.items()})
         per_video.append(row)
-        log.info("%s: AJ %.1f  <δavg %.1f  OA %.1f", clip.source or f"clip {len(per_video) - 1}",
+        log.debug("%s: AJ %.1f  <δavg %.1f  OA %.1f", clip.source or f"clip {len(per_video) - 1}",
                  100 * row["average_jaccard"], 100 * row["average_pts_within_thresh"],
                  100 * row["occlusion_accuracy"])
     if not per_video:

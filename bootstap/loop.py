@@ -20,7 +20,7 @@ import torch
 
 from bootstap import checkpoint as ckpt
 from bootstap import dist
-from bootstap.batches import BatchMaker
+from bootstap.batches import BatchMaker, Feed
 from bootstap.config import TrainConf, validate
 from bootstap.losses import LossWeights
 from bootstap.step import StepConfig, TrainState, build_optimizer, train_step
@@ -173,9 +173,12 @@ def train(cfg: TrainConf, run_dir: Path, config_yaml: str) -> dict:
     evaluator = _Evaluator(cfg, student.image_size, device) if cfg.eval.every or cfg.eval.best_metric else None
     last: dict = {}
 
+    feed = Feed(maker, state.step, cfg.optim.accum_steps, cfg.data.prefetch)
+    data_state = maker.state_dict()
+
     def save() -> None:
         digests = [teacher_digest(teacher.module)]
-        payload_data = [maker.state_dict()]
+        payload_data = [data_state]
         rngs = [_rng_state(gen)]
         if info.enabled:  # gather every rank's data and RNG state so each resumes its own stream
             gathered: list = [None] * info.world_size
@@ -200,14 +203,15 @@ def train(cfg: TrainConf, run_dir: Path, config_yaml: str) -> dict:
             save()
             log.info("trainer.stop_after=%d reached at step %d: saved; rerun to continue", cfg.trainer.stop_after,
                      state.step)
+            feed.close()
             logger.close()
             return last
         t0 = time.perf_counter()
-        maker.set_step(state.step)
-        micro = [maker.next_batch().to(device) for _ in range(cfg.optim.accum_steps)]
+        micro, data_state, skipped = feed.next()
+        micro = [b.to(device) for b in micro]
         t_data = time.perf_counter() - t0
         metrics = train_step(state, micro, scfg)
-        metrics["data_skipped"] = float(maker.skipped())
+        metrics["data_skipped"] = float(skipped)
         t_step = time.perf_counter() - t0
         metrics = dist.mean_across_ranks(metrics)
         if state.step % cfg.logging.log_every == 0 or state.step == cfg.trainer.steps:
@@ -224,9 +228,11 @@ def train(cfg: TrainConf, run_dir: Path, config_yaml: str) -> dict:
             save()
         if stop.requested:
             log.warning("%s received: saved step %d, exiting", stop.requested, state.step)
+            feed.close()
             logger.close()
             return last
 
+    feed.close()
     if info.is_main:
         if evaluator is not None and not cfg.eval.every:
             evaluator.run(teacher.module, state.step, logger, run_dir)

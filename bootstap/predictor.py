@@ -15,6 +15,8 @@ What the adapter does (method.md §B, raster pixels throughout):
   whatever the model size.
 
 The whole clip goes through the model in one offline call (online and offline are equal, §A.9).
+A DDP wrapper is looked through: the inner module is called, so evaluating on one rank issues no
+collective.
 `batch_queries` splits the queries into groups tracked in separate calls to bound memory; this
 changes the numbers a little, since point tokens attend to each other within a frame. The model is
 switched to eval mode for the call and put back in its previous mode afterwards.
@@ -91,7 +93,7 @@ class ModelPredictor:
 
     def _run(self, frames: torch.Tensor, queries: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         with self._autocast():
-            tracks, track_logits, vis_logits, _ = self.model(frames, queries)
+            tracks, track_logits, vis_logits, _ = self.net(frames, queries)
         if self.use_certainty:
             # The certainty window is in coordinate-head bins (model pixels / bin_size; equal at 256x256).
             bins_yx = tracks.float() / tracks.new_tensor(self.net.bin_size, dtype=torch.float32)
@@ -112,13 +114,13 @@ class ModelPredictor:
             return np.zeros((0, num_frames, 2), np.float32), np.zeros((0, num_frames), bool)
         frames, q = self.model_inputs(video, queries)
         step = self.batch_queries or len(queries)
-        was_training = self.model.training
-        self.model.eval()
+        was_training = self.net.training
+        self.net.eval()
         try:
             with torch.inference_mode():
                 parts = [self._run(frames, q[:, i:i + step]) for i in range(0, len(queries), step)]
         finally:
-            self.model.train(was_training)
+            self.net.train(was_training)
         yx = torch.cat([p[0] for p in parts], dim=1).cpu().numpy()
         visible = torch.cat([p[1] for p in parts], dim=1).cpu().numpy()
         mh, mw = self.net.image_size

@@ -108,10 +108,13 @@ def test_two_step_cpu_smoke_through_the_cli(tmp_path):
         assert load_checkpoint(run / "export" / name).config.width == 32
 
 
-def test_stop_and_resume_equals_uninterrupted(tmp_path):
+@pytest.mark.parametrize("prefetch", [0, 2])
+def test_stop_and_resume_equals_uninterrupted(tmp_path, prefetch):
+    """3 steps + resume == 6 uninterrupted steps (the prefetching thread changes nothing)."""
     common = [*TINY_OVERRIDES, "trainer.steps=6", "trainer.checkpoint_every=100", "data.real_ratio=0.5"]
     full, split = tmp_path / "full", tmp_path / "split"
     assert _run_cli(["train", *common, f"hydra.run.dir={full}"], tmp_path).returncode == 0
+    common.append(f"data.prefetch={prefetch}")
     first = _run_cli(["train", *common, "trainer.stop_after=3", f"hydra.run.dir={split}"], tmp_path)
     assert first.returncode == 0, first.stderr[-3000:]
     assert len(_losses(split)) == 3

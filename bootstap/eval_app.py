@@ -1,0 +1,286 @@
+"""`bootstap eval`: TAP-Vid metrics of a TAPNext on a labeled set (Hydra app, conf/eval.yaml).
+
+    bootstap eval data.path=/data/tapvid_davis/tapvid_davis.pkl model.checkpoint=ckpt.pt
+    bootstap eval data.path=generator data.num_videos=16 eval.baselines=[static,lk]
+    bootstap eval data.path='/data/kinetics/*_of_0010.pkl' eval.query_mode=strided
+
+Hydra stops here: the composed config becomes an `EvalAppConfig` (bootstap.eval_config) and
+`evaluate(cfg, out_dir)` is a plain function. Writes `metrics.json` (averages as fractions,
+per-threshold values, a per-video table, the checkpoint used, baselines) and `predictions.npz`
+into the Hydra run directory, and prints the table.
+"""
+
+from __future__ import annotations
+
+import glob
+import itertools
+import json
+import logging
+import math
+import os
+import sys
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+import numpy as np
+
+from bootstap.data.types import LabeledClip
+from bootstap.eval_config import Baseline, DataFormat, EvalAppConfig, register_configs
+
+log = logging.getLogger(__name__)
+CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
+METRIC_SIZE = (256, 256)  # the benchmark's metric frame (method.md §F.1)
+TAPVID_FORMATS = ("davis", "kinetics", "rgb_stacking", "robotap")
+
+
+class UserError(ValueError):
+    """A problem with the user's input, reported as one line without a traceback."""
+
+
+# ----------------------------------------------------------------------------- app plumbing
+def run_app(hydra_entry: Callable[[], Any], prog: str, argv: list[str] | None, state: dict[str, Any]) -> int:
+    """Call a @hydra.main function with argv as overrides; the exit code (Hydra exits on bad overrides)."""
+    if argv is not None:
+        sys.argv = [prog, *argv]
+    state.clear()
+    try:
+        hydra_entry()
+    except SystemExit as e:
+        return e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+    return int(state.get("rc", 0))
+
+
+def run_task(cfg: Any, schema: type, body: Callable[[Any, Path], Any], prog: str, state: dict[str, Any]) -> None:
+    """Inside Hydra: DictConfig -> dataclass -> body(config, output dir); user errors become one line."""
+    from hydra.core.hydra_config import HydraConfig
+    from omegaconf import OmegaConf
+    from omegaconf.errors import MissingMandatoryValue, OmegaConfBaseException
+
+    try:
+        try:
+            obj = OmegaConf.to_object(cfg)
+        except MissingMandatoryValue as e:
+            key = getattr(e, "full_key", None) or "a required key"
+            raise UserError(f"{key} is required (add {key}=... to the command line)") from None
+        except OmegaConfBaseException as e:
+            raise UserError(str(e).splitlines()[0]) from None
+        assert isinstance(obj, schema)
+        state["result"] = body(obj, Path(HydraConfig.get().runtime.output_dir))
+        state["rc"] = 0
+    except (UserError, ValueError, FileNotFoundError) as e:
+        if os.environ.get("HYDRA_FULL_ERROR") == "1":
+            raise
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        print(f"{prog}: error: {msg}", file=sys.stderr)
+        state["rc"] = 2
+
+
+def jsonable(obj: Any) -> Any:
+    """numpy scalars/arrays -> Python, NaN/inf -> None (strict JSON)."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def write_json(path: Path, obj: Any) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(jsonable(obj), indent=2, allow_nan=False) + "\n")
+    os.replace(tmp, path)
+
+
+def load_eval_model(checkpoint: str | None, seed: int) -> tuple[Any, str]:
+    """(model, description); says which model it is on stdout."""
+    import torch
+
+    from model.weights import load_model
+
+    if checkpoint and not Path(checkpoint).is_file():
+        raise UserError(f"model.checkpoint={checkpoint} does not exist")
+    torch.manual_seed(seed)  # a random-init fallback is then reproducible
+    model, description = load_model(checkpoint or None)
+    if not checkpoint:
+        print(f"model.checkpoint is null: using {description}")
+    h, w = model.image_size
+    print(f"model: {description} ({h}x{w}, width {model.width}, depth {len(model.blocks)})")
+    return model, description
+
+
+def config_dict(cfg: Any) -> dict[str, Any]:
+    from omegaconf import OmegaConf
+
+    return OmegaConf.to_container(OmegaConf.structured(cfg), resolve=True, enum_to_str=True)
+
+
+# ----------------------------------------------------------------------------- data
+def resolve_format(path: str, fmt: DataFormat) -> str:
+    """The concrete data format; raises UserError when the path is missing."""
+    from bootstap.data.kubric import list_sequences
+    from bootstap.data.tapvid import detect_format
+
+    if fmt is DataFormat.generator or (fmt is DataFormat.auto and path == "generator"):
+        return "generator"
+    if glob.has_magic(path):
+        if not glob.glob(path):
+            raise UserError(f"data.path={path} matches no file")
+    elif not Path(path).exists():
+        raise UserError(f"data.path={path} does not exist")
+    if fmt is DataFormat.kubric:
+        if not list_sequences(path):
+            raise UserError(f"data.path={path}: no Kubric sequences (<seq>/<seq>.npy + <seq>/frames/)")
+        return "kubric"
+    if fmt is not DataFormat.auto:
+        return fmt.value
+    if Path(path).is_dir() and list_sequences(path):
+        return "kubric"
+    return detect_format(path)
+
+
+def labeled_clips(cfg: EvalAppConfig, model_size: tuple[int, int], fmt: str | None = None) -> Iterator[LabeledClip]:
+    """The clips of `cfg.data` with benchmark queries, read lazily one video at a time."""
+    from bootstap.eval_hook import with_benchmark_queries
+
+    data, ev = cfg.data, cfg.eval
+    mode = ev.query_mode.value
+    fmt = fmt or resolve_format(data.path, data.format)
+    size = None if ev.resolution is None else (ev.resolution, ev.resolution)
+    if fmt == "generator":
+        from bootstap.data.synthetic import SyntheticConfig, validation_set
+
+        gen = SyntheticConfig(height=model_size[0], width=model_size[1], length=data.num_frames,
+                              num_points=data.num_points)
+        n = min(data.num_videos, ev.max_videos or data.num_videos)
+        clips: Iterator[LabeledClip] = (with_benchmark_queries(c, mode, ev.stride)
+                                        for c in validation_set(gen, n, seed=cfg.seed))
+    elif fmt == "kubric":
+        from bootstap.data.kubric import KubricSource
+
+        source = KubricSource(data.path, length=data.num_frames, num_points=data.num_points,
+                              size=size or METRIC_SIZE, seed=cfg.seed, split="val", num_val=data.kubric_num_val)
+        n = len(source.sequences)  # the val split repeats forever: one pass
+        clips = (with_benchmark_queries(c, mode, ev.stride) for c in itertools.islice(iter(source), n))
+    else:
+        from bootstap.data.tapvid import iter_tapvid
+
+        clips = iter_tapvid(data.path, query_mode=mode, size=size, stride=ev.stride)
+    if ev.max_videos:
+        clips = itertools.islice(clips, ev.max_videos)
+    return clips
+
+
+# ----------------------------------------------------------------------------- evaluation
+def baseline_predictor(name: Baseline) -> Any:
+    from bootstap.baselines import lucas_kanade_predictor, static_predictor
+
+    return static_predictor if name is Baseline.static else lucas_kanade_predictor()
+
+
+def evaluate(cfg: EvalAppConfig, out_dir: Path) -> dict[str, Any]:
+    """Run the evaluation described by `cfg`, write metrics.json (+ predictions.npz) to out_dir."""
+    from bootstap.eval_hook import EvalSettings, tracker_for
+    from bootstap.evaluation import evaluate_labeled
+    from bootstap.metrics import aggregate, format_table
+    from bootstap.predictor import parse_dtype, resolve_device
+
+    fmt = resolve_format(cfg.data.path, cfg.data.format)  # fail on a bad path before loading anything
+    device = resolve_device(cfg.device)
+    model, description = load_eval_model(cfg.model.checkpoint, cfg.seed)
+    ev = cfg.eval
+    settings = EvalSettings(query_mode=ev.query_mode.value, metric_size=METRIC_SIZE, support_grid=ev.support_grid,
+                            support_global=ev.support_global, support_extent=ev.support_extent,
+                            use_certainty=ev.use_certainty, autocast_dtype=parse_dtype(ev.autocast),
+                            batch_queries=ev.batch_queries)
+    methods = {"tapnext": tracker_for(model, settings, device)}
+    for b in dict.fromkeys(ev.baselines):
+        methods[b.value] = baseline_predictor(b)
+    clips = labeled_clips(cfg, model.image_size, fmt)
+
+    per_video: dict[str, list[dict[str, Any]]] = {name: [] for name in methods}
+    predictions: dict[str, np.ndarray] = {}
+    sources: list[str] = []
+    for index, clip in enumerate(clips):
+        if len(clip.query_points) == 0:
+            log.warning("%s: no query (no visible track), skipped", clip.source or f"video {index}")
+            continue
+        for name, predict in methods.items():
+            res = evaluate_labeled([clip], predict, query_mode=settings.query_mode, causal=True,
+                                   metric_size=METRIC_SIZE)
+            row = dict(res["per_video"][0], source=clip.source or f"video_{len(sources):04d}")
+            row["num_queries"], row["num_frames"] = len(clip.query_points), len(clip.video)
+            per_video[name].append(row)
+            if name == "tapnext":
+                k = len(sources)
+                predictions[f"tracks_{k:04d}"] = res["predictions"][0]["tracks"]
+                predictions[f"occluded_{k:04d}"] = res["predictions"][0]["occluded"]
+                predictions[f"query_points_{k:04d}"] = clip.query_points.astype(np.float32)
+        sources.append(per_video["tapnext"][-1]["source"])
+        scores = "  ".join(f"{name} AJ {100 * rows[-1]['average_jaccard']:.1f}" for name, rows in per_video.items())
+        log.info("video %d %s (%d queries, %d frames): %s", len(sources), sources[-1], len(clip.query_points),
+                 len(clip.video), scores)
+    if not sources:
+        raise UserError(f"data.path={cfg.data.path}: no video with a query to evaluate")
+
+    summaries = {name: _summary(aggregate(rows), rows) for name, rows in per_video.items()}
+    result: dict[str, Any] = {
+        "checkpoint": description,
+        "device": str(device),
+        "data": {"path": cfg.data.path, "format": fmt, "num_videos": len(sources)},
+        "query_mode": settings.query_mode,
+        "metric_size": list(METRIC_SIZE),
+        **summaries["tapnext"],
+        "baselines": {name: s for name, s in summaries.items() if name != "tapnext"},
+        "config": config_dict(cfg),
+    }
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_json(out_dir / "metrics.json", result)
+    if ev.save_predictions:
+        np.savez_compressed(out_dir / "predictions.npz", sources=np.array(sources), **predictions)
+    table = {name: {k: v for k, v in s.items() if k != "per_video"} for name, s in summaries.items()}
+    print(f"TAP-Vid ({fmt}, {settings.query_mode}, {len(sources)} videos, metrics at 256x256):")
+    print(format_table(table))
+    print(f"wrote {out_dir / 'metrics.json'}")
+    return result
+
+
+def _summary(metrics: dict[str, float], rows: list[dict[str, Any]]) -> dict[str, Any]:
+    from bootstap.metrics import THRESHOLDS
+
+    keys = ["average_jaccard", "average_pts_within_thresh", "occlusion_accuracy"]
+    keys += [f"jaccard_{d}" for d in THRESHOLDS] + [f"pts_within_{d}" for d in THRESHOLDS]
+    out: dict[str, Any] = {k: metrics[k] for k in keys}
+    out["num_videos"] = metrics["num_videos"]
+    out["num_queries"] = int(sum(r["num_queries"] for r in rows))
+    out["per_video"] = rows
+    return out
+
+
+# ----------------------------------------------------------------------------- entry point
+register_configs()
+_STATE: dict[str, Any] = {}
+
+
+def _hydra_entry() -> None:
+    import hydra
+
+    @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="eval")
+    def _app(cfg: Any) -> None:
+        run_task(cfg, EvalAppConfig, evaluate, "bootstap eval", _STATE)
+
+    _app()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`bootstap eval [overrides...]`; returns the exit code."""
+    return run_app(_hydra_entry, "bootstap eval", argv, _STATE)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))

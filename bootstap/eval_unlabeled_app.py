@@ -1,0 +1,187 @@
+"""`bootstap eval-unlabeled`: label-free metrics of a TAPNext on real video (Hydra app).
+
+    bootstap eval-unlabeled 'data.real=[/data/videos]' model.checkpoint=run/final.pt
+    bootstap eval-unlabeled 'data.real=[/data/shards/real-{000..015}.tar]' data.max_clips=32
+    bootstap eval-unlabeled 'data.real=[/logs/run.mcap]' 'data.topics=[/camera/front/*]'
+    bootstap eval-unlabeled 'data.real=[clip.mp4]' view.kind=augment augment=strong eval.baselines=[static]
+
+Config: conf/eval_unlabeled.yaml, schema `EvalUnlabeledAppConfig`. Clips are cut consecutively
+(no random start) from one pass over the inputs and taken round-robin over the input kinds
+(video files / image folders, tar shards, MCAP) up to `data.max_clips`. Queries, views and the
+clip order are seeded by `eval.seed`, so two runs give the same numbers. Writes `metrics.json`
+(summary + per clip, for the model and each baseline) in the Hydra run directory.
+"""
+
+from __future__ import annotations
+
+import glob
+import logging
+import sys
+from pathlib import Path
+from typing import Any, Iterator
+
+from bootstap.data.input_paths import expand_braces
+from bootstap.data.types import Clip, ClipSampling
+from bootstap.eval_app import CONF_DIR, UserError, config_dict, load_eval_model, run_app, run_task, write_json
+from bootstap.eval_config import Baseline, EvalUnlabeledAppConfig, ViewKind, register_configs
+
+log = logging.getLogger(__name__)
+
+
+def _kind(path: str) -> str:
+    low = path.lower()
+    if low.endswith(".mcap"):
+        return "mcap"
+    if low.endswith(".tar") or ".tar" in Path(low).name:
+        return "shards"
+    return "video"
+
+
+def split_inputs(paths: list[str]) -> dict[str, list[str]]:
+    """Inputs (files, folders, globs, brace patterns) expanded and grouped by kind: video / shards / mcap.
+
+    A folder goes to every kind it holds (tar shards, .mcap files, else videos / image folders).
+    Raises UserError naming an input that matches nothing.
+    """
+    groups: dict[str, list[str]] = {"video": [], "shards": [], "mcap": []}
+    for raw in map(str, paths):
+        hits: list[str] = []
+        for pattern in expand_braces(raw):
+            hits += sorted(glob.glob(pattern)) if glob.has_magic(pattern) else [pattern] * Path(pattern).exists()
+        if not hits:
+            plain = not glob.has_magic(raw) and expand_braces(raw) == [raw]
+            raise UserError(f"data.real: {raw} {'does not exist' if plain else 'matches no file'}")
+        for hit in hits:
+            if Path(hit).is_dir():
+                kinds = [k for k, ext in (("shards", "*.tar"), ("mcap", "*.mcap")) if any(Path(hit).rglob(ext))]
+                for k in kinds or ["video"]:
+                    groups[k].append(hit)
+            else:
+                groups[_kind(hit)].append(hit)
+    return {k: list(dict.fromkeys(v)) for k, v in groups.items()}
+
+
+def _one_pass(source: Any) -> Iterator[Clip]:
+    """The clips of a source's first epoch (sources repeat forever)."""
+    for clip in source:
+        if getattr(source, "epoch", 0) != 0:
+            return
+        yield clip
+
+
+def collect_clips(cfg: EvalUnlabeledAppConfig) -> list[Clip]:
+    """Up to `data.max_clips` clips, round-robin over the input kinds."""
+    data, seed = cfg.data, cfg.eval.seed
+    sampling = ClipSampling(length=data.clip_len, stride=data.stride, fps=data.fps, max_side=data.max_side,
+                            random_start=False)
+    groups = split_inputs(list(data.real))
+    iters: list[Iterator[Clip]] = []
+    if groups["video"]:
+        from bootstap.data.video import VideoClipSource
+
+        iters.append(_one_pass(VideoClipSource(groups["video"], sampling, seed=seed, image_fps=data.image_fps)))
+    if groups["shards"]:
+        from bootstap.data.shards import ShardClipSource
+
+        iters.append(_one_pass(ShardClipSource(groups["shards"], sampling, seed=seed)))
+    if groups["mcap"]:
+        from bootstap.data.mcap_source import McapClipSource
+
+        topics = list(data.topics) if data.topics else None
+        iters.append(_one_pass(McapClipSource(groups["mcap"], topics, sampling, seed=seed)))
+    clips: list[Clip] = []
+    limit = data.max_clips or float("inf")
+    while iters and len(clips) < limit:
+        for it in list(iters):
+            clip = next(it, None)
+            if clip is None:
+                iters.remove(it)
+                continue
+            clips.append(clip)
+            if len(clips) >= limit:
+                break
+    if not clips:
+        raise UserError(f"data.real={list(data.real)}: no clip of {data.clip_len} frames could be read")
+    return clips
+
+
+def make_view_fn(cfg: EvalUnlabeledAppConfig) -> Any:
+    from bootstap.label_free import AffineJpegView, pipeline_view_fn
+
+    v = cfg.view
+    out_size = None if v.out_size is None else (int(v.out_size[0]), int(v.out_size[1]))
+    if v.kind is ViewKind.augment:
+        return pipeline_view_fn(cfg.augment, out_size)
+    jpeg = None if v.jpeg_quality is None else (int(v.jpeg_quality[0]), int(v.jpeg_quality[1]))
+    return AffineJpegView(max_rotation_deg=v.max_rotation_deg, scale_range=tuple(v.scale_range),
+                          max_shift_frac=v.max_shift_frac, jpeg_quality=jpeg, out_size=out_size)
+
+
+def evaluate(cfg: EvalUnlabeledAppConfig, out_dir: Path) -> dict[str, Any]:
+    """Label-free metrics of the model (and baselines) on the clips of `cfg`; writes metrics.json."""
+    from bootstap.eval_app import baseline_predictor
+    from bootstap.eval_hook import EvalSettings, tracker_for
+    from bootstap.label_free import evaluate_unlabeled, format_label_free
+    from bootstap.predictor import parse_dtype, resolve_device
+
+    ev = cfg.eval
+    device = resolve_device(cfg.device)
+    clips = collect_clips(cfg)
+    model, description = load_eval_model(cfg.model.checkpoint, ev.seed)
+    h, w = clips[0].frames.shape[1:3]
+    print(f"{len(clips)} clips of {cfg.data.clip_len} frames (first: {clips[0].source}, {h}x{w})")
+    settings = EvalSettings(use_certainty=ev.use_certainty, autocast_dtype=parse_dtype(ev.autocast),
+                            batch_queries=ev.batch_queries)
+    methods = {"tapnext": tracker_for(model, settings, device)}
+    for b in dict.fromkeys(ev.baselines):
+        methods[b.value] = baseline_predictor(b)
+    view_fn = make_view_fn(cfg)
+    results = {}
+    for name, predict in methods.items():
+        res = evaluate_unlabeled(clips, predict, num_queries=ev.num_queries, seed=ev.seed, view_fn=view_fn,
+                                 first_frame_fraction=ev.first_frame_fraction)
+        results[name] = res
+        s = res["summary"]
+        log.info("%s: equivariance %.2f px, cycle %.2f px, jitter %.2f (medians)", name,
+                 s["equivariance_px_median"], s["cycle_px_median"], s["jitter_px_median"])
+    result: dict[str, Any] = {
+        "checkpoint": description,
+        "device": str(device),
+        "num_clips": len(clips),
+        "view": repr(view_fn),
+        "summary": results["tapnext"]["summary"],
+        "per_clip": results["tapnext"]["per_clip"],
+        "baselines": {name: r for name, r in results.items() if name != "tapnext"},
+        "config": config_dict(cfg),
+    }
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_json(out_dir / "metrics.json", result)
+    print(f"label-free metrics ({len(clips)} clips, {ev.num_queries} queries each, seed {ev.seed}):")
+    print(format_label_free({name: r["summary"] for name, r in results.items()}))
+    print(f"wrote {out_dir / 'metrics.json'}")
+    return result
+
+
+register_configs()
+_STATE: dict[str, Any] = {}
+
+
+def _hydra_entry() -> None:
+    import hydra
+
+    @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="eval_unlabeled")
+    def _app(cfg: Any) -> None:
+        run_task(cfg, EvalUnlabeledAppConfig, evaluate, "bootstap eval-unlabeled", _STATE)
+
+    _app()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`bootstap eval-unlabeled [overrides...]`; returns the exit code."""
+    return run_app(_hydra_entry, "bootstap eval-unlabeled", argv, _STATE)
+
+
+__all__ = ["Baseline", "collect_clips", "evaluate", "main", "make_view_fn", "split_inputs"]
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))

@@ -37,5 +37,8 @@ seed: 0
 hydra:
   run:
     dir: outputs/eval/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:  # -m / --multirun
+    dir: outputs/eval/multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}
   job:
     chdir: false

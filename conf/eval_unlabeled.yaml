@@ -43,5 +43,8 @@ device: auto
 hydra:
   run:
     dir: outputs/eval_unlabeled/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:  # -m / --multirun
+    dir: outputs/eval_unlabeled/multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}
   job:
     chdir: false

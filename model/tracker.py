@@ -97,8 +97,9 @@ class Tracker:
                                                     enabled=self.autocast_dtype is not None):
             tracks, logits, vis, state = self.model(frames[None], queries, state)
             prob = torch.sigmoid(vis.float())[..., 0]
-            if self.use_certainty:
-                prob = prob * tracker_certainty(tracks, logits, self.certainty_radius)[..., 0]
+            if self.use_certainty:  # the certainty window lives in coordinate-head bins
+                bins = tracks / tracks.new_tensor(self.model.bin_size)
+                prob = prob * tracker_certainty(bins, logits, self.certainty_radius, self.model.num_bins[0])[..., 0]
         return tracks[0], prob[0], state
 
     def _finish(self, tracks_yx: list[torch.Tensor], probs: list[torch.Tensor], n: int,

@@ -125,8 +125,11 @@ def sample_bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray
     return out
 
 
-def _render_at(scene: Scene, t: np.ndarray) -> np.ndarray:
-    """float32 [len(t), H, W, 3]: one render per time, no blur."""
+def _render_at(scene: Scene, t: np.ndarray, *, perspective_background: bool = False) -> np.ndarray:
+    """float32 [len(t), H, W, 3]: one render per time, no blur.
+
+    The background is warped affinely (its projective row ignored) unless ``perspective_background``.
+    """
     h, w = scene.height, scene.width
     bg = scene.background
     bg_m = bg.matrices(t)
@@ -134,8 +137,12 @@ def _render_at(scene: Scene, t: np.ndarray) -> np.ndarray:
     premult = [np.dstack([layer.texture * layer.alpha[..., None], layer.alpha]) for layer in scene.layers]
     out = np.empty((len(t), h, w, 3), dtype=np.float32)
     for k in range(len(t)):
-        img = cv2.warpAffine(bg.texture, to_cv(bg_m[k])[:2], (w, h), flags=cv2.INTER_LINEAR,
-                             borderMode=cv2.BORDER_REFLECT_101)
+        if perspective_background:
+            img = cv2.warpPerspective(bg.texture, to_cv(bg_m[k]), (w, h), flags=cv2.INTER_LINEAR,
+                                      borderMode=cv2.BORDER_REFLECT_101)
+        else:
+            img = cv2.warpAffine(bg.texture, to_cv(bg_m[k])[:2], (w, h), flags=cv2.INTER_LINEAR,
+                                 borderMode=cv2.BORDER_REFLECT_101)
         for layer, rgba, ms in zip(scene.layers, premult, layer_ms):
             _composite(img, rgba, ms[k], layer.texture.shape[:2])
         out[k] = img
@@ -160,15 +167,20 @@ def _composite(img: np.ndarray, rgba: np.ndarray, m: np.ndarray, size: tuple[int
     region += warped[..., :3]
 
 
-def render(scene: Scene, times: np.ndarray, blur_samples: int = 1, shutter: float = 0.5) -> np.ndarray:
-    """float32 [T, H, W, 3] in [0, 255]; motion blur = mean of ``blur_samples`` sub-frame renders."""
+def render(scene: Scene, times: np.ndarray, blur_samples: int = 1, shutter: float = 0.5, *,
+           perspective_background: bool = False) -> np.ndarray:
+    """float32 [T, H, W, 3] in [0, 255]; motion blur = mean of ``blur_samples`` sub-frame renders.
+
+    ``perspective_background``: warp the background with its full homography (a projective
+    camera, real_texture.py); the default affine warp is what the procedural generator uses.
+    """
     times = np.asarray(times, dtype=np.float64)
     if blur_samples <= 1 or shutter <= 0:
-        return _render_at(scene, times)
+        return _render_at(scene, times, perspective_background=perspective_background)
     offs = shutter * (np.arange(blur_samples) / (blur_samples - 1) - 0.5)
     acc = np.zeros((len(times), scene.height, scene.width, 3), dtype=np.float32)
     for o in offs:
-        acc += _render_at(scene, times + o)
+        acc += _render_at(scene, times + o, perspective_background=perspective_background)
     return acc / blur_samples
 
 

@@ -27,7 +27,7 @@ Sources:
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 import cv2
 import numpy as np
@@ -39,6 +39,7 @@ from bootstap.data.synth_textures import FAMILIES, PALETTES, SHAPES, random_text
 from bootstap.data.types import Clip, LabeledClip, SkipLog
 
 SPLITS = {"train": 0, "val": 1, "real": 2}
+TextureFn = Callable[[np.random.Generator, int, int, str], np.ndarray]  # (rng, h, w, role) -> texture
 
 
 @dataclasses.dataclass
@@ -119,7 +120,7 @@ def _waves(rng: np.random.Generator, k: int, amp: np.ndarray, period: tuple[floa
     return a, f, ph
 
 
-def _camera(cfg: SyntheticConfig, rng: np.random.Generator) -> Plane:
+def _camera(cfg: SyntheticConfig, rng: np.random.Generator, *, texture_fn: TextureFn | None = None) -> Plane:
     h, w, t, s, ms = cfg.height, cfg.width, cfg.length, min(cfg.height, cfg.width), cfg.motion_scale
     speed, ang = ms * rng.uniform(0, 0.02) * s, rng.uniform(0, 2 * np.pi)
     vel = np.zeros(NUM_PARAMS)
@@ -141,16 +142,16 @@ def _camera(cfg: SyntheticConfig, rng: np.random.Generator) -> Plane:
     base[0], base[1] = w / 2 - vel[0] * (t - 1) / 2, h / 2 - vel[1] * (t - 1) / 2
     base[2] = ms * rng.normal(0, 0.05)
     base[3] = base[4] = rng.normal(0, 0.05)
-    tex = random_texture(rng, th, tw, cfg.textures, cfg.palette)
+    tex = random_texture(rng, th, tw, cfg.textures, cfg.palette) if texture_fn is None else texture_fn(rng, th, tw, "background")
     return Plane(texture=tex, path=Path(base, vel, a, f, ph))
 
 
-def _sprite(cfg: SyntheticConfig, rng: np.random.Generator) -> Plane:
+def _sprite(cfg: SyntheticConfig, rng: np.random.Generator, *, texture_fn: TextureFn | None = None) -> Plane:
     h, w, s, ms = cfg.height, cfg.width, min(cfg.height, cfg.width), cfg.motion_scale
     size = rng.uniform(cfg.sprite_min, cfg.sprite_max) * s
     aspect = rng.uniform(0.6, 1.6)
     sh, sw = max(4, int(round(size * np.sqrt(aspect)))), max(4, int(round(size / np.sqrt(aspect))))
-    tex = random_texture(rng, sh, sw, cfg.textures, cfg.palette)
+    tex = random_texture(rng, sh, sw, cfg.textures, cfg.palette) if texture_fn is None else texture_fn(rng, sh, sw, "sprite")
     alpha = shape_mask(rng, sh, sw, str(rng.choice(cfg.shapes)))
     speed, ang = ms * rng.uniform(0, 0.04) * s, rng.uniform(0, 2 * np.pi)
     base = np.zeros(NUM_PARAMS)
@@ -172,10 +173,15 @@ def _sprite(cfg: SyntheticConfig, rng: np.random.Generator) -> Plane:
     return Plane(texture=tex, alpha=alpha, path=Path(base, vel, a, f, ph))
 
 
-def build_scene(cfg: SyntheticConfig, rng: np.random.Generator) -> Scene:
-    """A random background camera path and ``num_layers`` sprites."""
-    bg = _camera(cfg, rng)
-    return Scene(cfg.height, cfg.width, bg, [_sprite(cfg, rng) for _ in range(cfg.num_layers)])
+def build_scene(cfg: SyntheticConfig, rng: np.random.Generator, *, texture_fn: TextureFn | None = None) -> Scene:
+    """A random background camera path and ``num_layers`` sprites.
+
+    ``texture_fn(rng, h, w, role)`` (role 'background' or 'sprite'), when given, supplies each
+    plane's float32 [h, w, 3] texture instead of `random_texture` (real_texture.py); None keeps
+    the procedural generator unchanged.
+    """
+    bg = _camera(cfg, rng, texture_fn=texture_fn)
+    return Scene(cfg.height, cfg.width, bg, [_sprite(cfg, rng, texture_fn=texture_fn) for _ in range(cfg.num_layers)])
 
 
 def sample_surface_points(scene: Scene, cfg: SyntheticConfig, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,88 @@
+"""model.Tracker and the `bootstap export` / `bootstap track` commands."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from bootstap.cli import main as cli
+from model import TAPNext
+from model.checkpoint import export_checkpoint, load_checkpoint
+from model.tracker import Tracker, grid_points
+
+
+def tiny(seed=0):
+    torch.manual_seed(seed)
+    return TAPNext(image_size=(32, 32), width=32, num_heads=2, lru_width=32, depth=2).eval()
+
+
+def video(t=6, h=48, w=80, seed=0):
+    return np.random.default_rng(seed).integers(0, 255, (t, h, w, 3), dtype=np.uint8)
+
+
+def test_tracker_maps_coordinates_like_a_manual_model_call():
+    m = tiny()
+    frames = video()
+    queries = np.array([[0, 10.0, 20.0], [3, 70.5, 5.25]], np.float32)  # (t, x, y) input px
+    res = Tracker(m).track(frames, queries, online=False)
+    resized = np.stack([__import__("cv2").resize(f, (32, 32), interpolation=__import__("cv2").INTER_AREA) for f in frames])
+    vid = torch.from_numpy(resized).float()[None] / 127.5 - 1
+    q = torch.tensor([[[0, 20.0 * 32 / 48, 10.0 * 32 / 80], [3, 5.25 * 32 / 48, 70.5 * 32 / 80]]])
+    with torch.no_grad():
+        tracks, _, vis, _ = m(vid, q)
+    expect_x = tracks[0, :, :, 1].T.numpy() * 80 / 32
+    expect_y = tracks[0, :, :, 0].T.numpy() * 48 / 32
+    assert np.allclose(res.tracks[..., 0], expect_x, atol=1e-4) and np.allclose(res.tracks[..., 1], expect_y, atol=1e-4)
+    assert np.array_equal(res.visible, (vis[0, :, :, 0] > 0).T.numpy())
+    assert res.tracks.shape == (2, 6, 2) and res.size == (48, 80)
+
+
+def test_tracker_online_equals_offline_with_later_queries():
+    m = tiny(1)
+    frames = video(t=7)
+    queries = np.array([[0, 5, 5], [2, 40, 30], [6, 79, 47]], np.float32)
+    off = Tracker(m).track(frames, queries, online=False)
+    on = Tracker(m).track(iter(list(frames)), queries, online=True)
+    assert np.allclose(on.tracks, off.tracks, atol=1e-3)
+    assert np.array_equal(on.visible, off.visible)
+
+
+def test_tracker_support_grid_and_bad_queries():
+    m = tiny(2)
+    frames = video()
+    res = Tracker(m, support_grid=3).track(frames, np.array([[0, 5, 5]], np.float32))
+    assert res.tracks.shape == (1, 6, 2)  # support points are tracked but not returned
+    with pytest.raises(ValueError, match="non-negative integers"):
+        Tracker(m).track(frames, np.array([[0.5, 5, 5]], np.float32))
+    grid = grid_points((48, 80), 2)
+    assert np.allclose(grid[:, 1:], [[20, 12], [60, 12], [20, 36], [60, 36]])
+
+
+def test_export_command_round_trip(tmp_path, capsys):
+    m = tiny(3)
+    src = export_checkpoint(m, tmp_path / "m.pt")
+    assert cli(["export", str(src), str(tmp_path / "m.npz")]) == 0
+    assert cli(["export", str(tmp_path / "m.npz"), str(tmp_path / "official.pt"), "--format", "torch"]) == 0
+    back = load_checkpoint(tmp_path / "official.pt")
+    assert all(torch.equal(a, b) for a, b in zip(m.state_dict().values(), back.state_dict().values()))
+    assert "depth 2, width 32" in capsys.readouterr().out
+    (tmp_path / "bad.pt").write_bytes(b"garbage")
+    assert cli(["export", str(tmp_path / "bad.pt"), str(tmp_path / "x.pt")]) == 2
+    assert "bad.pt" in capsys.readouterr().err
+
+
+def test_track_command_writes_predictions_overlay_and_sheet(tmp_path):
+    from bootstap.viz import write_video
+
+    clip = tmp_path / "clip.mp4"
+    write_video(clip, video(t=5, h=48, w=64), fps=10)
+    ckpt = export_checkpoint(tiny(4), tmp_path / "m.pt")
+    out = tmp_path / "out"
+    assert cli(["track", str(clip), "0,10,10", "2,30,20", "--checkpoint", str(ckpt), "--out", str(out)]) == 0
+    data = np.load(out / "tracks.npz")
+    assert data["tracks"].shape == (2, 5, 2) and data["visible"].shape == (2, 5)
+    meta = json.loads((out / "tracks.json").read_text())
+    assert meta["frames"] == 5 and meta["size_hw"] == [48, 64] and len(meta["tracks"]) == 2
+    assert (out / "overlay.mp4").stat().st_size > 0 and (out / "contact_sheet.png").stat().st_size > 0
+    assert cli(["track", str(clip), "9,10,10", "--checkpoint", str(ckpt), "--out", str(out)]) == 2

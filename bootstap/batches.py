@@ -13,12 +13,12 @@ import dataclasses
 import logging
 from typing import Any, Iterator
 
-import cv2
 import numpy as np
 import torch
 
 from augment import AugmentConfig, ViewPipeline
 from bootstap.config import DataConf
+from bootstap.data.tapvid import resize_video
 from bootstap.data.synthetic import SyntheticConfig, SyntheticRealSource, SyntheticSource, target_domain_config
 from bootstap.data.types import ClipSampling, LabeledClip, SkipLog
 from bootstap.step import Batch, RealBatch, SynBatch
@@ -26,12 +26,7 @@ from bootstap.step import Batch, RealBatch, SynBatch
 log = logging.getLogger(__name__)
 
 
-def resize_frames(frames: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    h, w = size
-    if frames.shape[1:3] == (h, w):
-        return frames
-    interp = cv2.INTER_AREA if frames.shape[1] >= h else cv2.INTER_LINEAR
-    return np.stack([cv2.resize(f, (w, h), interpolation=interp) for f in frames])
+resize_frames = resize_video
 
 
 def to_model_range(frames: np.ndarray) -> torch.Tensor:

@@ -27,10 +27,10 @@ from __future__ import annotations
 import contextlib
 from typing import Any
 
-import cv2
 import numpy as np
 import torch
 
+from bootstap.data.tapvid import resize_video
 from model.heads import tracker_certainty, visibility
 
 
@@ -44,14 +44,7 @@ def unwrap(model: Any) -> Any:
     return model
 
 
-def resize_frames(video: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """uint8 [T,H,W,3] -> [T,h,w,3]: INTER_AREA when shrinking both sides, else INTER_LINEAR."""
-    h, w = size
-    if video.shape[1:3] == (h, w):
-        return video
-    shrink = h <= video.shape[1] and w <= video.shape[2]
-    interp = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
-    return np.stack([cv2.resize(np.ascontiguousarray(f), (w, h), interpolation=interp) for f in video])
+resize_frames = resize_video  # one resize rule for every reader and predictor
 
 
 class ModelPredictor:

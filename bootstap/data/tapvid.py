@@ -138,7 +138,7 @@ def resize_video(video: np.ndarray, size: tuple[int, int]) -> np.ndarray:
         return video
     shrink = h <= video.shape[1] and w <= video.shape[2]
     interp = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
-    return np.stack([cv2.resize(f, (w, h), interpolation=interp) for f in video])
+    return np.stack([cv2.resize(np.ascontiguousarray(f), (w, h), interpolation=interp) for f in video])
 
 
 def sample_queries_first(tracks: np.ndarray, occluded: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -1,0 +1,144 @@
+"""Adaptation evidence (issue 7): finetune the small model on the shared real videos and measure.
+
+Runs, in order (each step is skipped when its output already exists, so the script resumes):
+  1. the real-texture labeled set (scripts/make_real_texture_set.py) from the held-out videos;
+  2. finetunes with `bootstap train experiment=finetune_real`: the recipe, and the ablations
+     without the synthetic stream and without augmentations;
+  3. `bootstap eval` (real-texture set, generator validation split; static + LK baselines) and
+     `bootstap eval-unlabeled` (held-out videos) for the initial and every finetuned teacher;
+  4. docs/results.md tables and PNG curves (matplotlib).
+
+    python scripts/adaptation_experiment.py [--init model/weights/small-synthetic.pt] [--steps 150]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+VIDEOS = REPO.parent / "shared" / "data" / "videos"
+HELD_OUT = [VIDEOS / "backpack.mp4", VIDEOS / "apple.mp4"]
+RUNS = {
+    "recipe": [],
+    "no_synthetic": ["data.real_ratio=1.0"],
+    "no_augment": ["augment=none"],
+}
+
+
+def sh(args: list[str]) -> None:
+    print("+", " ".join(args), flush=True)
+    subprocess.run(args, cwd=REPO, check=True)
+
+
+def bootstap(*args: str) -> None:
+    sh([sys.executable, "-m", "bootstap.cli", *args])
+
+
+def evaluate(name: str, ckpt: Path, out: Path, real_texture: Path, n_gen: int) -> dict:
+    res = {}
+    for kind, args in (
+        ("real_texture", [f"data.path={real_texture}"]),
+        ("generator", ["data.path=generator", f"data.num_videos={n_gen}"]),
+    ):
+        d = out / name / kind
+        if not (d / "metrics.json").is_file():
+            bootstap("eval", f"model.checkpoint={ckpt}", *args, "eval.baselines=[static,lk]", f"hydra.run.dir={d}")
+        res[kind] = json.loads((d / "metrics.json").read_text())
+    d = out / name / "unlabeled"
+    if not (d / "metrics.json").is_file():
+        held = ",".join(str(p) for p in HELD_OUT)
+        bootstap("eval-unlabeled", f"model.checkpoint={ckpt}", f"data.real=[{held}]", "data.max_clips=6",
+                 "eval.num_queries=64", "eval.baselines=[static,lk]", f"hydra.run.dir={d}")
+    res["unlabeled"] = json.loads((d / "metrics.json").read_text())
+    return res
+
+
+def fmt(x) -> str:
+    return "–" if x is None else f"{100 * x:.1f}"
+
+
+def table(results: dict) -> list[str]:
+    lines = ["| model | real-texture AJ | δavg | OA | generator AJ | δavg | OA | equivariance px (median) | cycle px (median) | jitter | appearance |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name, r in results.items():
+        rt, gen, un = r["real_texture"], r["generator"], r["unlabeled"]["summary"]
+        lines.append(f"| {name} | {fmt(rt['average_jaccard'])} | {fmt(rt['average_pts_within_thresh'])} | "
+                     f"{fmt(rt['occlusion_accuracy'])} | {fmt(gen['average_jaccard'])} | "
+                     f"{fmt(gen['average_pts_within_thresh'])} | {fmt(gen['occlusion_accuracy'])} | "
+                     f"{un.get('equivariance_px_median', float('nan')):.2f} | {un.get('cycle_px_median', float('nan')):.2f} | "
+                     f"{un.get('jitter_px_median', float('nan')):.3f} | {un.get('appearance_median', float('nan')):.1f} |")
+    first = next(iter(results.values()))
+    for base in ("static", "lk"):
+        rt = first["real_texture"].get("baselines", {}).get(base)
+        gen = first["generator"].get("baselines", {}).get(base)
+        un = first["unlabeled"].get("baselines", {}).get(base, {}).get("summary", {})
+        if rt and gen:
+            lines.append(f"| baseline: {base} | {fmt(rt['average_jaccard'])} | {fmt(rt['average_pts_within_thresh'])} | "
+                         f"{fmt(rt['occlusion_accuracy'])} | {fmt(gen['average_jaccard'])} | "
+                         f"{fmt(gen['average_pts_within_thresh'])} | {fmt(gen['occlusion_accuracy'])} | "
+                         f"{un.get('equivariance_px_median', float('nan')):.2f} | {un.get('cycle_px_median', float('nan')):.2f} | "
+                         f"{un.get('jitter_px_median', float('nan')):.3f} | {un.get('appearance_median', float('nan')):.1f} |")
+    return lines
+
+
+def plot_curves(run_dirs: dict[str, Path], path: Path, keys: list[str]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(keys), figsize=(5 * len(keys), 3.5))
+    for ax, key in zip(axes if len(keys) > 1 else [axes], keys):
+        for name, run in run_dirs.items():
+            rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+            pts = [(r["step"], r[key]) for r in rows if isinstance(r.get(key), (int, float))]
+            if pts:
+                ax.plot(*zip(*pts), label=name)
+        ax.set_title(key)
+        ax.set_xlabel("step")
+        ax.legend()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--init", type=Path, default=REPO / "model" / "weights" / "small-synthetic.pt")
+    p.add_argument("--out", type=Path, default=REPO / "outputs" / "adaptation")
+    p.add_argument("--steps", type=int, default=150)
+    p.add_argument("--gen-videos", type=int, default=8)
+    p.add_argument("--runs", nargs="*", default=list(RUNS))
+    args = p.parse_args()
+    if not all(v.is_file() for v in HELD_OUT):
+        print(f"error: held-out videos not found under {VIDEOS}", file=sys.stderr)
+        return 2
+    real_texture = args.out / "real_texture.pkl"
+    if not real_texture.is_file():
+        sh([sys.executable, "scripts/make_real_texture_set.py", "--out", str(real_texture), "--num", "20"])
+    run_dirs = {}
+    for name in args.runs:
+        run = args.out / "runs" / name
+        if not (run / "export" / "teacher.pt").is_file():
+            bootstap("train", "experiment=finetune_real", f"model.checkpoint={args.init}",
+                     f"trainer.steps={args.steps}", *RUNS[name], f"hydra.run.dir={run}")
+        run_dirs[name] = run
+    results = {"before (small-synthetic)": evaluate("before", args.init, args.out / "eval", real_texture, args.gen_videos)}
+    for name, run in run_dirs.items():
+        results[f"after: {name}"] = evaluate(name, run / "export" / "teacher.pt", args.out / "eval", real_texture,
+                                            args.gen_videos)
+    (args.out / "results.json").write_text(json.dumps(results, indent=1, default=str))
+    plot_curves(run_dirs, REPO / "docs" / "img" / "finetune_losses.png", ["loss", "real/loss", "keep_rate"])
+    plot_curves(run_dirs, REPO / "docs" / "img" / "finetune_eval.png",
+                ["eval/labeled/average_jaccard", "eval/unlabeled/equivariance_median"])
+    print("\n".join(table(results)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,531 @@
+"""TAPNext speed, memory and FLOP efficiency: bootstap's `model.TAPNext` against the official torch port.
+
+    python bench/model_bench.py                                   # all configs, ours only, float32
+    python bench/model_bench.py --configs tiny --reps 1 --reference /path/to/tapnet
+    python bench/model_bench.py --bf16 --threads 2 --json out.json
+    python bench/model_bench.py --profile tiny                    # top-20 ops of ours' train step
+
+`--reference PATH` is a tapnet checkout root (PATH/tapnet/tapnext/tapnext_torch.py). The official
+module is built at the same configuration and loads ours' state_dict with strict=True, so both run
+the same weights on the same inputs in the same process. Before timing, ours' offline (eval) outputs
+are asserted equal to the official's within 1e-3 (float32): tracks, track logits, visibility logits.
+
+Timing: every measurement alternates the implementations (ours, official, ours, official, ...) for
+`--reps` repetitions after one warm-up each and reports the median, so the machine's drift between
+runs cancels in the ratios. Batch 1, float32 unless `--bf16` (adds bf16-autocast rows).
+
+  train     forward + backward of the tracking loss (`bootstap.losses.tracking_loss`,
+            `supervised_targets`, `LossWeights()`, random targets). Ours: per-layer loss over
+            `return_intermediates=True` (depth + 1 prediction sets). Official: the same loss on its
+            final outputs only (it has no per-layer outputs); in .train() mode it runs its pscan,
+            whose gradients are wrong (they divide by the running product of `a`) - it is timed
+            as shipped. Official tracks are in bins; they are scaled by image_size / 256 before the
+            loss (the same units as ours).
+  offline   eval, no_grad, all T frames in one call.
+  online    eval, no_grad, first call frame 0 with all queries, then frame by frame with the
+            state; ms/frame is the median over frames 1..T-1 (then the median over reps).
+  memory    peak RSS in a fresh subprocess per (config, implementation, mode, dtype): VmRSS is read
+            before the model is built; the weights are built and loaded (from an mmap'd file, so the
+            loading copy leaves RSS), the kernel's peak-RSS counter is reset
+            (`echo 5 > /proc/self/clear_refs`), one train step (or offline forward) runs, and VmHWM
+            is read. Reported: VmHWM - VmRSS(before build), i.e. weights (+ grads) + activations +
+            workspace. The step-only growth (VmHWM - VmRSS after loading) is in the JSON. Without
+            clear_refs it falls back to ru_maxrss (an upper bound; flagged in the JSON).
+
+FLOPs are counted analytically (`forward_flops`); GFLOP/s = FLOPs / median time, and its fraction of
+the fp32 (or bf16) matmul ceiling measured in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import gc
+import json
+import os
+import platform
+import re
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # run from a checkout, installed or not
+
+from bootstap.losses import LossWeights, supervised_targets, tracking_loss  # noqa: E402
+from model import TAPNext  # noqa: E402
+
+PATCH = 8
+CONFIGS: dict[str, dict[str, int]] = {
+    "tiny": dict(image=64, width=128, depth=4, heads=4, lru=128, T=16, Q=32),
+    "small": dict(image=128, width=256, depth=6, heads=4, lru=256, T=16, Q=64),
+    "S-256": dict(image=256, width=384, depth=12, heads=12, lru=768, T=8, Q=64),
+}
+ATOL = 1e-3  # ours vs official, float32 offline outputs
+MIB = 1024.0 * 1024.0
+
+
+# ---------------------------------------------------------------------------------------------- FLOPs
+def forward_flops(c: dict[str, int], t: int, head_sets: int = 1) -> float:
+    """Analytic multiply-add FLOPs (x2) of one forward over `t` frames; elementwise ops ignored.
+
+    Per frame: tokens N = (H/8)(W/8) + Q, patches P = (H/8)(W/8). Per layer, every token goes
+    through these linears (parameter count, W = width, L = lru_width, H = heads):
+        SSM   linear_x, linear_y, linear_out      3·W·L
+              block-diagonal input + a gates      2·L·L/H
+              GeGLU up (2 x W->4W), down (4W->W)  8W² + 4W²
+        ViT   qkv 3W², out W², MLP W->4W->W 8W²   12W²
+    so linear FLOPs = 2·N·(3WL + 2L²/H + 24W²), plus attention QKᵀ and AV = 4·N²·W.
+    Heads per prediction set and frame: 2·Q·[(W·256 + 256·256 + 256·512) + (W·256 + 256·256 + 256·1)].
+    Patch embedding: 2·P·(3·8·8·W).
+    forward = t · (depth · layer + head_sets · heads + patch).
+    Checked against `torch.utils.flop_counter.FlopCounterMode` on ours' forward (tiny, small): the
+    counts agree once the attention term is removed (the counter does not count CPU fused SDPA).
+    """
+    w, L, h, d, q = c["width"], c["lru"], c["heads"], c["depth"], c["Q"]
+    p = (c["image"] // PATCH) ** 2
+    n = p + q
+    layer = 2 * n * (3 * w * L + 2 * L * L / h + 24 * w * w) + 4 * n * n * w
+    heads = 2 * q * ((w * 256 + 256 * 256 + 256 * 512) + (w * 256 + 256 * 256 + 256 * 1))
+    patch = 2 * p * (3 * PATCH * PATCH * w)
+    return float(t * (d * layer + head_sets * heads + patch))
+
+
+def train_flops(c: dict[str, int], t: int, per_layer: bool, checkpointing: bool) -> float:
+    """Backward ≈ 2x forward; activation checkpointing recomputes the forward once more.
+
+    Ours trains on depth + 1 prediction sets (every block + the final), the official on one."""
+    f = forward_flops(c, t, head_sets=c["depth"] + 1 if per_layer else 1)
+    return f * (4.0 if checkpointing else 3.0)
+
+
+# ------------------------------------------------------------------------------------------- machine
+def machine_info() -> dict:
+    cpu = "unknown"
+    with contextlib.suppress(OSError):
+        m = re.search(r"model name\s*:\s*(.*)", Path("/proc/cpuinfo").read_text())
+        cpu = m.group(1).strip() if m else cpu
+    load = os.getloadavg() if hasattr(os, "getloadavg") else None
+    return {"nproc": os.cpu_count(), "cpu": cpu, "torch": torch.__version__, "python": platform.python_version(),
+            "threads": torch.get_num_threads(), "mkldnn": torch.backends.mkldnn.is_available(),
+            "loadavg_at_start": load, "date": time.strftime("%Y-%m-%d %H:%M:%S %Z")}
+
+
+def _best_seconds(fn, reps: int) -> float:
+    fn()
+    best = float("inf")
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def measure_ceilings(n: int = 2048, reps: int = 3, copy_mib: int = 256) -> dict:
+    """Best-of-reps fp32 and bf16 n x n @ n x n matmul GFLOP/s and large-tensor clone GB/s (read+write)."""
+    g = torch.Generator().manual_seed(0)
+    a, b = torch.randn(n, n, generator=g), torch.randn(n, n, generator=g)
+    fp32 = 2 * n**3 / _best_seconds(lambda: torch.mm(a, b), reps) / 1e9
+    ab, bb = a.bfloat16(), b.bfloat16()
+    bf16 = 2 * n**3 / _best_seconds(lambda: torch.mm(ab, bb), reps) / 1e9
+    del a, b, ab, bb
+    x = torch.ones(copy_mib * 1024 * 1024 // 4)
+    copy = 2 * x.numel() * 4 / _best_seconds(lambda: x.clone(), reps) / 1e9
+    del x
+    return {"matmul_n": n, "fp32_gflops": fp32, "bf16_gflops": bf16, "copy_mib": copy_mib, "copy_gbps": copy}
+
+
+# ------------------------------------------------------------------------------------------- models
+def load_reference(path: str):
+    root = Path(path).expanduser().resolve()
+    if not (root / "tapnet" / "tapnext" / "tapnext_torch.py").is_file():
+        raise SystemExit(f"--reference {path}: no tapnet/tapnext/tapnext_torch.py under it")
+    if str(root) not in sys.path:
+        sys.path.insert(0, str(root))
+    from tapnet.tapnext import tapnext_torch  # noqa: PLC0415
+
+    return tapnext_torch
+
+
+def model_kwargs(c: dict[str, int], checkpointing: bool) -> dict:
+    return dict(image_size=(c["image"], c["image"]), width=c["width"], patch_size=(PATCH, PATCH),
+                num_heads=c["heads"], lru_width=c["lru"], depth=c["depth"], use_checkpointing=checkpointing)
+
+
+def build_ours(c: dict[str, int], checkpointing: bool, seed: int = 0) -> TAPNext:
+    torch.manual_seed(seed)
+    return TAPNext(**model_kwargs(c, checkpointing))
+
+
+def build_official(ref, c: dict[str, int], checkpointing: bool, state_dict) -> torch.nn.Module:
+    m = ref.TAPNext(**model_kwargs(c, checkpointing))
+    m.load_state_dict(state_dict, strict=True)
+    return m
+
+
+def make_inputs(c: dict[str, int], seed: int = 0):
+    """video [1,T,H,W,3] in [-1,1], queries [1,Q,3] (t,y,x) and random supervised targets."""
+    g = torch.Generator().manual_seed(seed)
+    t, q, s = c["T"], c["Q"], c["image"]
+    video = torch.rand(1, t, s, s, 3, generator=g) * 2 - 1
+    qp = torch.cat([torch.randint(0, t, (1, q, 1), generator=g).float(), torch.rand(1, q, 2, generator=g) * s], -1)
+    yx = torch.rand(1, t, q, 2, generator=g) * s
+    visible = torch.rand(1, t, q, generator=g) < 0.8
+    return video, qp, supervised_targets(qp, yx, visible)
+
+
+class Runner:
+    """One implementation behind a common interface: outputs in model pixels, ours' units."""
+
+    def __init__(self, impl: str, model: torch.nn.Module, bin_size: tuple[float, float], num_bins, bf16: bool):
+        self.impl, self.model, self.bf16 = impl, model, bf16
+        self.bin_size, self.num_bins = bin_size, num_bins
+        self.weights = LossWeights()
+
+    def autocast(self):
+        return torch.autocast("cpu", dtype=torch.bfloat16) if self.bf16 else contextlib.nullcontext()
+
+    def __call__(self, video, qp=None, state=None, intermediates=False):
+        if self.impl == "ours":
+            return self.model(video, qp, state, return_intermediates=intermediates)
+        tracks, logits, vis, st = self.model(video, qp, state)
+        return (tracks * tracks.new_tensor(self.bin_size), logits, vis, st)  # bins -> model pixels
+
+    def train_step(self, video, qp, tgt, per_layer: bool = True) -> float:
+        self.model.train()
+        self.model.zero_grad(set_to_none=True)
+        t0 = time.perf_counter()
+        with self.autocast():
+            out = self(video, qp, intermediates=per_layer)
+            loss = tracking_loss(out, tgt, self.num_bins, self.bin_size, self.weights)["loss"]
+        loss.backward()
+        return time.perf_counter() - t0
+
+    def offline(self, video, qp):
+        self.model.eval()
+        with torch.no_grad(), self.autocast():
+            t0 = time.perf_counter()
+            out = self(video, qp)
+            return time.perf_counter() - t0, out
+
+    def online(self, video, qp):
+        """Median seconds per frame over frames 1..T-1, and the per-frame outputs (stacked on T)."""
+        self.model.eval()
+        times, outs = [], []
+        with torch.no_grad(), self.autocast():
+            state = None
+            for t in range(video.shape[1]):
+                t0 = time.perf_counter()
+                out = self(video[:, t:t + 1], qp if state is None else None, state)
+                times.append(time.perf_counter() - t0)
+                state = out[3]
+                outs.append(out[:3])
+        stacked = tuple(torch.cat([o[i] for o in outs], dim=1) for i in range(3))
+        return statistics.median(times[1:]) if len(times) > 1 else times[0], stacked
+
+
+def max_diffs(a, b) -> dict[str, float]:
+    return {k: float((x.float() - y.float()).abs().max()) for k, x, y in zip(("tracks", "track_logits", "visible_logits"), a, b)}
+
+
+def alternate(fns: dict[str, callable], reps: int) -> dict[str, list[float]]:
+    """One warm-up each, then reps rounds of fn() in order; returns the raw seconds per name."""
+    for fn in fns.values():
+        fn()
+    out: dict[str, list[float]] = {k: [] for k in fns}
+    for _ in range(reps):
+        for k, fn in fns.items():
+            out[k].append(fn())
+    return out
+
+
+# ------------------------------------------------------------------------------------------- memory
+def _proc_kib(key: str) -> int | None:
+    with contextlib.suppress(OSError, AttributeError):
+        return int(re.search(rf"{key}:\s+(\d+)", Path("/proc/self/status").read_text()).group(1))
+    return None
+
+
+def mem_worker(spec: dict) -> dict:
+    """Runs in a fresh process: peak RSS of one train step / offline forward (see the module doc)."""
+    import resource  # noqa: PLC0415
+
+    torch.set_num_threads(spec["threads"])
+    c = CONFIGS[spec["config"]]
+    ref = load_reference(spec["reference"]) if spec["impl"] == "official" else None
+    video, qp, tgt = make_inputs(c)
+    gc.collect()
+    rss0 = _proc_kib("VmRSS")
+    maxrss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    sd = torch.load(spec["weights"], mmap=True, weights_only=True)
+    if spec["impl"] == "ours":
+        model = build_ours(c, spec["checkpointing"])
+        model.load_state_dict(sd, strict=True)
+    else:
+        model = build_official(ref, c, spec["checkpointing"], sd)
+    del sd
+    gc.collect()
+    rss1 = _proc_kib("VmRSS")
+    reset = False
+    with contextlib.suppress(OSError):
+        Path("/proc/self/clear_refs").write_text("5")
+        reset = True
+    runner = Runner(spec["impl"], model, (c["image"] / 256, c["image"] / 256), (256, 256), spec["bf16"])
+    if spec["mode"] == "train":
+        runner.train_step(video, qp, tgt)
+    else:
+        runner.offline(video, qp)
+    hwm = _proc_kib("VmHWM") if reset else None
+    if hwm is None or rss0 is None:  # fallback: ru_maxrss (kB on Linux), not resettable -> upper bound
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        return {"peak_mib": (peak - maxrss0) / 1024, "step_mib": None, "weights_mib": None, "method": "ru_maxrss"}
+    return {"peak_mib": (hwm - rss0) / 1024, "step_mib": (hwm - rss1) / 1024, "weights_mib": (rss1 - rss0) / 1024,
+            "method": "VmHWM after clear_refs - VmRSS before build"}
+
+
+def measure_memory(spec: dict) -> dict:
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--_mem-worker", json.dumps(spec)]
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    if p.returncode:
+        return {"error": (p.stderr or p.stdout).strip().splitlines()[-1] if (p.stderr or p.stdout) else f"rc {p.returncode}"}
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+# ------------------------------------------------------------------------------------------- bench
+def bench_config(name: str, args, ref, ceilings: dict, log=print) -> dict:
+    c = CONFIGS[name]
+    ours_model = build_ours(c, args.checkpointing)
+    sd = ours_model.state_dict()
+    bin_size, num_bins = ours_model.bin_size, ours_model.num_bins
+    video, qp, tgt = make_inputs(c)
+    models = {"ours": ours_model}
+    if ref is not None:
+        models["official"] = build_official(ref, c, args.checkpointing, sd)
+    result = {"config": name, **c, "checkpointing": args.checkpointing, "rows": [], "ratios": [], "checks": {}}
+
+    # correctness guard (float32, eval): ours' offline outputs == official's
+    if ref is not None:
+        fp = {k: Runner(k, m, bin_size, num_bins, False) for k, m in models.items()}
+        d = max_diffs(fp["ours"].offline(video, qp)[1], fp["official"].offline(video, qp)[1])
+        result["checks"]["offline_fp32_max_abs_diff"] = d
+        bad = {k: v for k, v in d.items() if not v <= ATOL}
+        if bad:  # not `assert`: the guard must survive python -O
+            raise AssertionError(f"{name}: ours' offline outputs differ from the official's by more than {ATOL}: {bad}")
+
+    weights_file = None
+    if not args.no_memory:
+        weights_file = tempfile.NamedTemporaryFile(suffix=".pt", delete=False)
+        torch.save(sd, weights_file.name)
+    try:
+        for bf16 in ([False, True] if args.bf16 else [False]):
+            dtype = "bf16" if bf16 else "fp32"
+            runners = {k: Runner(k, m, bin_size, num_bins, bf16) for k, m in models.items()}
+            log(f"  {name} {dtype}: train ...", flush=True)
+            fns = {k: (lambda r=r: r.train_step(video, qp, tgt)) for k, r in runners.items()}
+            if ref is not None:  # ours with the official's loss (final set only): the like-for-like train time
+                fns = {"ours": fns["ours"], "ours_final": lambda r=runners["ours"]: r.train_step(video, qp, tgt, False),
+                       "official": fns["official"]}
+            tr = alternate(fns, args.reps)
+            for m in models.values():
+                m.zero_grad(set_to_none=True)
+            log(f"  {name} {dtype}: offline ...", flush=True)
+            off = alternate({k: (lambda r=r: r.offline(video, qp)[0]) for k, r in runners.items()}, args.reps)
+            log(f"  {name} {dtype}: online ...", flush=True)
+            online_out = {}
+
+            def online(k, r):
+                s, out = r.online(video, qp)
+                online_out[k] = out
+                return s
+
+            onl = alternate({k: (lambda k=k, r=r: online(k, r)) for k, r in runners.items()}, args.reps)
+            if ref is not None:
+                result["checks"][f"online_{dtype}_max_abs_diff"] = max_diffs(online_out["ours"], online_out["official"])
+            ceil = ceilings["bf16_gflops" if bf16 else "fp32_gflops"]
+            for k in runners:
+                row = {"impl": k, "dtype": dtype,
+                       "train_s": statistics.median(tr[k]), "offline_s": statistics.median(off[k]),
+                       "online_s_per_frame": statistics.median(onl[k]),
+                       "raw": {"train_s": tr[k], "offline_s": off[k], "online_s_per_frame": onl[k]},
+                       "flops": {"train": train_flops(c, c["T"], k == "ours", args.checkpointing),
+                                 "offline": forward_flops(c, c["T"]), "online_per_frame": forward_flops(c, 1)}}
+                row["gflops"] = {"train": row["flops"]["train"] / row["train_s"] / 1e9,
+                                 "offline": row["flops"]["offline"] / row["offline_s"] / 1e9,
+                                 "online": row["flops"]["online_per_frame"] / row["online_s_per_frame"] / 1e9}
+                if k == "ours" and "ours_final" in tr:
+                    row["train_final_s"] = statistics.median(tr["ours_final"])
+                    row["raw"]["train_final_s"] = tr["ours_final"]
+                    row["flops"]["train_final"] = train_flops(c, c["T"], False, args.checkpointing)
+                    row["gflops"]["train_final"] = row["flops"]["train_final"] / row["train_final_s"] / 1e9
+                row["ceiling_fraction"] = {m: v / ceil for m, v in row["gflops"].items()}
+                if weights_file is not None:
+                    log(f"  {name} {dtype}: memory ({k}) ...", flush=True)
+                    for mode in ("train", "offline"):
+                        row[f"mem_{mode}"] = measure_memory(
+                            {"config": name, "impl": k, "mode": mode, "bf16": bf16, "threads": args.threads,
+                             "checkpointing": args.checkpointing, "weights": weights_file.name,
+                             "reference": args.reference})
+                result["rows"].append(row)
+            if ref is not None:
+                o, f = (next(r for r in result["rows"] if r["impl"] == k and r["dtype"] == dtype)
+                        for k in ("ours", "official"))
+                ratio = {"dtype": dtype, **{m: f[m] / o[m] for m in ("train_s", "offline_s", "online_s_per_frame")},
+                         "train_final_s": f["train_s"] / o["train_final_s"]}
+                for mode in ("train", "offline"):
+                    mo, mf = o.get(f"mem_{mode}", {}), f.get(f"mem_{mode}", {})
+                    if "peak_mib" in mo and "peak_mib" in mf and mf["peak_mib"] > 0:
+                        ratio[f"mem_{mode}"] = mo["peak_mib"] / mf["peak_mib"]
+                result["ratios"].append(ratio)
+    finally:
+        if weights_file is not None:
+            weights_file.close()
+            os.unlink(weights_file.name)
+    return result
+
+
+# ------------------------------------------------------------------------------------------- report
+def _ms(s):
+    return f"{1e3 * s:.1f}" if s is not None else "-"
+
+
+def _mem(row, mode):
+    m = row.get(f"mem_{mode}")
+    if not m:
+        return "-"
+    return "err" if "error" in m else f"{m['peak_mib']:.0f}"
+
+
+def _gf(row, m):
+    return f"{row['gflops'][m]:.1f} ({100 * row['ceiling_fraction'][m]:.0f}%)"
+
+
+def _x(v):
+    return f"{v:.2f}x" if v is not None else "-"
+
+
+def format_ceilings(ceil: dict) -> str:
+    return (f"ceilings ({ceil['threads']} thread(s)): fp32 matmul {ceil['matmul_n']}^3 {ceil['fp32_gflops']:.1f} GFLOP/s, "
+            f"bf16 matmul {ceil['bf16_gflops']:.1f} GFLOP/s, copy (clone {ceil['copy_mib']} MiB) {ceil['copy_gbps']:.1f} GB/s")
+
+
+def format_table(res: dict) -> str:
+    hdr = ("| config | image | W/D/heads/L | T | Q | impl | dtype | train ms (a) | train final-loss ms (c) "
+           "| offline ms | online ms/frame "
+           "| train peak MiB | offline peak MiB | train GFLOP/s (% ceil) | offline GFLOP/s (% ceil) | online GFLOP/s (% ceil) |")
+    lines = [hdr, "|" + "---|" * (hdr.count("|") - 1)]
+    for cr in res["configs"]:
+        shape = (f"| {cr['config']} | {cr['image']} | {cr['width']}/{cr['depth']}/{cr['heads']}/{cr['lru']} "
+                 f"| {cr['T']} | {cr['Q']} ")
+        for r in cr["rows"]:
+            tf = r.get("train_final_s", r["train_s"] if r["impl"] == "official" else None)
+            lines.append(f"{shape}| {r['impl']} | {r['dtype']} | {_ms(r['train_s'])} | {_ms(tf)} | {_ms(r['offline_s'])} "
+                         f"| {_ms(r['online_s_per_frame'])} | {_mem(r, 'train')} | {_mem(r, 'offline')} "
+                         f"| {_gf(r, 'train')} | {_gf(r, 'offline')} | {_gf(r, 'online')} |")
+        for q in cr["ratios"]:
+            lines.append(f"{shape}| **official/ours** (time), **ours/official** (mem) | {q['dtype']} "
+                         f"| {_x(q['train_s'])} | {_x(q.get('train_final_s'))} | {_x(q['offline_s'])} "
+                         f"| {_x(q['online_s_per_frame'])} "
+                         f"| {_x(q.get('mem_train'))} | {_x(q.get('mem_offline'))} | | | |")
+    return "\n".join(lines)
+
+
+FOOTNOTES = """\
+Times: median of the alternating repetitions (one warm-up each), batch 1. online = ms per frame (median over frames
+1..T-1, first call with all queries). Peak MiB: VmHWM after one step in a fresh process minus VmRSS before the model
+was built (weights, grads, activations, workspace). GFLOP/s: analytic FLOPs (forward_flops in this file, elementwise
+ops not counted; backward = 2x forward, +1 forward with checkpointing) / time; % of the fp32 (bf16 rows: bf16) matmul
+ceiling above. Ratios > 1 for time mean ours is faster; < 1 for memory means ours uses less.
+(a) train: ours = per-layer loss over depth+1 prediction sets (return_intermediates=True; FLOPs count every head set);
+    official = the same tracking_loss on its final outputs only (it has no per-layer outputs), tracks scaled from
+    bins to model pixels. Official .train() uses its pscan, whose gradients are wrong; timed as shipped.
+(b) correctness guard: ours' float32 offline outputs equal the official's within 1e-3 (asserted before timing).
+(c) train final-loss: ours with return_intermediates=False and the loss on the final outputs only, i.e. the
+    official's workload (its column repeats the official's train time); the ratio compares like with like."""
+
+
+def run_bench(args, log=print) -> dict:
+    torch.set_num_threads(args.threads)
+    ref = load_reference(args.reference) if args.reference else None
+    names = [n.strip() for n in args.configs.split(",") if n.strip()]
+    unknown = [n for n in names if n not in CONFIGS]
+    if unknown:
+        raise SystemExit(f"unknown config(s) {unknown}; choose from {list(CONFIGS)}")
+    res = {"machine": machine_info(), "args": {k: v for k, v in vars(args).items() if not k.startswith("_")}}
+    log("measuring ceilings ...", flush=True)
+    res["ceilings"] = {**measure_ceilings(args.ceiling_n, args.ceiling_reps), "threads": torch.get_num_threads()}
+    res["configs"] = []
+    for n in names:
+        log(f"config {n} ...", flush=True)
+        res["configs"].append(bench_config(n, args, ref, res["ceilings"], log=log))
+    return res
+
+
+def profile(name: str, args) -> str:
+    """Top-20 ops (self CPU time) of ours' train step after one warm-up step."""
+    from torch.profiler import ProfilerActivity, profile as tprofile  # noqa: PLC0415
+
+    torch.set_num_threads(args.threads)
+    c = CONFIGS[name]
+    m = build_ours(c, args.checkpointing)
+    video, qp, tgt = make_inputs(c)
+    r = Runner("ours", m, m.bin_size, m.num_bins, args.bf16)
+    r.train_step(video, qp, tgt)
+    with tprofile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(max(1, args.reps)):
+            r.train_step(video, qp, tgt)
+    return prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=20)
+
+
+def add_args(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--configs", default=",".join(CONFIGS), help=f"comma list of {', '.join(CONFIGS)}")
+    ap.add_argument("--reps", type=int, default=5, help="timed repetitions per implementation (median)")
+    ap.add_argument("--threads", type=int, default=torch.get_num_threads(), help="torch intra-op threads")
+    ap.add_argument("--bf16", action="store_true", help="add bf16-autocast rows")
+    ap.add_argument("--reference", metavar="PATH", help="tapnet checkout root to compare against the official module")
+    ap.add_argument("--checkpointing", action="store_true", help="use_checkpointing=True for both implementations")
+    ap.add_argument("--no-memory", action="store_true", help="skip the peak-RSS subprocesses")
+    ap.add_argument("--ceiling-n", type=int, default=2048, help="matmul size for the ceiling (default 2048)")
+    ap.add_argument("--ceiling-reps", type=int, default=3, help="ceiling repetitions (best is kept)")
+    ap.add_argument("--json", metavar="PATH", help="write all numbers to PATH")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    add_args(ap)
+    ap.add_argument("--profile", metavar="CONFIG", help="print the top-20 ops of ours' train step and exit")
+    ap.add_argument("--_mem-worker", dest="_mem_worker", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args._mem_worker:
+        print(json.dumps(mem_worker(json.loads(args._mem_worker))))
+        return 0
+    if args.profile:
+        if args.profile not in CONFIGS:
+            raise SystemExit(f"unknown config {args.profile!r}; choose from {list(CONFIGS)}")
+        print(f"ours' train step, {args.profile}, {args.threads} thread(s), {'bf16' if args.bf16 else 'fp32'}, "
+              f"{max(1, args.reps)} step(s) profiled after one warm-up")
+        print(profile(args.profile, args))
+        return 0
+    res = run_bench(args, log=lambda *a, **k: print(*a, file=sys.stderr, **k))
+    m = res["machine"]
+    print(f"{m['date']}  {m['cpu']}, nproc {m['nproc']}, torch {m['torch']}, {res['ceilings']['threads']} thread(s), "
+          f"loadavg at start {m['loadavg_at_start']}")
+    print(format_ceilings(res["ceilings"]))
+    print(format_table(res))
+    print(FOOTNOTES)
+    for cr in res["configs"]:
+        for k, v in cr["checks"].items():
+            note = " (informational: bf16 rounding can flip a soft-argmax window)" if "bf16" in k else ""
+            print(f"check {cr['config']} {k}{note}: " + ", ".join(f"{a} {b:.2e}" for a, b in v.items()))
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=2))
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

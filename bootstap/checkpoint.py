@@ -88,7 +88,7 @@ def prune(root: Path, keep: int) -> None:
     for _, p in found[:-keep] if keep > 0 else []:
         shutil.rmtree(p, ignore_errors=True)
     for p in Path(root).glob(".tmp-step-*"):
-        if not any(str(os.getpid()) == p.name.rsplit("-", 1)[-1] for _ in [0]):
+        if p.name.rsplit("-", 1)[-1] != str(os.getpid()):
             shutil.rmtree(p, ignore_errors=True)  # left behind by a crashed process
 
 

@@ -25,7 +25,8 @@ from bootstap.pseudo_labels import PseudoLabelConfig
 @dataclass
 class ModelConf:
     checkpoint: Optional[str] = None  # any file model.load_checkpoint reads; null = bundled small model
-    # size of a randomly initialised model (only used when no checkpoint is given and none is bundled)
+    random_init: bool = False  # ignore checkpoints: a new model of the size below (smoke tests, scratch runs)
+    # size of a randomly initialised model (random_init, or no checkpoint given and none bundled)
     image_size: List[int] = field(default_factory=lambda: [64, 64])
     width: int = 128
     depth: int = 4
@@ -207,6 +208,8 @@ def validate(cfg: TrainConf, world_size: int = 1) -> None:
             raise ConfigError(f"data.synthetic must be generator, kubric:<root> or tapvid:<pickle>, got {d.synthetic!r}")
         if not os.path.exists(path):
             raise ConfigError(f"data.synthetic path {path!r} does not exist")
+    if cfg.model.random_init and cfg.model.checkpoint:
+        raise ConfigError("model.random_init=true and model.checkpoint are exclusive; drop one")
     if cfg.model.checkpoint and not Path(cfg.model.checkpoint).is_file():
         raise ConfigError(f"model.checkpoint {cfg.model.checkpoint!r} does not exist")
     if cfg.dist.fsdp:

@@ -68,11 +68,16 @@ def build_model(cfg: TrainConf):
     m = cfg.model
     overrides = dict(use_checkpointing=m.use_checkpointing, broadcast_query=m.broadcast_query,
                      forget_gate_clip=tuple(m.forget_gate_clip) if m.forget_gate_clip else None)
+    size = dict(image_size=tuple(m.image_size), width=m.width, depth=m.depth, num_heads=m.num_heads,
+                lru_width=m.lru_width)
+    if m.random_init:
+        from model.tapnext import TAPNextConfig
+
+        return TAPNextConfig(**size, **overrides).build(), "random init (model.random_init)"
     if m.checkpoint is None and not SMALL_SYNTHETIC.is_file():
         if cfg.trainer.init_checkpoint_required:
             raise ValueError(f"no model.checkpoint given and the bundled model {SMALL_SYNTHETIC} is absent")
-        overrides.update(image_size=tuple(m.image_size), width=m.width, depth=m.depth, num_heads=m.num_heads,
-                         lru_width=m.lru_width)
+        overrides.update(size)
     return load_model(m.checkpoint, **overrides)
 
 

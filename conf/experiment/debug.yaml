@@ -3,6 +3,7 @@
 experiment:
   name: debug
 model:
+  random_init: true
   image_size: [32, 32]
   width: 32
   depth: 1

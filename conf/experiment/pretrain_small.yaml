@@ -5,6 +5,7 @@ experiment:
   name: pretrain_small
   notes: 64x64, width 128, depth 4, per-layer loss, clip-length and motion curriculum
 model:
+  random_init: true  # from scratch, even when a bundled model exists
   image_size: [64, 64]
   width: 128
   depth: 4

@@ -18,14 +18,14 @@ data:
   curriculum:
     - {until: 800, length: 4, motion_scale: 0.5}
     - {until: 2000, length: 8, motion_scale: 0.75}
-    - {until: 4000, length: 8, motion_scale: 1.0}
+    - {until: 3000, length: 8, motion_scale: 1.0}
 optim:
   lr: 1.0e-3
   warmup_steps: 200
 loss:
   per_layer: true
 trainer:
-  steps: 4000
+  steps: 3000
   checkpoint_every: 100
   keep_last: 3
 eval:

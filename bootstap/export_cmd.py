@@ -5,16 +5,34 @@ from __future__ import annotations
 import argparse
 import sys
 
-from model.checkpoint import FORMATS, CheckpointError, export_checkpoint, load_checkpoint
+from pathlib import Path
+
+from model.checkpoint import FORMATS, CheckpointError, export_checkpoint, infer_config, load_checkpoint, \
+    load_state_dict_checked
+
+
+def load_training_checkpoint(path: Path, which: str = "teacher"):
+    """The teacher (or student) of a `bootstap train/pretrain` checkpoint directory."""
+    from bootstap import checkpoint as ckpt
+
+    if (path / "checkpoints").is_dir():  # a run directory: its newest complete checkpoint
+        path = ckpt.latest(path / "checkpoints") or path
+    state = ckpt.load(path)
+    sd = state[which]
+    model = infer_config(sd, str(path)).build()
+    load_state_dict_checked(model, sd, str(path))
+    return model
 
 
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="bootstap export", description=(
         "Read any checkpoint (official tapnext_ckpt.npz / bootstapnext_ckpt.npz, official torch .pt/.ckpt, or a "
-        "bootstap checkpoint) and write it as the project format, the official torch state dict, or the official "
+        "bootstap checkpoint, or a training run / checkpoint directory) and write it as the project format, the official torch state dict, or the official "
         "JAX npz layout."))
     p.add_argument("input")
     p.add_argument("output")
+    p.add_argument("--student", action="store_true",
+                   help="from a training checkpoint directory, export the student instead of the EMA teacher")
     p.add_argument("--format", choices=FORMATS, default=None,
                    help="output format (default: npz for a .npz output, else bootstap)")
     args = p.parse_args(argv)
@@ -23,8 +41,12 @@ def main(argv: list[str]) -> int:
         print(f"bootstap export: an npz output should end in .npz, got {args.output}", file=sys.stderr)
         return 2
     try:
-        model = load_checkpoint(args.input)
-    except CheckpointError as e:
+        src = Path(args.input)
+        if src.is_dir():
+            model = load_training_checkpoint(src, "student" if args.student else "teacher")
+        else:
+            model = load_checkpoint(src)
+    except (CheckpointError, ValueError) as e:
         print(f"bootstap export: {e}", file=sys.stderr)
         return 2
     out = export_checkpoint(model, args.output, fmt)

@@ -86,3 +86,17 @@ def test_track_command_writes_predictions_overlay_and_sheet(tmp_path):
     assert meta["frames"] == 5 and meta["size_hw"] == [48, 64] and len(meta["tracks"]) == 2
     assert (out / "overlay.mp4").stat().st_size > 0 and (out / "contact_sheet.png").stat().st_size > 0
     assert cli(["track", str(clip), "9,10,10", "--checkpoint", str(ckpt), "--out", str(out)]) == 2
+
+
+def test_export_from_a_training_checkpoint_directory(tmp_path):
+    from bootstap import checkpoint as run_ckpt
+
+    teacher, student = tiny(5), tiny(6)
+    run_ckpt.save(tmp_path / "run" / "checkpoints", 3, {"teacher": teacher.state_dict(),
+                                                       "student": student.state_dict()}, "", {})
+    assert cli(["export", str(tmp_path / "run"), str(tmp_path / "t.pt")]) == 0
+    assert cli(["export", str(tmp_path / "run" / "checkpoints" / "step-0000003"), str(tmp_path / "s.pt"),
+                "--student"]) == 0
+    for name, ref in (("t.pt", teacher), ("s.pt", student)):
+        got = load_checkpoint(tmp_path / name)
+        assert all(torch.equal(a, b) for a, b in zip(ref.state_dict().values(), got.state_dict().values()))

@@ -35,6 +35,7 @@ class ModelConf:
     use_checkpointing: bool = False  # activation checkpointing of every block
     forget_gate_clip: Optional[List[float]] = None  # e.g. [0.0, 0.1] for long videos (paper §4)
     broadcast_query: bool = False  # query features on every frame after the query (method §H.1)
+    pos_init: str = "normal"  # new models: image_pos_emb init normal | sincos (aligned with the query PE)
 
 
 @dataclass

@@ -69,7 +69,7 @@ def build_model(cfg: TrainConf):
     overrides = dict(use_checkpointing=m.use_checkpointing, broadcast_query=m.broadcast_query,
                      forget_gate_clip=tuple(m.forget_gate_clip) if m.forget_gate_clip else None)
     size = dict(image_size=tuple(m.image_size), width=m.width, depth=m.depth, num_heads=m.num_heads,
-                lru_width=m.lru_width)
+                lru_width=m.lru_width, pos_init=m.pos_init)
     if m.random_init:
         from model.tapnext import TAPNextConfig
 

@@ -76,6 +76,7 @@ class TAPNextConfig:
     forget_gate_clip: tuple[float, float] | None = None
     broadcast_query: bool = False
     num_bins: tuple[int, int] = (256, 256)
+    pos_init: str = "normal"  # image_pos_emb init: normal (std 1/sqrt(W), as JAX) | sincos (aligned with the query PE)
 
     def build(self) -> "TAPNext":
         return TAPNext(**dataclasses.asdict(self))
@@ -83,14 +84,15 @@ class TAPNextConfig:
 
 class TAPNext(nn.Module):
     def __init__(self, image_size, width=768, patch_size=(8, 8), num_heads=12, lru_width=768, depth=12,
-                 use_checkpointing=False, forget_gate_clip=None, broadcast_query=False, num_bins=(256, 256)):
+                 use_checkpointing=False, forget_gate_clip=None, broadcast_query=False, num_bins=(256, 256),
+                 pos_init="normal"):
         super().__init__()
         image_size, patch_size = tuple(int(s) for s in image_size), tuple(int(s) for s in patch_size)
         if image_size[0] % patch_size[0] or image_size[1] % patch_size[1]:
             raise ValueError(f"image_size {image_size} is not divisible by patch_size {patch_size}")
         self.config = TAPNextConfig(image_size, width, patch_size, num_heads, lru_width, depth, use_checkpointing,
                                     tuple(forget_gate_clip) if forget_gate_clip is not None else None,
-                                    broadcast_query, tuple(int(n) for n in num_bins))
+                                    broadcast_query, tuple(int(n) for n in num_bins), pos_init)
         self.num_bins = self.config.num_bins
         # model pixels per bin, per axis (1.0 at 256x256 with the default head)
         self.bin_size = (image_size[0] / self.num_bins[0], image_size[1] / self.num_bins[1])
@@ -106,8 +108,17 @@ class TAPNext(nn.Module):
         self.unknown_token = nn.Parameter(torch.randn(1, 1, width) * std)
         self.point_query_token = nn.Parameter(torch.randn(1, 1, 1, width) * std)
         gh, gw = image_size[0] // patch_size[0], image_size[1] // patch_size[1]
+        if pos_init not in ("normal", "sincos"):
+            raise ValueError(f"pos_init must be 'normal' or 'sincos', got {pos_init!r}")
         self.image_pos_emb = nn.Parameter(torch.randn(1, gh * gw, width) * std)
         self.register_buffer("query_pos_embed", torch.from_numpy(posemb_sincos_2d(*image_size, width)))
+        if pos_init == "sincos":
+            # each patch starts as the query embedding of its centre, so a query token and the image
+            # tokens around it share one coordinate system from the first step
+            ys, xs = torch.meshgrid(torch.arange(gh) * patch_size[0] + patch_size[0] / 2,
+                                    torch.arange(gw) * patch_size[1] + patch_size[1] / 2, indexing="ij")
+            with torch.no_grad():
+                self.image_pos_emb.copy_(self.query_embedding(torch.stack([ys, xs], -1).reshape(1, -1, 2)))
         self.visible_head = make_head(width, 1)
         self.coordinate_head = make_head(width, sum(self.num_bins))
 

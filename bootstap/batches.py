@@ -128,6 +128,8 @@ def prepare_real(frames: np.ndarray, image_size: tuple[int, int], pipeline: View
     to_teacher = np.diag([w / src_w, h / src_h, 1.0])
     matrices = params.matrices_from((src_h, src_w)) @ np.linalg.inv(to_teacher)
     ok = np.isfinite(matrices).all() and view.shape[1:3] == (h, w)
+    if not ok:  # weight 0 and finite placeholders: the clip stays in the batch, nothing propagates
+        matrices = np.broadcast_to(np.eye(3), matrices.shape).copy()
     return {"teacher": teacher, "student": view, "matrices": matrices.astype(np.float32), "weight": float(ok)}
 
 

@@ -65,17 +65,24 @@ def save(root: Path, step: int, state: dict[str, Any], config_yaml: str, meta: d
             torch.save(state, f)
             f.flush()
             os.fsync(f.fileno())
-        (tmp / "config.yaml").write_text(config_yaml)
-        (tmp / "meta.json").write_text(json.dumps(meta, indent=2, default=str))
+        for name, text in (("config.yaml", config_yaml), ("meta.json", json.dumps(meta, indent=2, default=str))):
+            with open(tmp / name, "w") as f:
+                f.write(text)
+                f.flush()
+                os.fsync(f.fileno())
         with open(tmp / MARKER, "w") as f:
             f.write(f"{step}\n")
             f.flush()
             os.fsync(f.fileno())
         _fsync_dir(tmp)
-        if final.exists():
-            shutil.rmtree(final)
+        trash = None
+        if final.exists():  # move the old copy aside first: there is always a complete one on disk
+            trash = root / f".trash-{final.name}-{os.getpid()}"
+            os.rename(final, trash)
         os.rename(tmp, final)
         _fsync_dir(root)
+        if trash is not None:
+            shutil.rmtree(trash, ignore_errors=True)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

@@ -99,7 +99,6 @@ class LoggingConf:
     log_every: int = 1
     tensorboard: bool = True
     panel_every: int = 0  # teacher-vs-student panel PNG every N steps (0 = off)
-    progress: bool = True
 
 
 @dataclass
@@ -195,6 +194,9 @@ def validate(cfg: TrainConf, world_size: int = 1) -> None:
     if n_points is not None and d.num_queries > n_points:
         raise ConfigError(f"data.num_queries={d.num_queries} exceeds the generator's num_points={n_points}; "
                           "lower data.num_queries or raise data.generator.num_points")
+    if d.curriculum and d.synthetic != "generator":
+        raise ConfigError("data.curriculum drives the built-in generator; it does nothing with "
+                          f"data.synthetic={d.synthetic!r} (drop the curriculum)")
     prev = -1
     for i, stage in enumerate(d.curriculum):
         if "until" not in stage or int(stage["until"]) <= prev:

@@ -19,7 +19,13 @@ def load_training_checkpoint(path: Path, which: str = "teacher"):
         path = ckpt.latest(path / "checkpoints") or path
     state = ckpt.load(path)
     sd = state[which]
-    model = infer_config(sd, str(path)).build()
+    if "model_config" in state:  # exact (forget-gate clip, query broadcasting, ...), not inferred
+        from model.tapnext import TAPNextConfig
+
+        cfg = {k: tuple(v) if isinstance(v, list) else v for k, v in state["model_config"].items()}
+        model = TAPNextConfig(**{**cfg, "use_checkpointing": False}).build()
+    else:
+        model = infer_config(sd, str(path)).build()
     load_state_dict_checked(model, sd, str(path))
     return model
 

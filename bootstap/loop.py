@@ -7,7 +7,6 @@ synthetic only). The step math lives in `bootstap.step`; this module owns I/O.
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import random
 import signal
@@ -21,7 +20,7 @@ import torch
 from bootstap import checkpoint as ckpt
 from bootstap import dist
 from bootstap.batches import BatchMaker, Feed
-from bootstap.config import TrainConf, validate
+from bootstap.config import ConfigError, TrainConf, validate
 from bootstap.losses import LossWeights
 from bootstap.step import StepConfig, TrainState, build_optimizer, train_step
 from bootstap.teacher import EmaTeacher
@@ -157,8 +156,10 @@ def train(cfg: TrainConf, run_dir: Path, config_yaml: str) -> dict:
 
     per_rank = cfg.data.batch_size // info.world_size
     n_real = round(per_rank * cfg.data.real_ratio) if cfg.mode == "finetune" else 0
+    # every rank gets the same data seed: the sources split their items by (rank, worker) index,
+    # and the BatchMaker mixes the rank into its own augmentation generator
     maker = BatchMaker(cfg.data, cfg.augment, student.image_size, n_real, per_rank - n_real,
-                       cfg.data.seed + 7919 * info.rank, info.rank, info.world_size)
+                       cfg.data.seed, info.rank, info.world_size)
 
     latest = ckpt.latest(ckpt_root)
     if latest is not None:
@@ -169,17 +170,21 @@ def train(cfg: TrainConf, run_dir: Path, config_yaml: str) -> dict:
         state.step = saved["step"]
         state.nonfinite_total = saved.get("nonfinite_total", 0)
         state.nonfinite_in_row = saved.get("nonfinite_in_row", 0)
-        maker.load_state_dict(saved["data"][info.rank] if info.rank < len(saved["data"]) else saved["data"][0])
-        _set_rng_state(saved["rng"][min(info.rank, len(saved["rng"]) - 1)], gen)
+        if len(saved["data"]) != info.world_size:
+            raise ConfigError(f"{latest} was written by {len(saved['data'])} rank(s), this run has "
+                              f"{info.world_size}: resume with the same world size, or start a new hydra.run.dir")
+        maker.load_state_dict(saved["data"][info.rank])
+        _set_rng_state(saved["rng"][info.rank], gen)
         log.info("resumed from %s (step %d)", latest, state.step)
 
     logger = MetricLogger(run_dir, cfg.trainer.steps, info.is_main, cfg.logging.tensorboard)
     stop = _Stop()
-    evaluator = _Evaluator(cfg, student.image_size, device) if cfg.eval.every or cfg.eval.best_metric else None
+    has_sets = bool(cfg.eval.labeled) or bool(cfg.data.held_out and cfg.eval.unlabeled_clips)
+    evaluator = _Evaluator(cfg, student.image_size, device, run_dir) if has_sets and info.is_main else None
     last: dict = {}
 
+    data_state = maker.state_dict()  # before the prefetch thread starts touching the maker
     feed = Feed(maker, state.step, cfg.optim.accum_steps, cfg.data.prefetch)
-    data_state = maker.state_dict()
 
     def save() -> None:
         digests = [teacher_digest(teacher.module)]
@@ -194,6 +199,7 @@ def train(cfg: TrainConf, run_dir: Path, config_yaml: str) -> dict:
                 raise RuntimeError(f"step {state.step}: EMA teachers differ across ranks: {digests}")
         if info.is_main:
             ckpt.save(ckpt_root, state.step, {
+                "model_config": dataclasses.asdict(student.config),
                 "student": student.state_dict(), "teacher": teacher.module.state_dict(),
                 "optimizer": opt.state_dict(), "step": state.step, "data": payload_data, "rng": rngs,
                 "nonfinite_total": state.nonfinite_total, "nonfinite_in_row": state.nonfinite_in_row,
@@ -227,12 +233,14 @@ def train(cfg: TrainConf, run_dir: Path, config_yaml: str) -> dict:
 
             write_panel(run_dir / "panels" / f"step-{state.step:07d}.png", teacher, student, micro[0], logger,
                         state.step)
-        if evaluator is not None and cfg.eval.every and state.step % cfg.eval.every == 0 and info.is_main:
+        if evaluator is not None and cfg.eval.every and state.step % cfg.eval.every == 0:
             evaluator.run(teacher.module, state.step, logger, run_dir)
-        if state.step % cfg.trainer.checkpoint_every == 0 or state.step == cfg.trainer.steps or stop.requested:
+        stopping = dist.any_rank(stop.requested is not None)  # every rank saves and exits together
+        if state.step % cfg.trainer.checkpoint_every == 0 or state.step == cfg.trainer.steps or stopping:
             save()
-        if stop.requested:
-            log.warning("%s received: saved step %d, exiting", stop.requested, state.step)
+        if stopping:
+            log.warning("%s received: saved step %d, exiting", stop.requested or "stop signal (another rank)",
+                        state.step)
             feed.close()
             logger.close()
             return last
@@ -281,10 +289,15 @@ def build_eval_sets(cfg: TrainConf, image_size):
 class _Evaluator:
     """Evaluation during training (labeled set and held-out real clips), keeps the best checkpoint."""
 
-    def __init__(self, cfg: TrainConf, image_size, device):
+    def __init__(self, cfg: TrainConf, image_size, device, run_dir: Path):
         self.cfg, self.device = cfg, device
         self.sets = build_eval_sets(cfg, image_size)
         self.best = None
+        best_file = Path(run_dir) / "checkpoints" / "best" / "teacher.pt"
+        if cfg.eval.best_metric and best_file.is_file():  # resumed: beat the stored best, not None
+            from model.checkpoint import read_metadata
+
+            self.best = read_metadata(best_file).get(cfg.eval.best_metric)
 
     def run(self, model, step: int, logger: MetricLogger, run_dir: Path) -> None:
         from bootstap.eval_hook import run_eval
@@ -298,6 +311,6 @@ class _Evaluator:
             better = self.best is None or (v > self.best if self.cfg.eval.best_mode == "max" else v < self.best)
             if better:
                 self.best = v
+                # one atomic file: the metric travels in the checkpoint's meta
                 export_checkpoint(model, run_dir / "checkpoints" / "best" / "teacher.pt", "bootstap",
                                   {"step": step, key: v})
-                (run_dir / "checkpoints" / "best" / "metric.json").write_text(json.dumps({"step": step, key: v}))

@@ -66,7 +66,8 @@ def supervised_targets(query_points: torch.Tensor, tracks_yx: torch.Tensor, visi
 
 
 def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    return (x * mask).sum() / mask.sum().clamp_min(1.0)
+    """Mean of x where mask > 0; masked-out entries never propagate (NaN * 0 would)."""
+    return torch.where(mask > 0, x * mask, 0.0).sum() / mask.sum().clamp_min(1.0)
 
 
 def huber(d: torch.Tensor, delta: float) -> torch.Tensor:
@@ -78,6 +79,9 @@ def set_loss(tracks: torch.Tensor, track_logits: torch.Tensor, visible_logits: t
     """The three terms for one prediction set (unweighted, plus the weighted total)."""
     by, bx = num_bins
     scale = tracks.new_tensor(bin_size)
+    finite = torch.isfinite(tgt.yx).all(-1)
+    if not bool(finite.all()):  # a non-finite target is never supervised (and never indexes a class)
+        tgt = Targets(torch.nan_to_num(tgt.yx), tgt.visible, tgt.coord_mask * finite, tgt.vis_mask)
     target_bins = tgt.yx.float() / scale  # bin units
     hi = target_bins.new_tensor([by - 1, bx - 1])
     labels = torch.round(torch.minimum(torch.clamp(target_bins - 0.5, min=0.0), hi)).long()

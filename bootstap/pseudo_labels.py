@@ -106,11 +106,12 @@ class TeacherView:
     known: torch.Tensor  # bool [B, T, Q]: the teacher has made a prediction here
 
 
-def _confidence(tracks, logits, vis, cfg: PseudoLabelConfig, bin_size) -> tuple[torch.Tensor, torch.Tensor]:
+def _confidence(tracks, logits, vis, cfg: PseudoLabelConfig, bin_size, bins_y: int | None = None):
+    """(confident-visible, ignore). bin_size: model pixels per bin (y, x); bins_y: y logits (first)."""
     p = torch.sigmoid(vis.float())[..., 0]
     if cfg.use_certainty:
         scale = tracks.new_tensor(bin_size)
-        cert = tracker_certainty(tracks / scale, logits, radius=cfg.certainty_radius)[..., 0]
+        cert = tracker_certainty(tracks / scale, logits, radius=cfg.certainty_radius, bins_y=bins_y)[..., 0]
         conf = p * cert > 0.5
         ignore = ((p >= cfg.ignore_low) & (p <= cfg.ignore_high)) | ((p > 0.5) & ~conf)
     else:
@@ -126,16 +127,16 @@ def _reverse(video: torch.Tensor, queries: torch.Tensor) -> tuple[torch.Tensor, 
 
 @torch.no_grad()
 def run_teacher(teacher: TeacherFn, video: torch.Tensor, queries: torch.Tensor, cfg: PseudoLabelConfig,
-                bin_size=(1.0, 1.0)) -> TeacherView:
+                bin_size=(1.0, 1.0), bins_y: int | None = None) -> TeacherView:
     t = video.shape[1]
     tracks, logits, vis = teacher(video, queries)[:3]
-    conf, ignore = _confidence(tracks, logits, vis, cfg, bin_size)
+    conf, ignore = _confidence(tracks, logits, vis, cfg, bin_size, bins_y)
     frames = torch.arange(t, device=video.device)[None, :, None]
     known = (frames >= queries[..., 0].round().long()[:, None, :]).expand_as(conf).clone()
     if cfg.reverse_teacher:
         rv, rq = _reverse(video, queries)
         r_tracks, r_logits, r_vis = teacher(rv, rq)[:3]
-        r_conf, r_ignore = _confidence(r_tracks, r_logits, r_vis, cfg, bin_size)
+        r_conf, r_ignore = _confidence(r_tracks, r_logits, r_vis, cfg, bin_size, bins_y)
         before = ~known
         tracks = torch.where(before[..., None], r_tracks.flip(1), tracks)
         conf = torch.where(before, r_conf.flip(1), conf)
@@ -165,11 +166,12 @@ class PseudoLabels:
 @torch.no_grad()
 def make_pseudo_labels(teacher: TeacherFn, teacher_video: torch.Tensor, matrices: torch.Tensor,
                        student_size: tuple[int, int], num_queries: int, cfg: PseudoLabelConfig,
-                       gen: torch.Generator, bin_size=(1.0, 1.0), clip_weight: torch.Tensor | None = None) -> PseudoLabels:
+                       gen: torch.Generator, bin_size=(1.0, 1.0), clip_weight: torch.Tensor | None = None,
+                       bins_y: int | None = None) -> PseudoLabels:
     b, t, h, w, _ = teacher_video.shape
     dev = teacher_video.device
     q_teacher = sample_queries(b, t, num_queries, (h, w), cfg, gen, teacher_video).to(dev)
-    tv = run_teacher(teacher, teacher_video, q_teacher, cfg, bin_size)
+    tv = run_teacher(teacher, teacher_video, q_teacher, cfg, bin_size, bins_y)
     yx_s = warp_yx(tv.tracks, matrices)
     sh, sw = student_size
     m = cfg.margin
@@ -183,7 +185,9 @@ def make_pseudo_labels(teacher: TeacherFn, teacher_video: torch.Tensor, matrices
     q_yx_student = yx_s.gather(1, idx)[:, 0]
     q_yx_teacher = tv.tracks.gather(1, idx)[:, 0]
 
-    keep = has_cand.clone()
+    keep = has_cand & torch.isfinite(q_yx_student).all(-1)
+    q_yx_student = torch.nan_to_num(q_yx_student).clamp(min=0.0)  # dropped tracks still need a sane query
+    q_yx_teacher = torch.nan_to_num(q_yx_teacher).clamp(min=0.0)
     cycle_checked = torch.zeros_like(keep)
     if cfg.cycle_filter and (t_s != tq).any():
         # Re-query the teacher at (t_s, its own track) and run towards the original query frame:
@@ -195,14 +199,14 @@ def make_pseudo_labels(teacher: TeacherFn, teacher_video: torch.Tensor, matrices
         if later.any():
             rv, rq = _reverse(teacher_video, requery)
             rt, rl, rvis = teacher(rv, rq)[:3]
-            rc, _ = _confidence(rt, rl, rvis, cfg, bin_size)
+            rc, _ = _confidence(rt, rl, rvis, cfg, bin_size, bins_y)
             at = (t - 1 - tq).clamp(0, t - 1)
             back = torch.where(later[..., None], rt.gather(1, at[:, None, :, None].expand(b, 1, num_queries, 2))[:, 0], back)
             back_conf = torch.where(later, rc.gather(1, at[:, None, :])[:, 0], back_conf)
         earlier = t_s < tq
         if earlier.any():
             ft, fl, fvis = teacher(teacher_video, requery)[:3]
-            fc, _ = _confidence(ft, fl, fvis, cfg, bin_size)
+            fc, _ = _confidence(ft, fl, fvis, cfg, bin_size, bins_y)
             at = tq.clamp(0, t - 1)
             back = torch.where(earlier[..., None], ft.gather(1, at[:, None, :, None].expand(b, 1, num_queries, 2))[:, 0], back)
             back_conf = torch.where(earlier, fc.gather(1, at[:, None, :])[:, 0], back_conf)

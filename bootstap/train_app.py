@@ -28,9 +28,11 @@ def run(dcfg: DictConfig) -> None:
     run_dir.mkdir(parents=True, exist_ok=True)
     text = OmegaConf.to_yaml(dcfg, resolve=True)
     (run_dir / "config.yaml").write_text(text)  # the resolved config, saved with the run
+    from model.checkpoint import CheckpointError
+
     try:
         train(cfg, run_dir, text)
-    except ConfigError as e:
+    except (ConfigError, CheckpointError) as e:
         raise SystemExit(f"bootstap: {e}") from None
 
 

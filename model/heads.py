@@ -61,11 +61,15 @@ def tracker_certainty(coord_yx: torch.Tensor, track_logits: torch.Tensor, radius
 
 def visibility(visible_logits: torch.Tensor, tracks: torch.Tensor | None = None,
                track_logits: torch.Tensor | None = None, use_certainty: bool = False,
-               radius: int = 8) -> torch.Tensor:
-    """Visible decision: logit > 0, or sigmoid(logit) * certainty > 0.5 (bool, trailing axis dropped)."""
+               radius: int = 8, bin_size: tuple[float, float] = (1.0, 1.0),
+               bins_y: int | None = None) -> torch.Tensor:
+    """Visible decision: logit > 0, or sigmoid(logit) * certainty > 0.5 (bool, trailing axis dropped).
+
+    `tracks` are model pixels; `bin_size` (model pixels per bin) and `bins_y` come from the model
+    (`model.bin_size`, `model.num_bins[0]`): the certainty window is measured in bins."""
     if not use_certainty:
         return visible_logits[..., 0] > 0
     if tracks is None or track_logits is None:
         raise ValueError("use_certainty=True needs tracks and track_logits")
-    c = tracker_certainty(tracks, track_logits, radius)
+    c = tracker_certainty(tracks / tracks.new_tensor(bin_size), track_logits, radius, bins_y)
     return (torch.sigmoid(visible_logits.float()) * c)[..., 0] > 0.5

@@ -74,8 +74,8 @@ class Tracker:
         if frame.ndim != 3 or frame.shape[-1] != 3 or frame.dtype != np.uint8:
             raise ValueError(f"frames must be uint8 HxWx3 RGB, got {frame.dtype} {frame.shape}")
         mh, mw = self.model.image_size
-        if frame.shape[:2] != (mh, mw):
-            interp = cv2.INTER_AREA if frame.shape[0] > mh else cv2.INTER_LINEAR
+        if frame.shape[:2] != (mh, mw):  # the rule of bootstap.data.tapvid.resize_video (eval, training)
+            interp = cv2.INTER_AREA if frame.shape[0] >= mh and frame.shape[1] >= mw else cv2.INTER_LINEAR
             frame = cv2.resize(frame, (mw, mh), interpolation=interp)
         return torch.from_numpy(frame).to(self.device).float().div_(127.5).sub_(1.0)
 

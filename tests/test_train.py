@@ -281,7 +281,9 @@ def test_evaluation_hook_panels_and_best_checkpoint(tmp_path):
     evals = [r for r in rows if "eval/labeled/average_jaccard" in r]
     assert [r["step"] for r in evals] == [1, 2]
     assert all(0.0 <= r["eval/labeled/average_jaccard"] <= 1.0 for r in evals)
-    best = json.loads((run / "checkpoints" / "best" / "metric.json").read_text())
+    from model.checkpoint import read_metadata
+
+    best = read_metadata(run / "checkpoints" / "best" / "teacher.pt")
     assert best["eval/labeled/average_jaccard"] == max(r["eval/labeled/average_jaccard"] for r in evals)
     assert (run / "panels" / "step-0000002.png").is_file()
 

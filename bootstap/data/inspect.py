@@ -24,12 +24,11 @@ def describe_mcap(path: str) -> dict[str, Any]:
     from bootstap.data.mcap_reader import McapFile, build_indexes, discover, read_frames
 
     with McapFile(path) as mf:
-        header = None
         try:
             h = mf._reader.get_header()
             header = {"profile": h.profile, "library": h.library}
-        except Exception:
-            pass
+        except Exception as e:  # a damaged header does not stop the topic listing; it is reported
+            header = {"error": f"header unreadable: {type(e).__name__}: {e}"}
         streams, skipped, built = discover(mf)
         todo = [s.topic for s in streams if s.topic not in built]
         indexes = {**built, **(build_indexes(mf, todo) if todo else {})}
@@ -84,8 +83,9 @@ def render(d: dict[str, Any]) -> str:
     if d["type"] == "video":
         return _table([d], [("codec", "codec"), ("width", "width"), ("height", "height"), ("fps", "fps"),
                             ("frames", "frames"), ("duration_s", "duration [s]"), ("pix_fmt", "pix_fmt")])
-    lines = [f"{d['file']}: MCAP" + (f" (profile {d['header']['profile'] or '-'}, {d['header']['library']})" if d["header"] else "")
-             + f", read {d['read_mode']}"]
+    hdr = d["header"]
+    about = f" ({hdr['error']})" if "error" in hdr else f" (profile {hdr['profile'] or '-'}, {hdr['library']})"
+    lines = [f"{d['file']}: MCAP{about}, read {d['read_mode']}"]
     if d["damage"]:
         lines.append(f"damaged: {d['damage']}; showing the messages before the damage")
     for r in d["camera_topics"]:

@@ -307,3 +307,36 @@ def test_sigterm_saves_a_checkpoint_and_exits_cleanly(tmp_path):
     assert "SIGTERM received" in out
     steps = [json.loads(line)["step"] for line in metrics.read_text().splitlines()]
     assert ckpt.latest(run / "checkpoints").name == f"step-{steps[-1]:07d}"
+
+
+def test_ranks_read_disjoint_real_clips_through_the_batch_maker(tmp_path):
+    """Both ranks get the same data seed; the source splits by reader index (fewer files than readers)."""
+    from augment import AugmentConfig
+    from bootstap.batches import BatchMaker
+    from bootstap.config import DataConf
+    from bootstap.viz import write_video
+
+    frames = np.random.default_rng(0).integers(0, 255, (60, 32, 32, 3), dtype=np.uint8)
+    write_video(tmp_path / "a.mp4", frames, fps=10)
+    d = DataConf(real=[str(tmp_path / "a.mp4")], clip_len=4, num_queries=4, max_side=None)
+    seen = []
+    for rank in (0, 1):
+        maker = BatchMaker(d, AugmentConfig(jpeg_p=0.0), (32, 32), n_real=1, n_syn=0, seed=d.seed, rank=rank, world=2)
+        it = iter(maker.real)
+        seen.append({(c.source, round(float(c.timestamps[0]), 3)) for c in (next(it) for _ in range(6))})
+    assert seen[0] and seen[1] and not seen[0] & seen[1]
+
+
+def test_masked_out_non_finite_values_do_not_poison_the_loss():
+    from bootstap.losses import Targets, tracking_loss
+
+    b, t, q = 1, 3, 2
+    yx = torch.full((b, t, q, 2), 10.0)
+    yx[0, 1, 0] = float("nan")  # a NaN target where the mask is 0
+    tgt = Targets(yx, torch.ones(b, t, q), torch.ones(b, t, q), torch.ones(b, t, q))
+    tgt.coord_mask[0, 1, 0] = 0
+    out = (torch.full((b, t, q, 2), 10.5), torch.zeros(b, t, q, 512), torch.zeros(b, t, q, 1))
+    terms = tracking_loss(out, tgt, (256, 256), (1.0, 1.0), LossWeights())
+    assert torch.isfinite(terms["loss"])
+    tgt.coord_mask[0, 1, 0] = 1  # supervised NaN: dropped from the mask, still finite
+    assert torch.isfinite(tracking_loss(out, tgt, (256, 256), (1.0, 1.0), LossWeights())["loss"])

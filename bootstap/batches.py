@@ -40,7 +40,6 @@ class RoundRobin:
         self.sources = sources
         self.iters: list[Iterator | None] = [None] * len(sources)
         self.turn = 0
-        self.skips = SkipLog("real")
 
     def __iter__(self):
         while True:
@@ -49,6 +48,15 @@ class RoundRobin:
             if self.iters[i] is None:
                 self.iters[i] = iter(self.sources[i])
             yield next(self.iters[i])
+
+    @property
+    def skips(self) -> SkipLog:
+        """The skipped items of every source, together."""
+        merged = SkipLog("real")
+        for s in self.sources:
+            merged.counts.update(s.skips.counts)
+            merged.items.extend(s.skips.items)
+        return merged
 
     def state_dict(self) -> dict:
         return {"turn": self.turn, "sources": [s.state_dict() for s in self.sources]}

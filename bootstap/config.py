@@ -231,6 +231,8 @@ def validate(cfg: TrainConf, world_size: int = 1) -> None:
         raise ConfigError("trainer.keep_last and trainer.checkpoint_every must be >= 1")
     if t.precision not in ("auto", "fp32", "bf16") or t.device not in ("auto", "cpu", "cuda"):
         raise ConfigError("trainer.precision must be auto|fp32|bf16 and trainer.device auto|cpu|cuda")
+    if cfg.eval.labeled not in (None, "generator") and not _expand(cfg.eval.labeled):
+        raise ConfigError(f"eval.labeled={cfg.eval.labeled!r} does not exist (a TAP-Vid pickle, 'generator' or null)")
     if cfg.eval.query_mode not in ("first", "strided") or cfg.eval.best_mode not in ("max", "min"):
         raise ConfigError("eval.query_mode must be first|strided and eval.best_mode max|min")
     if cfg.mode == "finetune" and d.real_ratio == 0.0:

@@ -275,9 +275,11 @@ def build_eval_sets(cfg: TrainConf, image_size):
         gcfg = generator_config(cfg.data, image_size, max(cfg.data.num_queries, 64))
         labeled = [with_benchmark_queries(c, e.query_mode) for c in validation_set(gcfg, e.num_videos)]
     elif e.labeled:
-        from bootstap.data.tapvid import load_tapvid
+        import itertools
 
-        labeled = load_tapvid(e.labeled, query_mode=e.query_mode)[: e.num_videos]
+        from bootstap.data.tapvid import iter_tapvid
+
+        labeled = list(itertools.islice(iter_tapvid(e.labeled, query_mode=e.query_mode), e.num_videos))
     if cfg.data.held_out and e.unlabeled_clips:
         source = build_real_source(cfg.data, image_size, seed=cfg.trainer.seed, rank=0, world=1,
                                    specs=cfg.data.held_out)

@@ -216,7 +216,10 @@ def load_checkpoint(path: str | os.PathLike, **overrides: Any) -> TAPNext:
     for key in ("image_size", "patch_size", "num_bins", "forget_gate_clip"):
         if cfg_dict.get(key) is not None:
             cfg_dict[key] = tuple(cfg_dict[key])
-    model = TAPNextConfig(**cfg_dict).build()
+    try:
+        model = TAPNextConfig(**cfg_dict).build()
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"{path}: cannot build the model from its configuration ({e})") from None
     load_state_dict_checked(model, sd, str(path))
     return model
 

@@ -127,8 +127,8 @@ def build_syn_source(d: DataConf, image_size: tuple[int, int], seed: int, rank: 
 
 
 def prepare_real(frames: np.ndarray, image_size: tuple[int, int], pipeline: ViewPipeline,
-                 rng: np.random.Generator) -> dict[str, np.ndarray]:
-    """Teacher view, student view and teacher->student matrices for one clip."""
+                 rng: np.random.Generator, valid: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Teacher view, student view, teacher->student matrices and the real-frame mask of one clip."""
     h, w = image_size
     src_h, src_w = frames.shape[1:3]
     teacher = resize_frames(frames, image_size)
@@ -138,7 +138,9 @@ def prepare_real(frames: np.ndarray, image_size: tuple[int, int], pipeline: View
     ok = np.isfinite(matrices).all() and view.shape[1:3] == (h, w)
     if not ok:  # weight 0 and finite placeholders: the clip stays in the batch, nothing propagates
         matrices = np.broadcast_to(np.eye(3), matrices.shape).copy()
-    return {"teacher": teacher, "student": view, "matrices": matrices.astype(np.float32), "weight": float(ok)}
+    frame_valid = np.ones(len(frames), bool) if valid is None else np.asarray(valid, bool)
+    return {"teacher": teacher, "student": view, "matrices": matrices.astype(np.float32), "weight": float(ok),
+            "frame_valid": frame_valid}
 
 
 def prepare_syn(clip: LabeledClip, image_size: tuple[int, int], num_queries: int) -> dict[str, np.ndarray]:
@@ -207,14 +209,15 @@ class BatchMaker:
     def next_batch(self) -> Batch:
         real = syn = None
         if self.n_real:
-            items = [prepare_real(self._next("real").frames, self.image_size, self.pipeline, self.rng)
-                     for _ in range(self.n_real)]
+            clips = [self._next("real") for _ in range(self.n_real)]
+            items = [prepare_real(c.frames, self.image_size, self.pipeline, self.rng, c.valid) for c in clips]
             self.bad_clips += sum(1 for i in items if i["weight"] == 0)
             real = RealBatch(
                 teacher_video=to_model_range(np.stack([i["teacher"] for i in items])),
                 student_video=to_model_range(np.stack([i["student"] for i in items])),
                 matrices=torch.from_numpy(np.stack([i["matrices"] for i in items])),
-                weight=torch.tensor([i["weight"] for i in items], dtype=torch.float32))
+                weight=torch.tensor([i["weight"] for i in items], dtype=torch.float32),
+                frame_valid=torch.from_numpy(np.stack([i["frame_valid"] for i in items])))
         if self.n_syn:
             items = [prepare_syn(self._next("syn"), self.image_size, self.num_queries) for _ in range(self.n_syn)]
             syn = SynBatch(

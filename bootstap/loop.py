@@ -284,7 +284,7 @@ def build_eval_sets(cfg: TrainConf, image_size):
         source = build_real_source(cfg.data, image_size, seed=cfg.trainer.seed, rank=0, world=1,
                                    specs=cfg.data.held_out)
         it = iter(source)
-        unlabeled = [next(it).frames for _ in range(e.unlabeled_clips)]
+        unlabeled = [next(it) for _ in range(e.unlabeled_clips)]  # Clips: padded frames are dropped
     return EvalSets(labeled=labeled, unlabeled=unlabeled)
 
 

@@ -167,7 +167,10 @@ class PseudoLabels:
 def make_pseudo_labels(teacher: TeacherFn, teacher_video: torch.Tensor, matrices: torch.Tensor,
                        student_size: tuple[int, int], num_queries: int, cfg: PseudoLabelConfig,
                        gen: torch.Generator, bin_size=(1.0, 1.0), clip_weight: torch.Tensor | None = None,
-                       bins_y: int | None = None) -> PseudoLabels:
+                       bins_y: int | None = None, frame_valid: torch.Tensor | None = None) -> PseudoLabels:
+    """Teacher queries -> teacher tracks -> student queries and targets in the student's view.
+
+    frame_valid [B, T] (bool): padded frames are never a student query frame and never supervised."""
     b, t, h, w, _ = teacher_video.shape
     dev = teacher_video.device
     q_teacher = sample_queries(b, t, num_queries, (h, w), cfg, gen, teacher_video).to(dev)
@@ -177,7 +180,8 @@ def make_pseudo_labels(teacher: TeacherFn, teacher_video: torch.Tensor, matrices
     m = cfg.margin
     inside = (yx_s[..., 0] >= m) & (yx_s[..., 0] <= sh - m) & (yx_s[..., 1] >= m) & (yx_s[..., 1] <= sw - m)
     inside &= torch.isfinite(yx_s).all(-1)
-    cand = tv.confident & inside & tv.known
+    valid = torch.ones(b, t, dtype=torch.bool, device=dev) if frame_valid is None else frame_valid.to(dev).bool()
+    cand = tv.confident & inside & tv.known & valid[:, :, None]
     tq = q_teacher[..., 0].round().long()
     t_s = _pick_student_frames(cand, tq, cfg.p_same_query, gen)
     has_cand = cand.any(1)
@@ -221,6 +225,8 @@ def make_pseudo_labels(teacher: TeacherFn, teacher_video: torch.Tensor, matrices
     vis_target = tv.confident & inside & after
     coord_mask = (vis_target & (frames > t_s[:, None, :]) & ~tv.ignore).float()
     vis_mask = (~after | (tv.known & ~tv.ignore)).float()
+    coord_mask = coord_mask * valid[:, :, None]
+    vis_mask = vis_mask * valid[:, :, None]
     weight = keep.float()
     if clip_weight is not None:
         weight = weight * clip_weight.to(weight.dtype)[:, None]

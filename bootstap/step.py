@@ -27,6 +27,7 @@ class RealBatch:
     student_video: torch.Tensor  # [B, T, h, w, 3] in [-1, 1]: warped + corrupted view
     matrices: torch.Tensor  # [B, T, 3, 3]: teacher raster (x, y) -> student raster (x, y)
     weight: torch.Tensor  # [B]: 0 for a bad clip (kept in the batch so ranks stay in step)
+    frame_valid: torch.Tensor  # bool [B, T]: False on padded frames (data.pad_short), never supervised
 
 
 @dataclasses.dataclass
@@ -119,7 +120,8 @@ def _micro_loss(state: TrainState, batch: Batch, cfg: StepConfig, metrics: dict)
         r = batch.real
         teacher_fn = lambda v, q: _teacher_call(state.teacher, v, q, cfg.autocast_dtype)  # noqa: E731
         pl = make_pseudo_labels(teacher_fn, r.teacher_video, r.matrices, tuple(r.student_video.shape[2:4]),
-                                cfg.num_queries, cfg.pseudo_label, state.generator, bs, r.weight, nb[0])
+                                cfg.num_queries, cfg.pseudo_label, state.generator, bs, r.weight, nb[0],
+                                r.frame_valid)
         with _autocast(dev, cfg.autocast_dtype):
             out = state.student(r.student_video, pl.query_points, return_intermediates=cfg.loss.per_layer)
         terms = tracking_loss(out, pl.targets, nb, bs, cfg.loss)

@@ -340,3 +340,19 @@ def test_masked_out_non_finite_values_do_not_poison_the_loss():
     assert torch.isfinite(terms["loss"])
     tgt.coord_mask[0, 1, 0] = 1  # supervised NaN: dropped from the mask, still finite
     assert torch.isfinite(tracking_loss(out, tgt, (256, 256), (1.0, 1.0), LossWeights())["loss"])
+
+
+def test_padded_frames_are_never_supervised_nor_queried():
+    b, t, q, size = 1, 6, 24, 32
+
+    def still(video, queries):  # a confident teacher that says every point stays put
+        yx = queries[:, None, :, 1:].expand(b, video.shape[1], q, 2)
+        return yx, torch.zeros(b, video.shape[1], q, 2 * size), torch.full((b, video.shape[1], q, 1), 10.0)
+
+    valid = torch.tensor([[True, True, True, True, False, False]])  # the last two frames are padding
+    pl = make_pseudo_labels(still, torch.zeros(b, t, size, size, 3), torch.eye(3).expand(b, t, 3, 3), (size, size), q,
+                            PseudoLabelConfig(use_certainty=False, cycle_filter=False, p_same_query=0.0),
+                            torch.Generator().manual_seed(0), frame_valid=valid)
+    assert pl.targets.coord_mask[0, 4:].sum() == 0 and pl.targets.vis_mask[0, 4:].sum() == 0
+    assert pl.targets.coord_mask[0, :4].sum() > 0
+    assert (pl.query_points[0, :, 0] < 4).all()

@@ -215,9 +215,8 @@ def validate(cfg: TrainConf, world_size: int = 1) -> None:
         raise ConfigError("model.random_init=true and model.checkpoint are exclusive; drop one")
     if cfg.model.checkpoint and not Path(cfg.model.checkpoint).is_file():
         raise ConfigError(f"model.checkpoint {cfg.model.checkpoint!r} does not exist")
-    if cfg.dist.fsdp:
-        raise ConfigError("dist.fsdp=true is not implemented yet (the EMA teacher needs shard-local updates); "
-                          "use DDP (dist.fsdp=false)")
+    if cfg.dist.fsdp and cfg.trainer.compile:
+        raise ConfigError("dist.fsdp=true with trainer.compile=true is untested; drop one")
     if t.steps < 1:
         raise ConfigError(f"trainer.steps must be >= 1, got {t.steps}")
     if o.warmup_steps >= t.steps and t.steps > 1:

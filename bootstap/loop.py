@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from bootstap import checkpoint as ckpt
-from bootstap import dist
+from bootstap import dist, sharding
 from bootstap.batches import BatchMaker, Feed
 from bootstap.config import ConfigError, TrainConf, validate
 from bootstap.losses import LossWeights
@@ -40,12 +40,12 @@ def code_version() -> str:
         return "unknown"
 
 
-def teacher_digest(model: torch.nn.Module) -> str:
+def teacher_digest(state_dict: dict) -> str:
     import hashlib
 
     h = hashlib.sha256()
-    for p in model.parameters():
-        h.update(p.detach().cpu().numpy().tobytes())
+    for k in sorted(state_dict):
+        h.update(state_dict[k].detach().cpu().numpy().tobytes())
     return h.hexdigest()[:16]
 
 
@@ -138,12 +138,7 @@ def train(cfg: TrainConf, run_dir: Path, config_yaml: str) -> dict:
     log.info("model: %s (%s parameters, image %s)", source, f"{sum(p.numel() for p in student.parameters()):,}",
              student.image_size)
     teacher = EmaTeacher(student).to(device)  # before any DDP wrapping
-    wrapped = student
-    if info.enabled:
-        from torch.nn.parallel import DistributedDataParallel as DDP
-
-        # the only buffer is the fixed sincos table: nothing to broadcast
-        wrapped = DDP(student, device_ids=[info.local_rank] if device.type == "cuda" else None, broadcast_buffers=False)
+    wrapped = sharding.wrap(student, teacher.module, info.enabled, cfg.dist.fsdp, device, info.local_rank)
     if cfg.trainer.compile:
         wrapped = torch.compile(wrapped)
     opt = build_optimizer(student, cfg.optim.lr, cfg.optim.weight_decay, cfg.optim.betas, cfg.optim.eps,
@@ -164,9 +159,9 @@ def train(cfg: TrainConf, run_dir: Path, config_yaml: str) -> dict:
     latest = ckpt.latest(ckpt_root)
     if latest is not None:
         saved = ckpt.load(latest)
-        student.load_state_dict(saved["student"])
-        teacher.module.load_state_dict(saved["teacher"])
-        opt.load_state_dict(saved["optimizer"])
+        sharding.load_full_state_dict(student, saved["student"])
+        sharding.load_full_state_dict(teacher.module, saved["teacher"])
+        sharding.load_optimizer_state_dict(student, opt, saved["optimizer"])
         state.step = saved["step"]
         state.nonfinite_total = saved.get("nonfinite_total", 0)
         state.nonfinite_in_row = saved.get("nonfinite_in_row", 0)
@@ -187,7 +182,10 @@ def train(cfg: TrainConf, run_dir: Path, config_yaml: str) -> dict:
     feed = Feed(maker, state.step, cfg.optim.accum_steps, cfg.data.prefetch)
 
     def save() -> None:
-        digests = [teacher_digest(teacher.module)]
+        # full state dicts (collectives under FSDP: every rank takes part, rank 0 receives)
+        student_sd, teacher_sd = sharding.full_state_dict(student), sharding.full_state_dict(teacher.module)
+        opt_sd = sharding.optimizer_state_dict(student, opt)
+        digests = [teacher_digest(teacher_sd)] if teacher_sd else ["sharded"]
         payload_data = [data_state]
         rngs = [_rng_state(gen)]
         if info.enabled:  # gather every rank's data and RNG state so each resumes its own stream
@@ -195,13 +193,13 @@ def train(cfg: TrainConf, run_dir: Path, config_yaml: str) -> dict:
             torch.distributed.all_gather_object(gathered, (payload_data[0], rngs[0], digests[0]))
             payload_data, rngs = [g[0] for g in gathered], [g[1] for g in gathered]
             digests = [g[2] for g in gathered]
-            if len(set(digests)) != 1:  # teachers must stay identical without communication
+            if not cfg.dist.fsdp and len(set(digests)) != 1:  # DDP: teachers stay identical without communication
                 raise RuntimeError(f"step {state.step}: EMA teachers differ across ranks: {digests}")
         if info.is_main:
             ckpt.save(ckpt_root, state.step, {
                 "model_config": dataclasses.asdict(student.config),
-                "student": student.state_dict(), "teacher": teacher.module.state_dict(),
-                "optimizer": opt.state_dict(), "step": state.step, "data": payload_data, "rng": rngs,
+                "student": student_sd, "teacher": teacher_sd,
+                "optimizer": opt_sd, "step": state.step, "data": payload_data, "rng": rngs,
                 "nonfinite_total": state.nonfinite_total, "nonfinite_in_row": state.nonfinite_in_row,
             }, config_yaml, {"step": state.step, "code_version": code_version(), "model_source": source,
                              "world_size": info.world_size, "teacher_digests": digests},
@@ -228,13 +226,17 @@ def train(cfg: TrainConf, run_dir: Path, config_yaml: str) -> dict:
         if state.step % cfg.logging.log_every == 0 or state.step == cfg.trainer.steps:
             logger.log(state.step, metrics, t_step, t_data, cfg.data.batch_size * cfg.optim.accum_steps)
         last = metrics
-        if cfg.logging.panel_every and state.step % cfg.logging.panel_every == 0 and info.is_main:
+        if cfg.logging.panel_every and state.step % cfg.logging.panel_every == 0:
             from bootstap.panel import write_panel
 
-            write_panel(run_dir / "panels" / f"step-{state.step:07d}.png", teacher, student, micro[0], logger,
-                        state.step)
-        if evaluator is not None and cfg.eval.every and state.step % cfg.eval.every == 0:
-            evaluator.run(teacher.module, state.step, logger, run_dir)
+            t_plain, s_plain = sharding.plain_model(teacher.module, info.rank), sharding.plain_model(student, info.rank)
+            if info.is_main:
+                write_panel(run_dir / "panels" / f"step-{state.step:07d}.png", t_plain, s_plain, micro[0], logger,
+                            state.step)
+        if has_sets and cfg.eval.every and state.step % cfg.eval.every == 0:
+            plain = sharding.plain_model(teacher.module, info.rank)
+            if evaluator is not None:
+                evaluator.run(plain, state.step, logger, run_dir)
         stopping = dist.any_rank(stop.requested is not None)  # every rank saves and exits together
         if state.step % cfg.trainer.checkpoint_every == 0 or state.step == cfg.trainer.steps or stopping:
             save()
@@ -246,14 +248,15 @@ def train(cfg: TrainConf, run_dir: Path, config_yaml: str) -> dict:
             return last
 
     feed.close()
+    final = sharding.plain_model(teacher.module, info.rank)  # a collective under FSDP
     if info.is_main:
         if evaluator is not None and not cfg.eval.every:
-            evaluator.run(teacher.module, state.step, logger, run_dir)
+            evaluator.run(final, state.step, logger, run_dir)
         export_dir = run_dir / "export"
         meta = {"steps": state.step, "code_version": code_version(), "init": source, "mode": cfg.mode}
-        export_checkpoint(teacher.module, export_dir / "teacher.pt", "bootstap", meta)
-        export_checkpoint(teacher.module, export_dir / "teacher_ckpt.npz", "npz")
-        export_checkpoint(teacher.module, export_dir / "teacher_torch.pt", "torch")
+        export_checkpoint(final, export_dir / "teacher.pt", "bootstap", meta)
+        export_checkpoint(final, export_dir / "teacher_ckpt.npz", "npz")
+        export_checkpoint(final, export_dir / "teacher_torch.pt", "torch")
         (export_dir / "README.txt").write_text(
             "teacher.pt: bootstap format (model.load_checkpoint / bootstap --checkpoint)\n"
             "teacher_ckpt.npz: official JAX layout (tapnext_torch_utils.restore_model_from_jax_checkpoint)\n"

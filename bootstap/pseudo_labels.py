@@ -193,22 +193,21 @@ def make_pseudo_labels(teacher: TeacherFn, teacher_video: torch.Tensor, matrices
     q_yx_student = torch.nan_to_num(q_yx_student).clamp(min=0.0)  # dropped tracks still need a sane query
     q_yx_teacher = torch.nan_to_num(q_yx_teacher).clamp(min=0.0)
     cycle_checked = torch.zeros_like(keep)
-    if cfg.cycle_filter and (t_s != tq).any():
+    if cfg.cycle_filter:  # the passes run whatever the data says: under FSDP a teacher call is a collective
         # Re-query the teacher at (t_s, its own track) and run towards the original query frame:
         # on the reversed clip when t_s > t_q, forwards when t_s < t_q (only with reverse_teacher).
         requery = torch.cat([t_s[..., None].float(), q_yx_teacher], -1)
         back = torch.zeros(b, num_queries, 2, device=dev)
         back_conf = torch.zeros(b, num_queries, dtype=torch.bool, device=dev)
         later = t_s > tq
-        if later.any():
-            rv, rq = _reverse(teacher_video, requery)
-            rt, rl, rvis = teacher(rv, rq)[:3]
-            rc, _ = _confidence(rt, rl, rvis, cfg, bin_size, bins_y)
-            at = (t - 1 - tq).clamp(0, t - 1)
-            back = torch.where(later[..., None], rt.gather(1, at[:, None, :, None].expand(b, 1, num_queries, 2))[:, 0], back)
-            back_conf = torch.where(later, rc.gather(1, at[:, None, :])[:, 0], back_conf)
+        rv, rq = _reverse(teacher_video, requery)
+        rt, rl, rvis = teacher(rv, rq)[:3]
+        rc, _ = _confidence(rt, rl, rvis, cfg, bin_size, bins_y)
+        at = (t - 1 - tq).clamp(0, t - 1)
+        back = torch.where(later[..., None], rt.gather(1, at[:, None, :, None].expand(b, 1, num_queries, 2))[:, 0], back)
+        back_conf = torch.where(later, rc.gather(1, at[:, None, :])[:, 0], back_conf)
         earlier = t_s < tq
-        if earlier.any():
+        if cfg.reverse_teacher:  # only then can a student query precede the teacher's
             ft, fl, fvis = teacher(teacher_video, requery)[:3]
             fc, _ = _confidence(ft, fl, fvis, cfg, bin_size, bins_y)
             at = tq.clamp(0, t - 1)

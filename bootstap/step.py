@@ -152,7 +152,8 @@ def train_step(state: TrainState, micro_batches: list[Batch], cfg: StepConfig) -
             loss = _micro_loss(state, mb, cfg, raw) / n
             loss.backward()
         loss_sum += float(loss.detach())
-    grad_norm = float(torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip if cfg.grad_clip > 0 else math.inf))
+    norm = torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip if cfg.grad_clip > 0 else math.inf)
+    grad_norm = float(norm.full_tensor() if hasattr(norm, "full_tensor") else norm)  # DTensor under FSDP
     lr = cfg.lr_at(state.step)
     momentum = cfg.momentum_at(state.step)
     skipped = not (math.isfinite(loss_sum) and math.isfinite(grad_norm))

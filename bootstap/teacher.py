@@ -13,6 +13,8 @@ import copy
 import torch
 from torch import nn
 
+from bootstap.sharding import local
+
 
 class EmaTeacher(nn.Module):
     def __init__(self, student: nn.Module):
@@ -33,8 +35,13 @@ class EmaTeacher(nn.Module):
     @torch.no_grad()
     def update(self, student: nn.Module, momentum: float) -> None:
         """EMA of the parameters; buffers (the fixed sincos table) are copied."""
-        t_params = list(self.module.parameters())
-        s_params = [p.detach().float() for p in _unwrap(student).parameters()]
+        # local shards under FSDP (student and teacher are sharded alike): no communication. The
+        # root of an FSDP module can stay unsharded after a forward without a backward: reshard first.
+        for m in (self.module, _unwrap(student)):
+            if hasattr(m, "reshard"):
+                m.reshard()
+        t_params = [local(p) for p in self.module.parameters()]
+        s_params = [local(p.detach()).float() for p in _unwrap(student).parameters()]
         if len(t_params) != len(s_params):
             raise RuntimeError(f"teacher has {len(t_params)} parameter tensors, student {len(s_params)}")
         if momentum == 1.0:

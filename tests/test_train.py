@@ -356,3 +356,25 @@ def test_padded_frames_are_never_supervised_nor_queried():
     assert pl.targets.coord_mask[0, 4:].sum() == 0 and pl.targets.vis_mask[0, 4:].sum() == 0
     assert pl.targets.coord_mask[0, :4].sum() > 0
     assert (pl.query_points[0, :, 0] < 4).all()
+
+
+def _torchrun(args, cwd, port):
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    return subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2",
+                           f"--master_port={port}", "-m", "bootstap.cli", "train", *args], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=600)
+
+
+def test_fsdp_two_ranks_resume_equals_uninterrupted_and_exports(tmp_path):
+    from model.checkpoint import load_checkpoint
+
+    common = [*TINY_OVERRIDES, "trainer.steps=4", "data.batch_size=4", "dist.fsdp=true",
+              "trainer.checkpoint_every=100"]
+    full, split = tmp_path / "full", tmp_path / "split"
+    res = _torchrun([*common, f"hydra.run.dir={full}"], tmp_path, 29581)
+    assert res.returncode == 0, res.stderr[-4000:]
+    assert _torchrun([*common, "trainer.stop_after=2", f"hydra.run.dir={split}"], tmp_path, 29582).returncode == 0
+    res = _torchrun([*common, f"hydra.run.dir={split}"], tmp_path, 29583)
+    assert res.returncode == 0, res.stderr[-4000:]
+    assert _losses(split) == _losses(full) and len(_losses(full)) == 4
+    assert load_checkpoint(full / "export" / "teacher.pt").config.width == 32

@@ -8,6 +8,7 @@ import numpy as np
 import torch
 
 from bootstap.pseudo_labels import warp_yx
+from bootstap.sharding import unwrap
 from bootstap.step import Batch
 from bootstap.viz import contact_sheet, draw_tracks, write_png
 
@@ -20,7 +21,7 @@ def _to_uint8(video: torch.Tensor) -> np.ndarray:
 def render_panel(teacher, student, batch: Batch, grid: int = 6) -> np.ndarray | None:
     """RGB image: top row teacher on the clean clip, bottom row student on the augmented view
     (real stream), or the student on a synthetic clip when there is no real stream."""
-    core = getattr(student, "module", student)
+    core = unwrap(student)
     was_training = core.training
     core.eval()
     try:

@@ -34,14 +34,7 @@ from bootstap.data.tapvid import resize_video
 from model.heads import tracker_certainty, visibility
 
 
-def unwrap(model: Any) -> Any:
-    """The TAPNext inside DDP / torch.compile wrappers (anything with `.module` / `._orig_mod`)."""
-    while not hasattr(model, "image_size"):
-        inner = getattr(model, "module", None) or getattr(model, "_orig_mod", None)
-        if inner is None:
-            raise TypeError(f"{type(model).__name__} is not a TAPNext (no image_size)")
-        model = inner
-    return model
+from bootstap.sharding import unwrap  # noqa: E402  (re-exported: the one unwrapping rule)
 
 
 resize_frames = resize_video  # one resize rule for every reader and predictor

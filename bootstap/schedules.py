@@ -18,13 +18,3 @@ def cosine_ramp(step: int, total: int, start: float, end: float) -> float:
     """From `start` at step 0 to `end` at `total` along a half cosine (dinov2's momentum schedule)."""
     progress = min(1.0, step / max(1, total))
     return end - (end - start) * 0.5 * (1 + math.cos(math.pi * progress))
-
-
-def piecewise(step: int, boundaries: list[int], values: list) -> object:
-    """values[i] for boundaries[i-1] <= step < boundaries[i] (len(values) == len(boundaries) + 1)."""
-    if len(values) != len(boundaries) + 1:
-        raise ValueError(f"piecewise schedule needs {len(boundaries) + 1} values, got {len(values)}")
-    for b, v in zip(boundaries, values):
-        if step < b:
-            return v
-    return values[-1]

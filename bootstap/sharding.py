@@ -31,6 +31,16 @@ def wrap(student: nn.Module, teacher: nn.Module, enabled: bool, fsdp: bool, devi
     return DDP(student, device_ids=[local_rank] if device.type == "cuda" else None, broadcast_buffers=False)
 
 
+def unwrap(model):
+    """The TAPNext inside DDP / torch.compile wrappers (anything with `.module` / `._orig_mod`)."""
+    while not hasattr(model, "image_size"):
+        inner = getattr(model, "module", None) or getattr(model, "_orig_mod", None)
+        if inner is None:
+            raise TypeError(f"{type(model).__name__} is not a TAPNext (no image_size)")
+        model = inner
+    return model
+
+
 def is_sharded(model: nn.Module) -> bool:
     return any(hasattr(p, "to_local") for p in model.parameters())
 

@@ -18,6 +18,7 @@ from torch import nn
 from bootstap.losses import LossWeights, Targets, supervised_targets, tracking_loss
 from bootstap.pseudo_labels import PseudoLabelConfig, make_pseudo_labels
 from bootstap.schedules import cosine_ramp, warmup_cosine
+from bootstap.sharding import unwrap
 from bootstap.teacher import EmaTeacher
 
 
@@ -92,10 +93,6 @@ class NonFiniteError(RuntimeError):
     pass
 
 
-def _core(model: nn.Module) -> nn.Module:
-    return getattr(model, "module", model)
-
-
 def _autocast(device: torch.device, dtype: torch.dtype | None):
     if dtype is None:
         return contextlib.nullcontext()
@@ -103,7 +100,7 @@ def _autocast(device: torch.device, dtype: torch.dtype | None):
 
 
 def _micro_loss(state: TrainState, batch: Batch, cfg: StepConfig, metrics: dict) -> torch.Tensor:
-    core = _core(state.student)
+    core = unwrap(state.student)  # through DDP and torch.compile wrappers
     dev = next(core.parameters()).device
     total = torch.zeros((), device=dev)
     nb, bs = core.num_bins, core.bin_size

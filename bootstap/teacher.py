@@ -13,7 +13,7 @@ import copy
 import torch
 from torch import nn
 
-from bootstap.sharding import local
+from bootstap.sharding import local, unwrap
 
 
 class EmaTeacher(nn.Module):
@@ -37,18 +37,14 @@ class EmaTeacher(nn.Module):
         """EMA of the parameters; buffers (the fixed sincos table) are copied."""
         # local shards under FSDP (student and teacher are sharded alike): no communication. The
         # root of an FSDP module can stay unsharded after a forward without a backward: reshard first.
-        for m in (self.module, _unwrap(student)):
+        for m in (self.module, unwrap(student)):
             if hasattr(m, "reshard"):
                 m.reshard()
         t_params = [local(p) for p in self.module.parameters()]
-        s_params = [local(p.detach()).float() for p in _unwrap(student).parameters()]
+        s_params = [local(p.detach()).float() for p in unwrap(student).parameters()]
         if len(t_params) != len(s_params):
             raise RuntimeError(f"teacher has {len(t_params)} parameter tensors, student {len(s_params)}")
         if momentum == 1.0:
             return
         torch._foreach_mul_(t_params, momentum)
         torch._foreach_add_(t_params, s_params, alpha=1.0 - momentum)
-
-
-def _unwrap(model: nn.Module) -> nn.Module:
-    return getattr(model, "module", model)

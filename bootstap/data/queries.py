@@ -102,10 +102,3 @@ def sample_training_queries(
     xy = tracks[idx, t] if len(idx) else np.zeros((0, 2), dtype=np.float32)
     query = np.stack([t.astype(np.float32), xy[:, 1], xy[:, 0]], axis=-1).astype(np.float32)
     return idx, query.reshape(-1, 3)
-
-
-def gather_queried(
-    tracks: np.ndarray, occluded: np.ndarray, indices: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """The rows chosen by `sample_training_queries` as float32 tracks and bool occlusion."""
-    return np.asarray(tracks, dtype=np.float32)[indices], np.asarray(occluded, dtype=bool)[indices]

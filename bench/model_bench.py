@@ -307,6 +307,7 @@ def bench_config(name: str, args, ref, ceilings: dict, log=print) -> dict:
     if ref is not None:
         models["official"] = build_official(ref, c, args.checkpointing, sd)
     result = {"config": name, **c, "checkpointing": args.checkpointing, "rows": [], "ratios": [], "checks": {}}
+    compiled = torch.compile(ours_model) if args.compile else None
 
     # correctness guard (float32, eval): ours' offline outputs == official's
     if ref is not None:
@@ -343,7 +344,16 @@ def bench_config(name: str, args, ref, ceilings: dict, log=print) -> dict:
                 online_out[k] = out
                 return s
 
-            onl = alternate({k: (lambda k=k, r=r: online(k, r)) for k, r in runners.items()}, args.reps)
+            onl_fns = {k: (lambda k=k, r=r: online(k, r)) for k, r in runners.items()}
+            if args.compile:  # ours' per-frame step through torch.compile (warm-up pass compiles it)
+                rc = Runner("ours", compiled, bin_size, num_bins, bf16)
+                onl_fns["ours_compiled"] = lambda rc=rc: online("ours_compiled", rc)
+            onl = alternate(onl_fns, args.reps)
+            if args.compile:
+                d = max_diffs(online_out["ours_compiled"], online_out["ours"])
+                result["checks"][f"online_compiled_{dtype}_max_abs_diff"] = d
+                if not d["tracks"] <= (ATOL if not bf16 else 0.5):
+                    raise AssertionError(f"{name}: compiled online tracks differ from eager by {d['tracks']}")
             if ref is not None:
                 result["checks"][f"online_{dtype}_max_abs_diff"] = max_diffs(online_out["ours"], online_out["official"])
             ceil = ceilings["bf16_gflops" if bf16 else "fp32_gflops"]
@@ -357,6 +367,10 @@ def bench_config(name: str, args, ref, ceilings: dict, log=print) -> dict:
                 row["gflops"] = {"train": row["flops"]["train"] / row["train_s"] / 1e9,
                                  "offline": row["flops"]["offline"] / row["offline_s"] / 1e9,
                                  "online": row["flops"]["online_per_frame"] / row["online_s_per_frame"] / 1e9}
+                if k == "ours" and "ours_compiled" in onl:
+                    row["online_compiled_s_per_frame"] = statistics.median(onl["ours_compiled"])
+                    row["raw"]["online_compiled_s_per_frame"] = onl["ours_compiled"]
+                    row["gflops"]["online_compiled"] = row["flops"]["online_per_frame"] / row["online_compiled_s_per_frame"] / 1e9
                 if k == "ours" and "ours_final" in tr:
                     row["train_final_s"] = statistics.median(tr["ours_final"])
                     row["raw"]["train_final_s"] = tr["ours_final"]
@@ -376,6 +390,8 @@ def bench_config(name: str, args, ref, ceilings: dict, log=print) -> dict:
                         for k in ("ours", "official"))
                 ratio = {"dtype": dtype, **{m: f[m] / o[m] for m in ("train_s", "offline_s", "online_s_per_frame")},
                          "train_final_s": f["train_s"] / o["train_final_s"]}
+                if "online_compiled_s_per_frame" in o:
+                    ratio["online_compiled"] = f["online_s_per_frame"] / o["online_compiled_s_per_frame"]
                 for mode in ("train", "offline"):
                     mo, mf = o.get(f"mem_{mode}", {}), f.get(f"mem_{mode}", {})
                     if "peak_mib" in mo and "peak_mib" in mf and mf["peak_mib"] > 0:
@@ -415,7 +431,7 @@ def format_ceilings(ceil: dict) -> str:
 
 def format_table(res: dict) -> str:
     hdr = ("| config | image | W/D/heads/L | T | Q | impl | dtype | train ms (a) | train final-loss ms (c) "
-           "| offline ms | online ms/frame "
+           "| offline ms | online ms/frame | online compiled ms/frame (d) "
            "| train peak MiB | offline peak MiB | train GFLOP/s (% ceil) | offline GFLOP/s (% ceil) | online GFLOP/s (% ceil) |")
     lines = [hdr, "|" + "---|" * (hdr.count("|") - 1)]
     for cr in res["configs"]:
@@ -424,12 +440,12 @@ def format_table(res: dict) -> str:
         for r in cr["rows"]:
             tf = r.get("train_final_s", r["train_s"] if r["impl"] == "official" else None)
             lines.append(f"{shape}| {r['impl']} | {r['dtype']} | {_ms(r['train_s'])} | {_ms(tf)} | {_ms(r['offline_s'])} "
-                         f"| {_ms(r['online_s_per_frame'])} | {_mem(r, 'train')} | {_mem(r, 'offline')} "
+                         f"| {_ms(r['online_s_per_frame'])} | {_ms(r.get('online_compiled_s_per_frame'))} | {_mem(r, 'train')} | {_mem(r, 'offline')} "
                          f"| {_gf(r, 'train')} | {_gf(r, 'offline')} | {_gf(r, 'online')} |")
         for q in cr["ratios"]:
             lines.append(f"{shape}| **official/ours** (time), **ours/official** (mem) | {q['dtype']} "
                          f"| {_x(q['train_s'])} | {_x(q.get('train_final_s'))} | {_x(q['offline_s'])} "
-                         f"| {_x(q['online_s_per_frame'])} "
+                         f"| {_x(q['online_s_per_frame'])} | {_x(q.get('online_compiled'))} "
                          f"| {_x(q.get('mem_train'))} | {_x(q.get('mem_offline'))} | | | |")
     return "\n".join(lines)
 
@@ -445,7 +461,9 @@ ceiling above. Ratios > 1 for time mean ours is faster; < 1 for memory means our
     bins to model pixels. Official .train() uses its pscan, whose gradients are wrong; timed as shipped.
 (b) correctness guard: ours' float32 offline outputs equal the official's within 1e-3 (asserted before timing).
 (c) train final-loss: ours with return_intermediates=False and the loss on the final outputs only, i.e. the
-    official's workload (its column repeats the official's train time); the ratio compares like with like."""
+    official's workload (its column repeats the official's train time); the ratio compares like with like.
+(d) --compile: ours' online step through torch.compile (inductor C++ kernels; one warm-up pass compiles it, not
+    timed), checked against ours' eager online outputs; the ratio is the official's eager time over it."""
 
 
 def run_bench(args, log=print) -> dict:
@@ -488,6 +506,7 @@ def add_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--bf16", action="store_true", help="add bf16-autocast rows")
     ap.add_argument("--reference", metavar="PATH", help="tapnet checkout root to compare against the official module")
     ap.add_argument("--checkpointing", action="store_true", help="use_checkpointing=True for both implementations")
+    ap.add_argument("--compile", action="store_true", help="add ours' online step through torch.compile")
     ap.add_argument("--no-memory", action="store_true", help="skip the peak-RSS subprocesses")
     ap.add_argument("--ceiling-n", type=int, default=2048, help="matmul size for the ceiling (default 2048)")
     ap.add_argument("--ceiling-reps", type=int, default=3, help="ceiling repetitions (best is kept)")

@@ -47,6 +47,7 @@ def main(argv: list[str]) -> int:
     p.add_argument("--support-grid", type=int, default=0, help="n x n support points tracked jointly, not output")
     p.add_argument("--max-frames", type=int, default=None)
     p.add_argument("--device", default="cpu")
+    p.add_argument("--compile", action="store_true", help="torch.compile the per-frame step (online only; pays off on long videos)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
 
@@ -78,7 +79,8 @@ def main(argv: list[str]) -> int:
         print(f"bootstap track: query {queries[bad][0].tolist()} is outside the video "
               f"({len(video)} frames, {size[1]}x{size[0]} px)", file=sys.stderr)
         return 2
-    tracker = Tracker(model, device=args.device, use_certainty=args.certainty, support_grid=args.support_grid)
+    tracker = Tracker(model, device=args.device, use_certainty=args.certainty, support_grid=args.support_grid,
+                      compile=args.compile)
     t0 = time.perf_counter()
     result = tracker.track(video, queries, online=not args.offline)
     elapsed = time.perf_counter() - t0

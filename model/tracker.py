@@ -58,11 +58,16 @@ class Tracker:
 
     support_grid: n adds an n x n grid of support points at frame 0, tracked jointly and
     dropped from the output (method.md §G.2). use_certainty applies the §A.8 rule.
+    compile: online frames run through `torch.compile(model)` (fused kernels for the
+    overhead-bound per-frame step; the first frames pay the compile time, see bench/RESULTS.md).
     """
 
     def __init__(self, model: TAPNext, device: str | torch.device = "cpu", use_certainty: bool = False,
-                 certainty_radius: int = 8, support_grid: int = 0, autocast_dtype: torch.dtype | None = None):
+                 certainty_radius: int = 8, support_grid: int = 0, autocast_dtype: torch.dtype | None = None,
+                 compile: bool = False):
         self.model = model.to(device).eval()
+        # the per-frame step is a fixed-shape graph; `step` (a Python int) becomes dynamic on recompile
+        self._frame_model = torch.compile(self.model) if compile else self.model
         self.device = torch.device(device)
         self.use_certainty = use_certainty
         self.certainty_radius = certainty_radius
@@ -92,10 +97,11 @@ class Tracker:
         tyx = np.stack([q[:, 0], q[:, 2] * mh / h, q[:, 1] * mw / w], -1)
         return torch.from_numpy(tyx)[None].to(self.device)
 
-    def _step(self, frames: torch.Tensor, queries: torch.Tensor | None, state):
+    def _step(self, frames: torch.Tensor, queries: torch.Tensor | None, state, online: bool = False):
+        model = self._frame_model if online else self.model
         with torch.inference_mode(), torch.autocast(self.device.type, dtype=self.autocast_dtype or torch.bfloat16,
                                                     enabled=self.autocast_dtype is not None):
-            tracks, logits, vis, state = self.model(frames[None], queries, state)
+            tracks, logits, vis, state = model(frames[None], queries, state)
             prob = torch.sigmoid(vis.float())[..., 0]
             if self.use_certainty:  # the certainty window lives in coordinate-head bins
                 bins = tracks / tracks.new_tensor(self.model.bin_size)
@@ -138,7 +144,7 @@ class Tracker:
                 q = self._model_queries(queries, size)
             elif frame.shape[:2] != size:
                 raise ValueError(f"frame size changed from {size} to {frame.shape[:2]}")
-            tracks, prob, state = self._step(self._prep(frame)[None], q if state is None else None, state)
+            tracks, prob, state = self._step(self._prep(frame)[None], q if state is None else None, state, online=True)
             out_t.append(tracks)
             out_p.append(prob)
         if state is None:

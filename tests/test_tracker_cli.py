@@ -48,6 +48,17 @@ def test_tracker_online_equals_offline_with_later_queries():
     assert np.array_equal(on.visible, off.visible)
 
 
+@pytest.mark.slow
+def test_compiled_online_tracker_equals_eager():
+    m = tiny(2)
+    frames = video(t=12)
+    queries = np.array([[0, 5, 5], [3, 40, 30]], np.float32)
+    eager = Tracker(m).track(iter(list(frames)), queries, online=True)
+    compiled = Tracker(m, compile=True).track(iter(list(frames)), queries, online=True)
+    assert np.allclose(compiled.tracks, eager.tracks, atol=1e-3)
+    assert np.allclose(compiled.visible_prob, eager.visible_prob, atol=1e-4)
+
+
 def test_tracker_support_grid_and_bad_queries():
     m = tiny(2)
     frames = video()

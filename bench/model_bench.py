@@ -506,11 +506,43 @@ def add_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--bf16", action="store_true", help="add bf16-autocast rows")
     ap.add_argument("--reference", metavar="PATH", help="tapnet checkout root to compare against the official module")
     ap.add_argument("--checkpointing", action="store_true", help="use_checkpointing=True for both implementations")
+    ap.add_argument("--memory-only", action="store_true", help="only the peak-RSS rows (no timing in this process)")
     ap.add_argument("--compile", action="store_true", help="add ours' online step through torch.compile")
     ap.add_argument("--no-memory", action="store_true", help="skip the peak-RSS subprocesses")
     ap.add_argument("--ceiling-n", type=int, default=2048, help="matmul size for the ceiling (default 2048)")
     ap.add_argument("--ceiling-reps", type=int, default=3, help="ceiling repetitions (best is kept)")
     ap.add_argument("--json", metavar="PATH", help="write all numbers to PATH")
+
+
+def memory_only(args) -> int:
+    """Peak-RSS rows only, with no timing in this process: at S-256 the timed runs leave the parent
+    holding many GiB, which starves the fresh worker processes."""
+    names = [n.strip() for n in args.configs.split(",") if n.strip()]
+    impls = ["ours"] + (["official"] if args.reference else [])
+    out = {}
+    print("| config | dtype | checkpointing | mode | " + " | ".join(f"{k} peak MiB" for k in impls)
+          + (" | ours/official |" if args.reference else " |"))
+    print("|---" * (4 + len(impls) + bool(args.reference)) + "|")
+    for name in names:
+        if name not in CONFIGS:
+            raise SystemExit(f"unknown config {name!r}; choose from {list(CONFIGS)}")
+        with tempfile.NamedTemporaryFile(suffix=".pt") as f:
+            torch.save(build_ours(CONFIGS[name], False).state_dict(), f.name)
+            for bf16 in ([False, True] if args.bf16 else [False]):
+                for mode in ("train", "offline"):
+                    got = {k: measure_memory({"config": name, "impl": k, "mode": mode, "bf16": bf16,
+                                              "threads": args.threads, "checkpointing": args.checkpointing,
+                                              "weights": f.name, "reference": args.reference}) for k in impls}
+                    out[f"{name}/{'bf16' if bf16 else 'fp32'}/{mode}"] = got
+                    cells = [_mem({"mem_x": got[k]}, "x") for k in impls]
+                    ratio = ""
+                    if args.reference and all("peak_mib" in got[k] for k in impls):
+                        ratio = f" {got['ours']['peak_mib'] / got['official']['peak_mib']:.2f}x |"
+                    print(f"| {name} | {'bf16' if bf16 else 'fp32'} | {args.checkpointing} | {mode} | "
+                          + " | ".join(cells) + " |" + ratio, flush=True)
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=2))
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -522,6 +554,8 @@ def main(argv: list[str] | None = None) -> int:
     if args._mem_worker:
         print(json.dumps(mem_worker(json.loads(args._mem_worker))))
         return 0
+    if args.memory_only:
+        return memory_only(args)
     if args.profile:
         if args.profile not in CONFIGS:
             raise SystemExit(f"unknown config {args.profile!r}; choose from {list(CONFIGS)}")

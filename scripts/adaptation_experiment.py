@@ -114,6 +114,7 @@ def main() -> int:
     p.add_argument("--steps", type=int, default=150)
     p.add_argument("--gen-videos", type=int, default=8)
     p.add_argument("--runs", nargs="*", default=list(RUNS))
+    p.add_argument("--tag", default="", help="suffix of the docs/img/finetune*_{losses,eval}.png plots")
     args = p.parse_args()
     if not all(v.is_file() for v in HELD_OUT):
         print(f"error: held-out videos not found under {VIDEOS}", file=sys.stderr)
@@ -128,13 +129,13 @@ def main() -> int:
             bootstap("train", "experiment=finetune_real", f"model.checkpoint={args.init}",
                      f"trainer.steps={args.steps}", *RUNS[name], f"hydra.run.dir={run}")
         run_dirs[name] = run
-    results = {"before (small-synthetic)": evaluate("before", args.init, args.out / "eval", real_texture, args.gen_videos)}
+    results = {f"before ({args.init.stem})": evaluate("before", args.init, args.out / "eval", real_texture, args.gen_videos)}
     for name, run in run_dirs.items():
         results[f"after: {name}"] = evaluate(name, run / "export" / "teacher.pt", args.out / "eval", real_texture,
                                             args.gen_videos)
     (args.out / "results.json").write_text(json.dumps(results, indent=1, default=str))
-    plot_curves(run_dirs, REPO / "docs" / "img" / "finetune_losses.png", ["loss", "real/loss", "keep_rate"])
-    plot_curves(run_dirs, REPO / "docs" / "img" / "finetune_eval.png",
+    plot_curves(run_dirs, REPO / "docs" / "img" / f"finetune{args.tag}_losses.png", ["loss", "real/loss", "keep_rate"])
+    plot_curves(run_dirs, REPO / "docs" / "img" / f"finetune{args.tag}_eval.png",
                 ["eval/labeled/average_jaccard", "eval/unlabeled/equivariance_median"])
     print("\n".join(table(results)))
     return 0

@@ -30,7 +30,8 @@ runs cancels in the ratios. Batch 1, float32 unless `--bf16` (adds bf16-autocast
             (`echo 5 > /proc/self/clear_refs`), one train step (or offline forward) runs, and VmHWM
             is read. Reported: VmHWM - VmRSS(before build), i.e. weights (+ grads) + activations +
             workspace. The step-only growth (VmHWM - VmRSS after loading) is in the JSON. Without
-            clear_refs it falls back to ru_maxrss (an upper bound; flagged in the JSON).
+            clear_refs it falls back to ru_maxrss (an upper bound; flagged in the JSON). The workers
+            and `--memory-only` live in bench/memory_bench.py.
 
 FLOPs are counted analytically (`forward_flops`); GFLOP/s = FLOPs / median time, and its fraction of
 the fp32 (or bf16) matmul ceiling measured in the same run.
@@ -40,13 +41,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import gc
 import json
 import os
-import platform
-import re
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -58,9 +55,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # run from a checkout, installed or not
 
 from bootstap.losses import LossWeights, supervised_targets, tracking_loss  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_report import FOOTNOTES, format_ceilings, format_table  # noqa: E402,F401  (FOOTNOTES: bench/run.py)
+from costs import PATCH, forward_flops, machine_info, measure_ceilings, train_flops  # noqa: E402,F401
 from model import TAPNext  # noqa: E402
 
-PATCH = 8
 CONFIGS: dict[str, dict[str, int]] = {
     "tiny": dict(image=64, width=128, depth=4, heads=4, lru=128, T=16, Q=32),
     "small": dict(image=128, width=256, depth=6, heads=4, lru=256, T=16, Q=64),
@@ -70,77 +70,6 @@ ATOL = 1e-3  # ours vs official, float32 offline outputs
 MIB = 1024.0 * 1024.0
 
 
-# ---------------------------------------------------------------------------------------------- FLOPs
-def forward_flops(c: dict[str, int], t: int, head_sets: int = 1) -> float:
-    """Analytic multiply-add FLOPs (x2) of one forward over `t` frames; elementwise ops ignored.
-
-    Per frame: tokens N = (H/8)(W/8) + Q, patches P = (H/8)(W/8). Per layer, every token goes
-    through these linears (parameter count, W = width, L = lru_width, H = heads):
-        SSM   linear_x, linear_y, linear_out      3·W·L
-              block-diagonal input + a gates      2·L·L/H
-              GeGLU up (2 x W->4W), down (4W->W)  8W² + 4W²
-        ViT   qkv 3W², out W², MLP W->4W->W 8W²   12W²
-    so linear FLOPs = 2·N·(3WL + 2L²/H + 24W²), plus attention QKᵀ and AV = 4·N²·W.
-    Heads per prediction set and frame: 2·Q·[(W·256 + 256·256 + 256·512) + (W·256 + 256·256 + 256·1)].
-    Patch embedding: 2·P·(3·8·8·W).
-    forward = t · (depth · layer + head_sets · heads + patch).
-    Checked against `torch.utils.flop_counter.FlopCounterMode` on ours' forward (tiny, small): the
-    counts agree once the attention term is removed (the counter does not count CPU fused SDPA).
-    """
-    w, L, h, d, q = c["width"], c["lru"], c["heads"], c["depth"], c["Q"]
-    p = (c["image"] // PATCH) ** 2
-    n = p + q
-    layer = 2 * n * (3 * w * L + 2 * L * L / h + 24 * w * w) + 4 * n * n * w
-    heads = 2 * q * ((w * 256 + 256 * 256 + 256 * 512) + (w * 256 + 256 * 256 + 256 * 1))
-    patch = 2 * p * (3 * PATCH * PATCH * w)
-    return float(t * (d * layer + head_sets * heads + patch))
-
-
-def train_flops(c: dict[str, int], t: int, per_layer: bool, checkpointing: bool) -> float:
-    """Backward ≈ 2x forward; activation checkpointing recomputes the forward once more.
-
-    Ours trains on depth + 1 prediction sets (every block + the final), the official on one."""
-    f = forward_flops(c, t, head_sets=c["depth"] + 1 if per_layer else 1)
-    return f * (4.0 if checkpointing else 3.0)
-
-
-# ------------------------------------------------------------------------------------------- machine
-def machine_info() -> dict:
-    cpu = "unknown"
-    with contextlib.suppress(OSError):
-        m = re.search(r"model name\s*:\s*(.*)", Path("/proc/cpuinfo").read_text())
-        cpu = m.group(1).strip() if m else cpu
-    load = os.getloadavg() if hasattr(os, "getloadavg") else None
-    return {"nproc": os.cpu_count(), "cpu": cpu, "torch": torch.__version__, "python": platform.python_version(),
-            "threads": torch.get_num_threads(), "mkldnn": torch.backends.mkldnn.is_available(),
-            "loadavg_at_start": load, "date": time.strftime("%Y-%m-%d %H:%M:%S %Z")}
-
-
-def _best_seconds(fn, reps: int) -> float:
-    fn()
-    best = float("inf")
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
-
-
-def measure_ceilings(n: int = 2048, reps: int = 3, copy_mib: int = 256) -> dict:
-    """Best-of-reps fp32 and bf16 n x n @ n x n matmul GFLOP/s and large-tensor clone GB/s (read+write)."""
-    g = torch.Generator().manual_seed(0)
-    a, b = torch.randn(n, n, generator=g), torch.randn(n, n, generator=g)
-    fp32 = 2 * n**3 / _best_seconds(lambda: torch.mm(a, b), reps) / 1e9
-    ab, bb = a.bfloat16(), b.bfloat16()
-    bf16 = 2 * n**3 / _best_seconds(lambda: torch.mm(ab, bb), reps) / 1e9
-    del a, b, ab, bb
-    x = torch.ones(copy_mib * 1024 * 1024 // 4)
-    copy = 2 * x.numel() * 4 / _best_seconds(lambda: x.clone(), reps) / 1e9
-    del x
-    return {"matmul_n": n, "fp32_gflops": fp32, "bf16_gflops": bf16, "copy_mib": copy_mib, "copy_gbps": copy}
-
-
-# ------------------------------------------------------------------------------------------- models
 def load_reference(path: str):
     root = Path(path).expanduser().resolve()
     if not (root / "tapnet" / "tapnext" / "tapnext_torch.py").is_file():
@@ -244,58 +173,6 @@ def alternate(fns: dict[str, callable], reps: int) -> dict[str, list[float]]:
     return out
 
 
-# ------------------------------------------------------------------------------------------- memory
-def _proc_kib(key: str) -> int | None:
-    with contextlib.suppress(OSError, AttributeError):
-        return int(re.search(rf"{key}:\s+(\d+)", Path("/proc/self/status").read_text()).group(1))
-    return None
-
-
-def mem_worker(spec: dict) -> dict:
-    """Runs in a fresh process: peak RSS of one train step / offline forward (see the module doc)."""
-    import resource  # noqa: PLC0415
-
-    torch.set_num_threads(spec["threads"])
-    c = CONFIGS[spec["config"]]
-    ref = load_reference(spec["reference"]) if spec["impl"] == "official" else None
-    video, qp, tgt = make_inputs(c)
-    gc.collect()
-    rss0 = _proc_kib("VmRSS")
-    maxrss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    sd = torch.load(spec["weights"], mmap=True, weights_only=True)
-    if spec["impl"] == "ours":
-        model = build_ours(c, spec["checkpointing"])
-        model.load_state_dict(sd, strict=True)
-    else:
-        model = build_official(ref, c, spec["checkpointing"], sd)
-    del sd
-    gc.collect()
-    rss1 = _proc_kib("VmRSS")
-    reset = False
-    with contextlib.suppress(OSError):
-        Path("/proc/self/clear_refs").write_text("5")
-        reset = True
-    runner = Runner(spec["impl"], model, (c["image"] / 256, c["image"] / 256), (256, 256), spec["bf16"])
-    if spec["mode"] == "train":
-        runner.train_step(video, qp, tgt)
-    else:
-        runner.offline(video, qp)
-    hwm = _proc_kib("VmHWM") if reset else None
-    if hwm is None or rss0 is None:  # fallback: ru_maxrss (kB on Linux), not resettable -> upper bound
-        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-        return {"peak_mib": (peak - maxrss0) / 1024, "step_mib": None, "weights_mib": None, "method": "ru_maxrss"}
-    return {"peak_mib": (hwm - rss0) / 1024, "step_mib": (hwm - rss1) / 1024, "weights_mib": (rss1 - rss0) / 1024,
-            "method": "VmHWM after clear_refs - VmRSS before build"}
-
-
-def measure_memory(spec: dict) -> dict:
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--_mem-worker", json.dumps(spec)]
-    p = subprocess.run(cmd, capture_output=True, text=True)
-    if p.returncode:
-        return {"error": (p.stderr or p.stdout).strip().splitlines()[-1] if (p.stderr or p.stdout) else f"rc {p.returncode}"}
-    return json.loads(p.stdout.strip().splitlines()[-1])
-
-
 # ------------------------------------------------------------------------------------------- bench
 def bench_config(name: str, args, ref, ceilings: dict, log=print) -> dict:
     c = CONFIGS[name]
@@ -320,6 +197,8 @@ def bench_config(name: str, args, ref, ceilings: dict, log=print) -> dict:
 
     weights_file = None
     if not args.no_memory:
+        import memory_bench  # noqa: PLC0415  (imports this module)
+
         weights_file = tempfile.NamedTemporaryFile(suffix=".pt", delete=False)
         torch.save(sd, weights_file.name)
     try:
@@ -380,7 +259,7 @@ def bench_config(name: str, args, ref, ceilings: dict, log=print) -> dict:
                 if weights_file is not None:
                     log(f"  {name} {dtype}: memory ({k}) ...", flush=True)
                     for mode in ("train", "offline"):
-                        row[f"mem_{mode}"] = measure_memory(
+                        row[f"mem_{mode}"] = memory_bench.measure_memory(
                             {"config": name, "impl": k, "mode": mode, "bf16": bf16, "threads": args.threads,
                              "checkpointing": args.checkpointing, "weights": weights_file.name,
                              "reference": args.reference})
@@ -405,67 +284,6 @@ def bench_config(name: str, args, ref, ceilings: dict, log=print) -> dict:
 
 
 # ------------------------------------------------------------------------------------------- report
-def _ms(s):
-    return f"{1e3 * s:.1f}" if s is not None else "-"
-
-
-def _mem(row, mode):
-    m = row.get(f"mem_{mode}")
-    if not m:
-        return "-"
-    return "err" if "error" in m else f"{m['peak_mib']:.0f}"
-
-
-def _gf(row, m):
-    return f"{row['gflops'][m]:.1f} ({100 * row['ceiling_fraction'][m]:.0f}%)"
-
-
-def _x(v):
-    return f"{v:.2f}x" if v is not None else "-"
-
-
-def format_ceilings(ceil: dict) -> str:
-    return (f"ceilings ({ceil['threads']} thread(s)): fp32 matmul {ceil['matmul_n']}^3 {ceil['fp32_gflops']:.1f} GFLOP/s, "
-            f"bf16 matmul {ceil['bf16_gflops']:.1f} GFLOP/s, copy (clone {ceil['copy_mib']} MiB) {ceil['copy_gbps']:.1f} GB/s")
-
-
-def format_table(res: dict) -> str:
-    hdr = ("| config | image | W/D/heads/L | T | Q | impl | dtype | train ms (a) | train final-loss ms (c) "
-           "| offline ms | online ms/frame | online compiled ms/frame (d) "
-           "| train peak MiB | offline peak MiB | train GFLOP/s (% ceil) | offline GFLOP/s (% ceil) | online GFLOP/s (% ceil) |")
-    lines = [hdr, "|" + "---|" * (hdr.count("|") - 1)]
-    for cr in res["configs"]:
-        shape = (f"| {cr['config']} | {cr['image']} | {cr['width']}/{cr['depth']}/{cr['heads']}/{cr['lru']} "
-                 f"| {cr['T']} | {cr['Q']} ")
-        for r in cr["rows"]:
-            tf = r.get("train_final_s", r["train_s"] if r["impl"] == "official" else None)
-            lines.append(f"{shape}| {r['impl']} | {r['dtype']} | {_ms(r['train_s'])} | {_ms(tf)} | {_ms(r['offline_s'])} "
-                         f"| {_ms(r['online_s_per_frame'])} | {_ms(r.get('online_compiled_s_per_frame'))} | {_mem(r, 'train')} | {_mem(r, 'offline')} "
-                         f"| {_gf(r, 'train')} | {_gf(r, 'offline')} | {_gf(r, 'online')} |")
-        for q in cr["ratios"]:
-            lines.append(f"{shape}| **official/ours** (time), **ours/official** (mem) | {q['dtype']} "
-                         f"| {_x(q['train_s'])} | {_x(q.get('train_final_s'))} | {_x(q['offline_s'])} "
-                         f"| {_x(q['online_s_per_frame'])} | {_x(q.get('online_compiled'))} "
-                         f"| {_x(q.get('mem_train'))} | {_x(q.get('mem_offline'))} | | | |")
-    return "\n".join(lines)
-
-
-FOOTNOTES = """\
-Times: median of the alternating repetitions (one warm-up each), batch 1. online = ms per frame (median over frames
-1..T-1, first call with all queries). Peak MiB: VmHWM after one step in a fresh process minus VmRSS before the model
-was built (weights, grads, activations, workspace). GFLOP/s: analytic FLOPs (forward_flops in this file, elementwise
-ops not counted; backward = 2x forward, +1 forward with checkpointing) / time; % of the fp32 (bf16 rows: bf16) matmul
-ceiling above. Ratios > 1 for time mean ours is faster; < 1 for memory means ours uses less.
-(a) train: ours = per-layer loss over depth+1 prediction sets (return_intermediates=True; FLOPs count every head set);
-    official = the same tracking_loss on its final outputs only (it has no per-layer outputs), tracks scaled from
-    bins to model pixels. Official .train() uses its pscan, whose gradients are wrong; timed as shipped.
-(b) correctness guard: ours' float32 offline outputs equal the official's within 1e-3 (asserted before timing).
-(c) train final-loss: ours with return_intermediates=False and the loss on the final outputs only, i.e. the
-    official's workload (its column repeats the official's train time); the ratio compares like with like.
-(d) --compile: ours' online step through torch.compile (inductor C++ kernels; one warm-up pass compiles it, not
-    timed), checked against ours' eager online outputs; the ratio is the official's eager time over it."""
-
-
 def run_bench(args, log=print) -> dict:
     torch.set_num_threads(args.threads)
     ref = load_reference(args.reference) if args.reference else None
@@ -514,48 +332,15 @@ def add_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--json", metavar="PATH", help="write all numbers to PATH")
 
 
-def memory_only(args) -> int:
-    """Peak-RSS rows only, with no timing in this process: at S-256 the timed runs leave the parent
-    holding many GiB, which starves the fresh worker processes."""
-    names = [n.strip() for n in args.configs.split(",") if n.strip()]
-    impls = ["ours"] + (["official"] if args.reference else [])
-    out = {}
-    print("| config | dtype | checkpointing | mode | " + " | ".join(f"{k} peak MiB" for k in impls)
-          + (" | ours/official |" if args.reference else " |"))
-    print("|---" * (4 + len(impls) + bool(args.reference)) + "|")
-    for name in names:
-        if name not in CONFIGS:
-            raise SystemExit(f"unknown config {name!r}; choose from {list(CONFIGS)}")
-        with tempfile.NamedTemporaryFile(suffix=".pt") as f:
-            torch.save(build_ours(CONFIGS[name], False).state_dict(), f.name)
-            for bf16 in ([False, True] if args.bf16 else [False]):
-                for mode in ("train", "offline"):
-                    got = {k: measure_memory({"config": name, "impl": k, "mode": mode, "bf16": bf16,
-                                              "threads": args.threads, "checkpointing": args.checkpointing,
-                                              "weights": f.name, "reference": args.reference}) for k in impls}
-                    out[f"{name}/{'bf16' if bf16 else 'fp32'}/{mode}"] = got
-                    cells = [_mem({"mem_x": got[k]}, "x") for k in impls]
-                    ratio = ""
-                    if args.reference and all("peak_mib" in got[k] for k in impls):
-                        ratio = f" {got['ours']['peak_mib'] / got['official']['peak_mib']:.2f}x |"
-                    print(f"| {name} | {'bf16' if bf16 else 'fp32'} | {args.checkpointing} | {mode} | "
-                          + " | ".join(cells) + " |" + ratio, flush=True)
-    if args.json:
-        Path(args.json).write_text(json.dumps(out, indent=2))
-    return 0
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     add_args(ap)
     ap.add_argument("--profile", metavar="CONFIG", help="print the top-20 ops of ours' train step and exit")
-    ap.add_argument("--_mem-worker", dest="_mem_worker", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
-    if args._mem_worker:
-        print(json.dumps(mem_worker(json.loads(args._mem_worker))))
-        return 0
     if args.memory_only:
-        return memory_only(args)
+        import memory_bench  # noqa: PLC0415  (imports this module)
+
+        return memory_bench.memory_only(args)
     if args.profile:
         if args.profile not in CONFIGS:
             raise SystemExit(f"unknown config {args.profile!r}; choose from {list(CONFIGS)}")

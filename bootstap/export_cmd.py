@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 
 from pathlib import Path
 
-from model.checkpoint import FORMATS, CheckpointError, export_checkpoint, infer_config, load_checkpoint, \
-    load_state_dict_checked
+from model.checkpoint import FORMATS, CheckpointError, build_from_config, export_checkpoint, infer_config, \
+    load_checkpoint
 
 
 def load_training_checkpoint(path: Path, which: str = "teacher"):
@@ -19,15 +20,9 @@ def load_training_checkpoint(path: Path, which: str = "teacher"):
         path = ckpt.latest(path / "checkpoints") or path
     state = ckpt.load(path)
     sd = state[which]
-    if "model_config" in state:  # exact (forget-gate clip, query broadcasting, ...), not inferred
-        from model.tapnext import TAPNextConfig
-
-        cfg = {k: tuple(v) if isinstance(v, list) else v for k, v in state["model_config"].items()}
-        model = TAPNextConfig(**{**cfg, "use_checkpointing": False}).build()
-    else:
-        model = infer_config(sd, str(path)).build()
-    load_state_dict_checked(model, sd, str(path))
-    return model
+    # the stored config is exact (forget-gate clip, query broadcasting, ...); older checkpoints: inferred
+    cfg = state.get("model_config") or dataclasses.asdict(infer_config(sd, str(path)))
+    return build_from_config(cfg, sd, str(path), use_checkpointing=False)
 
 
 def main(argv: list[str]) -> int:

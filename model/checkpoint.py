@@ -209,10 +209,16 @@ def load_checkpoint(path: str | os.PathLike, **overrides: Any) -> TAPNext:
     else:
         sd = jax_to_torch(payload, str(path)) if kind == "npz" else payload
         cfg_dict = dataclasses.asdict(infer_config(sd, str(path)))
+    return build_from_config(cfg_dict, sd, str(path), **overrides)
+
+
+def build_from_config(cfg_dict: Mapping[str, Any], sd: Mapping[str, torch.Tensor], path: str,
+                      **overrides: Any) -> TAPNext:
+    """A TAPNext from a stored config dict (lists allowed for tuple fields) and its state dict."""
     unknown = set(overrides) - {f.name for f in dataclasses.fields(TAPNextConfig)}
     if unknown:
         raise CheckpointError(f"{path}: unknown model option(s) {sorted(unknown)}")
-    cfg_dict.update(overrides)
+    cfg_dict = {**cfg_dict, **overrides}
     for key in ("image_size", "patch_size", "num_bins", "forget_gate_clip"):
         if cfg_dict.get(key) is not None:
             cfg_dict[key] = tuple(cfg_dict[key])
@@ -220,7 +226,7 @@ def load_checkpoint(path: str | os.PathLike, **overrides: Any) -> TAPNext:
         model = TAPNextConfig(**cfg_dict).build()
     except (TypeError, ValueError) as e:
         raise CheckpointError(f"{path}: cannot build the model from its configuration ({e})") from None
-    load_state_dict_checked(model, sd, str(path))
+    load_state_dict_checked(model, sd, path)
     return model
 
 

@@ -43,7 +43,8 @@ class DataConf:
     real: List[str] = field(default_factory=list)  # video files/folders, shard globs (*.tar), MCAP files
     topics: Optional[List[str]] = None  # MCAP topics (names or globs); null = every camera topic
     held_out: List[str] = field(default_factory=list)  # real videos kept out of training, for label-free eval
-    synthetic: str = "generator"  # generator | kubric:<root> | tapvid:<pickle>
+    synthetic: str = "generator"  # generator | realtex | kubric:<root> | tapvid:<pickle>
+    texture_videos: List[str] = field(default_factory=list)  # data.synthetic=realtex: videos (files/folders/globs)
     real_ratio: float = 0.5  # share of each batch that is real (pseudo-labelled) clips
     batch_size: int = 2  # clips per step (all ranks together), real + synthetic
     num_queries: int = 32  # queries per clip (teacher queries on the real stream)
@@ -125,6 +126,8 @@ class EvalConf:
     unlabeled_clips: int = 2  # held-out real clips for the label-free metrics (data.held_out)
     num_queries: int = 32
     best_metric: Optional[str] = None  # e.g. eval/labeled/average_jaccard: keep checkpoints/best
+    # reference trackers scored once on the same labeled clips, logged as eval/labeled/<name>/*: static | lk
+    baselines: List[str] = field(default_factory=lambda: ["static"])
     best_mode: str = "max"
 
 
@@ -194,8 +197,8 @@ def validate(cfg: TrainConf, world_size: int = 1) -> None:
     if n_points is not None and d.num_queries > n_points:
         raise ConfigError(f"data.num_queries={d.num_queries} exceeds the generator's num_points={n_points}; "
                           "lower data.num_queries or raise data.generator.num_points")
-    if d.curriculum and d.synthetic != "generator":
-        raise ConfigError("data.curriculum drives the built-in generator; it does nothing with "
+    if d.curriculum and d.synthetic not in ("generator", "realtex"):
+        raise ConfigError("data.curriculum drives the built-in generator (or realtex:); it does nothing with "
                           f"data.synthetic={d.synthetic!r} (drop the curriculum)")
     prev = -1
     for i, stage in enumerate(d.curriculum):
@@ -205,10 +208,17 @@ def validate(cfg: TrainConf, world_size: int = 1) -> None:
     for spec in list(d.real) + list(d.held_out):
         if not _expand(spec):
             raise ConfigError(f"data source {spec!r} does not exist (data.real / data.held_out)")
-    if d.synthetic != "generator":
+    if d.synthetic == "realtex":
+        if not d.texture_videos:
+            raise ConfigError("data.synthetic=realtex needs data.texture_videos=[VIDEO_OR_FOLDER, ...]")
+        for spec in d.texture_videos:
+            if not _expand(spec):
+                raise ConfigError(f"data.texture_videos: {spec!r} does not exist")
+    elif d.synthetic != "generator":
         kind, _, path = d.synthetic.partition(":")
         if kind not in ("kubric", "tapvid") or not path:
-            raise ConfigError(f"data.synthetic must be generator, kubric:<root> or tapvid:<pickle>, got {d.synthetic!r}")
+            raise ConfigError("data.synthetic must be generator, realtex, kubric:<root> or tapvid:<pickle>, "
+                              f"got {d.synthetic!r}")
         if not os.path.exists(path):
             raise ConfigError(f"data.synthetic path {path!r} does not exist")
     if cfg.model.random_init and cfg.model.checkpoint:

@@ -105,6 +105,21 @@ def unlabeled_scalars(summary: dict[str, Any], prefix: str = "eval/unlabeled/") 
     return {prefix + name: float(summary[key]) for key, name in UNLABELED_KEYS.items() if key in summary}
 
 
+def baseline_scalars(sets: EvalSets, names: Sequence[str], query_mode: str = "first") -> dict[str, float]:
+    """TAP-Vid metrics of reference trackers ('static', 'lk') on the labeled clips: eval/labeled/<name>/*."""
+    from bootstap.baselines import lucas_kanade_predictor, static_predictor
+
+    makers = {"static": lambda: static_predictor, "lk": lucas_kanade_predictor}
+    unknown = sorted(set(names) - set(makers))
+    if unknown:
+        raise ValueError(f"eval.baselines: unknown {', '.join(unknown)} (known: {', '.join(makers)})")
+    out: dict[str, float] = {}
+    for name in names if sets.labeled else ():
+        res = evaluate_labeled(sets.labeled, makers[name](), query_mode=query_mode, causal=True)
+        out.update(labeled_scalars(res["metrics"], prefix=f"eval/labeled/{name}/"))
+    return out
+
+
 def run_eval(model: Any, sets: EvalSets, settings: EvalSettings | None = None, device: Any = None,
              view_fn: ViewFn | None = None, **overrides: Any) -> dict[str, float]:
     """Flat scalar metrics of `model` on `sets`: eval/labeled/* and eval/unlabeled/*.

@@ -297,6 +297,7 @@ class _Evaluator:
     def __init__(self, cfg: TrainConf, image_size, device, run_dir: Path):
         self.cfg, self.device = cfg, device
         self.sets = build_eval_sets(cfg, image_size)
+        self.baselines: dict[str, float] | None = None
         self.best = None
         best_file = Path(run_dir) / "checkpoints" / "best" / "teacher.pt"
         if cfg.eval.best_metric and best_file.is_file():  # resumed: beat the stored best, not None
@@ -305,10 +306,13 @@ class _Evaluator:
             self.best = read_metadata(best_file).get(cfg.eval.best_metric)
 
     def run(self, model, step: int, logger: MetricLogger, run_dir: Path) -> None:
-        from bootstap.eval_hook import run_eval
+        from bootstap.eval_hook import baseline_scalars, run_eval
 
         metrics = run_eval(model, self.sets, num_queries=self.cfg.eval.num_queries,
                            query_mode=self.cfg.eval.query_mode, device=self.device, seed=self.cfg.trainer.seed)
+        if self.baselines is None:  # the reference trackers' scores on the same clips, once per run
+            self.baselines = baseline_scalars(self.sets, self.cfg.eval.baselines, self.cfg.eval.query_mode)
+        metrics.update(self.baselines)
         logger.log_eval(step, metrics)
         key = self.cfg.eval.best_metric
         if key and key in metrics:

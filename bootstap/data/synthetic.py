@@ -64,6 +64,7 @@ class SyntheticConfig:
     shapes: tuple[str, ...] = ("ellipse", "polygon", "blob")
     palette: str = "vivid"
     camera_shake: float = 0.0  # px amplitude of high-frequency camera jitter
+    camera_tilt: float = 0.0  # smooth perspective tilt of the background: max change of scale across half the frame
     sensor_noise: float = 0.0  # Gaussian noise std, 0..255 units
     defocus: float = 0.0  # Gaussian blur sigma (px) applied to the rendered frames
     vignette: float = 0.0  # relative darkening at the image corners
@@ -88,6 +89,7 @@ class SyntheticConfig:
             ("shapes", bool(self.shapes) and set(self.shapes) <= set(SHAPES), f"must be a non-empty subset of {SHAPES}"),
             ("palette", self.palette in PALETTES, f"must be one of {PALETTES}"),
             ("camera_shake", self.camera_shake >= 0, "must be >= 0"),
+            ("camera_tilt", 0 <= self.camera_tilt <= 0.3, "must be in [0, 0.3]"),
             ("sensor_noise", self.sensor_noise >= 0, "must be >= 0"),
             ("defocus", self.defocus >= 0, "must be >= 0"),
             ("vignette", 0 <= self.vignette < 1, "must be in [0, 1)"),
@@ -129,6 +131,8 @@ def _camera(cfg: SyntheticConfig, rng: np.random.Generator, *, texture_fn: Textu
     vel[3] = vel[4] = ms * rng.normal(0, 0.002)
     amp = np.zeros(NUM_PARAMS)
     amp[:2], amp[2], amp[3] = ms * 0.03 * s, ms * 0.03, ms * 0.04
+    gx, gy, m = cfg.camera_tilt / (w / 2), cfg.camera_tilt / (h / 2), min(ms, 1.0)
+    amp[6], amp[7] = 0.15 * m * gx, 0.15 * m * gy  # perspective waves (zero without camera_tilt)
     a, f, ph = _waves(rng, 2, amp, (20, 80))
     a[:, 4], f[:, 4], ph[:, 4] = a[:, 3], f[:, 3], ph[:, 3]  # isotropic zoom
     if cfg.camera_shake > 0:  # hand-held jitter: periods of 2-4 frames
@@ -137,11 +141,15 @@ def _camera(cfg: SyntheticConfig, rng: np.random.Generator, *, texture_fn: Textu
         sa, sf, sp = _waves(rng, 3, shake, (2.0, 4.0))
         a, f, ph = np.concatenate([a, sa]), np.concatenate([f, sf]), np.concatenate([ph, sp])
     travel = speed * (t - 1) + 2 * amp[0] + 2 * cfg.camera_shake
-    th, tw = int(h * 1.3 + 2 * travel), int(w * 1.3 + 2 * travel)
     base = np.zeros(NUM_PARAMS)
     base[0], base[1] = w / 2 - vel[0] * (t - 1) / 2, h / 2 - vel[1] * (t - 1) / 2
     base[2] = ms * rng.normal(0, 0.05)
     base[3] = base[4] = rng.normal(0, 0.05)
+    if cfg.camera_tilt > 0:  # perspective (g1, g2) about the texture centre: |g| * half-size <= tilt
+        base[6], base[7] = rng.uniform(-0.4, 0.4, size=2) * [gx, gy]
+        vel[6:8] = rng.uniform(-0.3, 0.3, size=2) * m * np.array([gx, gy]) / max(t - 1, 1)
+        travel += cfg.camera_tilt * max(h, w)
+    th, tw = int(h * 1.3 + 2 * travel), int(w * 1.3 + 2 * travel)
     tex = random_texture(rng, th, tw, cfg.textures, cfg.palette) if texture_fn is None else texture_fn(rng, th, tw, "background")
     return Plane(texture=tex, path=Path(base, vel, a, f, ph))
 
@@ -229,7 +237,8 @@ def _sensor(video: np.ndarray, cfg: SyntheticConfig, rng: np.random.Generator) -
 def render_video(scene: Scene, cfg: SyntheticConfig, rng: np.random.Generator) -> np.ndarray:
     """uint8 [T, H, W, 3] frames of a scene, with blur and the sensor model of ``cfg``."""
     blur = cfg.blur_samples if cfg.motion_blur else 1
-    video = render(scene, np.arange(cfg.length, dtype=np.float64), blur, cfg.shutter)
+    video = render(scene, np.arange(cfg.length, dtype=np.float64), blur, cfg.shutter,
+                   perspective_background=cfg.camera_tilt > 0)
     return _sensor(video, cfg, rng)
 
 

@@ -28,7 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.model_bench import train_flops  # noqa: E402
-from bootstap.losses import LossWeights, supervised_targets, tracking_loss  # noqa: E402
+from bootstap.train.losses import LossWeights, supervised_targets, tracking_loss  # noqa: E402
 from model import TAPNext  # noqa: E402
 
 B_CFG = dict(image=256, width=768, depth=12, heads=12, lru=768)

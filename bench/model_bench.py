@@ -14,7 +14,7 @@ Timing: every measurement alternates the implementations (ours, official, ours, 
 `--reps` repetitions after one warm-up each and reports the median, so the machine's drift between
 runs cancels in the ratios. Batch 1, float32 unless `--bf16` (adds bf16-autocast rows).
 
-  train     forward + backward of the tracking loss (`bootstap.losses.tracking_loss`,
+  train     forward + backward of the tracking loss (`bootstap.train.losses.tracking_loss`,
             `supervised_targets`, `LossWeights()`, random targets). Ours: per-layer loss over
             `return_intermediates=True` (depth + 1 prediction sets). Official: the same loss on its
             final outputs only (it has no per-layer outputs); in .train() mode it runs its pscan,
@@ -54,7 +54,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # run from a checkout, installed or not
 
-from bootstap.losses import LossWeights, supervised_targets, tracking_loss  # noqa: E402
+from bootstap.train.losses import LossWeights, supervised_targets, tracking_loss  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_report import FOOTNOTES, format_ceilings, format_table  # noqa: E402,F401  (FOOTNOTES: bench/run.py)

@@ -1,5 +1,5 @@
 # bootstap eval: TAP-Vid metrics (AJ, <δavg, OA) of a TAPNext on a labeled set.
-# Schema: bootstap.eval_config.EvalAppConfig (unknown keys and wrong types fail at compose time).
+# Schema: bootstap.evaluation.eval_config.EvalAppConfig (unknown keys and wrong types fail at compose time).
 #   bootstap eval data.path=/data/tapvid_davis/tapvid_davis.pkl model.checkpoint=run/final.pt
 #   bootstap eval data.path=generator data.num_videos=16 eval.baselines=[static,lk]
 defaults:

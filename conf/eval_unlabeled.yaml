@@ -1,5 +1,5 @@
 # bootstap eval-unlabeled: label-free metrics (equivariance, cycle, jitter, appearance) on real video.
-# Schema: bootstap.eval_config.EvalUnlabeledAppConfig (unknown keys and wrong types fail at compose time).
+# Schema: bootstap.evaluation.eval_config.EvalUnlabeledAppConfig (unknown keys and wrong types fail at compose time).
 #   bootstap eval-unlabeled 'data.real=[/data/videos]' model.checkpoint=run/final.pt
 #   bootstap eval-unlabeled 'data.real=[/logs/run.mcap]' 'data.topics=[/camera/front/*]'
 #   bootstap eval-unlabeled 'data.real=[clip.mp4]' view.kind=augment augment=strong

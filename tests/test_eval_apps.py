@@ -12,8 +12,8 @@ import pytest
 import torch
 
 from bootstap.cli import main as cli
-from bootstap.eval_hook import EvalSets, run_eval, with_benchmark_queries
-from bootstap.label_free import apply_matrices, evaluate_unlabeled, pipeline_view_fn
+from bootstap.evaluation.hook import EvalSets, run_eval, with_benchmark_queries
+from bootstap.evaluation.label_free import apply_matrices, evaluate_unlabeled, pipeline_view_fn
 from model import TAPNext
 from model.checkpoint import export_checkpoint
 
@@ -218,7 +218,7 @@ def test_pipeline_view_matrices_match_the_rendered_view():
 def test_pipeline_view_in_label_free_evaluation():
     """The static tracker: zero error under a constant crop, caught by a time-varying one."""
     from augment import AugmentConfig
-    from bootstap.baselines import static_predictor
+    from bootstap.evaluation.baselines import static_predictor
 
     rng = np.random.default_rng(0)
     clip = (rng.random((8, 48, 48, 3)) * 255).astype(np.uint8)

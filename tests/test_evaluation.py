@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from bootstap.data.types import LabeledClip
-from bootstap.evaluation import (
+from bootstap.evaluation.labeled import (
     evaluate_labeled,
     lucas_kanade_predictor,
     static_predictor,

@@ -8,9 +8,9 @@ import cv2
 import numpy as np
 import pytest
 
-from bootstap.baselines import lucas_kanade_predictor, static_predictor
+from bootstap.evaluation.baselines import lucas_kanade_predictor, static_predictor
 from bootstap.data.types import Clip
-from bootstap.label_free import (
+from bootstap.evaluation.label_free import (
     AffineJpegView,
     apply_matrices,
     evaluate_clip,

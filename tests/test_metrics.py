@@ -10,7 +10,7 @@ from typing import Mapping
 import numpy as np
 import pytest
 
-from bootstap.metrics import THRESHOLDS, aggregate, compute_tapvid_metrics, format_table
+from bootstap.evaluation.metrics import THRESHOLDS, aggregate, compute_tapvid_metrics, format_table
 
 TAPNET_MIRROR = os.environ.get("TAPNET_MIRROR", "/work/.mirror/google-deepmind+tapnet/repo")
 

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from bootstap.baselines import run_predictor
-from bootstap.evaluation import evaluate_labeled
-from bootstap.predictor import model_predictor, parse_dtype, resize_frames
+from bootstap.evaluation.baselines import run_predictor
+from bootstap.evaluation.labeled import evaluate_labeled
+from bootstap.evaluation.predictor import model_predictor, parse_dtype, resize_frames
 from model import TAPNext
 from model.heads import tracker_certainty
 

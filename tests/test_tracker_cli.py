@@ -84,7 +84,7 @@ def test_export_command_round_trip(tmp_path, capsys):
 
 
 def test_track_command_writes_predictions_overlay_and_sheet(tmp_path):
-    from bootstap.viz import write_video
+    from bootstap.evaluation.viz import write_video
 
     clip = tmp_path / "clip.mp4"
     write_video(clip, video(t=5, h=48, w=64), fps=10)
@@ -100,7 +100,7 @@ def test_track_command_writes_predictions_overlay_and_sheet(tmp_path):
 
 
 def test_export_from_a_training_checkpoint_directory(tmp_path):
-    from bootstap import checkpoint as run_ckpt
+    from bootstap.train import checkpointing as run_ckpt
 
     teacher, student = tiny(5), tiny(6)
     run_ckpt.save(tmp_path / "run" / "checkpoints", 3, {"teacher": teacher.state_dict(),

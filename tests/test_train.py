@@ -15,12 +15,12 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
 
-from bootstap import checkpoint as ckpt
-from bootstap.config import ConfigError, register, validate
-from bootstap.losses import LossWeights
-from bootstap.pseudo_labels import PseudoLabelConfig, make_pseudo_labels, warp_yx
-from bootstap.step import Batch, NonFiniteError, StepConfig, SynBatch, TrainState, build_optimizer, train_step
-from bootstap.teacher import EmaTeacher
+from bootstap.train import checkpointing as ckpt
+from bootstap.train.train_config import ConfigError, register, validate
+from bootstap.train.losses import LossWeights
+from bootstap.train.pseudo_labels import PseudoLabelConfig, make_pseudo_labels, warp_yx
+from bootstap.train.step import Batch, NonFiniteError, StepConfig, SynBatch, TrainState, build_optimizer, train_step
+from bootstap.train.teacher import EmaTeacher
 from model import TAPNext
 
 REPO = Path(__file__).resolve().parents[1]
@@ -312,9 +312,9 @@ def test_sigterm_saves_a_checkpoint_and_exits_cleanly(tmp_path):
 def test_ranks_read_disjoint_real_clips_through_the_batch_maker(tmp_path):
     """Both ranks get the same data seed; the source splits by reader index (fewer files than readers)."""
     from augment import AugmentConfig
-    from bootstap.batches import BatchMaker
-    from bootstap.config import DataConf
-    from bootstap.viz import write_video
+    from bootstap.train.batches import BatchMaker
+    from bootstap.train.train_config import DataConf
+    from bootstap.evaluation.viz import write_video
 
     frames = np.random.default_rng(0).integers(0, 255, (60, 32, 32, 3), dtype=np.uint8)
     write_video(tmp_path / "a.mp4", frames, fps=10)
@@ -328,7 +328,7 @@ def test_ranks_read_disjoint_real_clips_through_the_batch_maker(tmp_path):
 
 
 def test_masked_out_non_finite_values_do_not_poison_the_loss():
-    from bootstap.losses import Targets, tracking_loss
+    from bootstap.train.losses import Targets, tracking_loss
 
     b, t, q = 1, 3, 2
     yx = torch.full((b, t, q, 2), 10.0)

@@ -7,7 +7,7 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
-from bootstap.train_app import CONF_DIR, run
+from bootstap.cli.train_cmd import CONF_DIR, run
 
 
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="pretrain")

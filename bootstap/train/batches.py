@@ -17,11 +17,11 @@ import numpy as np
 import torch
 
 from augment import AugmentConfig, ViewPipeline
-from bootstap.config import DataConf
+from bootstap.train.train_config import DataConf
 from bootstap.data.tapvid import resize_video
 from bootstap.data.synthetic import SyntheticConfig, SyntheticRealSource, SyntheticSource, target_domain_config
 from bootstap.data.types import ClipSampling, LabeledClip, SkipLog
-from bootstap.step import Batch, RealBatch, SynBatch
+from bootstap.train.step import Batch, RealBatch, SynBatch
 
 log = logging.getLogger(__name__)
 

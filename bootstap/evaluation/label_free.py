@@ -1,6 +1,6 @@
 """Label-free metrics of a tracker on unlabeled clips: did adaptation help where no labels exist?
 
-The tracker is a `Predictor` (contract in `bootstap.baselines`): predict(video uint8 [T,H,W,3],
+The tracker is a `Predictor` (contract in `bootstap.evaluation.baselines`): predict(video uint8 [T,H,W,3],
 queries float32 [Q,3] (t,y,x) raster px) -> (tracks float32 [Q,T,2] (x,y) raster px, visible
 bool [Q,T]). It is read as causal: only frames after each query's frame are scored.
 
@@ -31,8 +31,8 @@ from typing import Any, Callable, Iterable
 import cv2
 import numpy as np
 
-from bootstap.baselines import Predictor, query_frames, run_predictor
-from bootstap.metrics import render_table
+from bootstap.evaluation.baselines import Predictor, query_frames, run_predictor
+from bootstap.evaluation.metrics import render_table
 
 # view_fn(video, rng) -> (view uint8 [T,H',W',3], matrices float [T,3,3] clean raster (x,y) ->
 # view raster (x,y), out_size (H', W')).

@@ -17,7 +17,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from bootstap.baselines import (
+from bootstap.evaluation.baselines import (
     LucasKanadePredictor,
     Predictor,
     lucas_kanade_predictor,
@@ -26,7 +26,7 @@ from bootstap.baselines import (
     static_predictor,
 )
 from bootstap.data.types import LabeledClip
-from bootstap.metrics import aggregate, compute_tapvid_metrics, format_table
+from bootstap.evaluation.metrics import aggregate, compute_tapvid_metrics, format_table
 
 log = logging.getLogger(__name__)
 

@@ -12,14 +12,14 @@ import sys
 
 # command -> (module, function, one-line help)
 COMMANDS: dict[str, tuple[str, str, str]] = {
-    "train": ("bootstap.train_app", "main", "BootsTAP finetuning (Hydra app)"),
-    "pretrain": ("bootstap.pretrain_app", "main", "supervised pretraining on synthetic clips (Hydra app)"),
-    "eval": ("bootstap.eval_app", "main", "TAP-Vid evaluation on a labeled set (Hydra app)"),
-    "eval-unlabeled": ("bootstap.eval_unlabeled_app", "main", "label-free metrics on real video (Hydra app)"),
-    "track": ("bootstap.track_cmd", "main", "track points in a video; writes npz/json, overlay video, contact sheet"),
+    "train": ("bootstap.cli.train_cmd", "main", "BootsTAP finetuning (Hydra app)"),
+    "pretrain": ("bootstap.cli.pretrain_cmd", "main", "supervised pretraining on synthetic clips (Hydra app)"),
+    "eval": ("bootstap.cli.eval_cmd", "main", "TAP-Vid evaluation on a labeled set (Hydra app)"),
+    "eval-unlabeled": ("bootstap.cli.eval_unlabeled_cmd", "main", "label-free metrics on real video (Hydra app)"),
+    "track": ("bootstap.cli.track_cmd", "main", "track points in a video; writes npz/json, overlay video, contact sheet"),
     "ingest": ("bootstap.data.ingest", "main", "videos / MCAP logs -> tar shards of fixed-length clips"),
     "inspect": ("bootstap.data.inspect", "main", "describe the camera topics of an MCAP file or a video's streams"),
-    "export": ("bootstap.export_cmd", "main", "convert a checkpoint between the project, official npz and torch formats"),
+    "export": ("bootstap.cli.export_cmd", "main", "convert a checkpoint between the project, official npz and torch formats"),
 }
 
 

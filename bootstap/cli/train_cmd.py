@@ -10,15 +10,15 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from bootstap.config import ConfigError, register
+from bootstap.train.train_config import ConfigError, register
 
 log = logging.getLogger("bootstap")
-CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
+CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
 register()
 
 
 def run(dcfg: DictConfig) -> None:
-    from bootstap.loop import train
+    from bootstap.train.loop import train
 
     try:
         cfg = OmegaConf.to_object(dcfg)  # dataclass schemas: runs every __post_init__ check

@@ -13,7 +13,7 @@ import copy
 import torch
 from torch import nn
 
-from bootstap.sharding import local, unwrap
+from bootstap.runtime.sharding import local, unwrap
 
 
 class EmaTeacher(nn.Module):

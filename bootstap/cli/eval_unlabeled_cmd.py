@@ -22,8 +22,8 @@ from typing import Any, Iterator
 
 from bootstap.data.input_paths import expand_braces
 from bootstap.data.types import Clip, ClipSampling
-from bootstap.eval_app import CONF_DIR, UserError, config_dict, load_eval_model, run_app, run_task, write_json
-from bootstap.eval_config import Baseline, EvalUnlabeledAppConfig, ViewKind, register_configs
+from bootstap.cli.eval_cmd import CONF_DIR, UserError, config_dict, load_eval_model, run_app, run_task, write_json
+from bootstap.evaluation.eval_config import Baseline, EvalUnlabeledAppConfig, ViewKind, register_configs
 
 log = logging.getLogger(__name__)
 
@@ -106,7 +106,7 @@ def collect_clips(cfg: EvalUnlabeledAppConfig) -> list[Clip]:
 
 
 def make_view_fn(cfg: EvalUnlabeledAppConfig) -> Any:
-    from bootstap.label_free import AffineJpegView, pipeline_view_fn
+    from bootstap.evaluation.label_free import AffineJpegView, pipeline_view_fn
 
     v = cfg.view
     out_size = None if v.out_size is None else (int(v.out_size[0]), int(v.out_size[1]))
@@ -119,10 +119,10 @@ def make_view_fn(cfg: EvalUnlabeledAppConfig) -> Any:
 
 def evaluate(cfg: EvalUnlabeledAppConfig, out_dir: Path) -> dict[str, Any]:
     """Label-free metrics of the model (and baselines) on the clips of `cfg`; writes metrics.json."""
-    from bootstap.eval_app import baseline_predictor
-    from bootstap.eval_hook import EvalSettings, tracker_for
-    from bootstap.label_free import evaluate_unlabeled, format_label_free
-    from bootstap.predictor import parse_dtype, resolve_device
+    from bootstap.cli.eval_cmd import baseline_predictor
+    from bootstap.evaluation.hook import EvalSettings, tracker_for
+    from bootstap.evaluation.label_free import evaluate_unlabeled, format_label_free
+    from bootstap.evaluation.predictor import parse_dtype, resolve_device
 
     ev = cfg.eval
     device = resolve_device(cfg.device)

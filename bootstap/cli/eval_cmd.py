@@ -4,7 +4,7 @@
     bootstap eval data.path=generator data.num_videos=16 eval.baselines=[static,lk]
     bootstap eval data.path='/data/kinetics/*_of_0010.pkl' eval.query_mode=strided
 
-Hydra stops here: the composed config becomes an `EvalAppConfig` (bootstap.eval_config) and
+Hydra stops here: the composed config becomes an `EvalAppConfig` (bootstap.evaluation.eval_config) and
 `evaluate(cfg, out_dir)` is a plain function. Writes `metrics.json` (averages as fractions,
 per-threshold values, a per-video table, the checkpoint used, baselines) and `predictions.npz`
 into the Hydra run directory, and prints the table.
@@ -25,10 +25,10 @@ from typing import Any, Callable, Iterator
 import numpy as np
 
 from bootstap.data.types import LabeledClip
-from bootstap.eval_config import Baseline, DataFormat, EvalAppConfig, register_configs
+from bootstap.evaluation.eval_config import Baseline, DataFormat, EvalAppConfig, register_configs
 
 log = logging.getLogger(__name__)
-CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
+CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 METRIC_SIZE = (256, 256)  # the benchmark's metric frame (method.md §F.1)
 TAPVID_FORMATS = ("davis", "kinetics", "rgb_stacking", "robotap")
 
@@ -146,7 +146,7 @@ def resolve_format(path: str, fmt: DataFormat) -> str:
 
 def labeled_clips(cfg: EvalAppConfig, model_size: tuple[int, int], fmt: str | None = None) -> Iterator[LabeledClip]:
     """The clips of `cfg.data` with benchmark queries, read lazily one video at a time."""
-    from bootstap.eval_hook import with_benchmark_queries
+    from bootstap.evaluation.hook import with_benchmark_queries
 
     data, ev = cfg.data, cfg.eval
     mode = ev.query_mode.value
@@ -178,17 +178,17 @@ def labeled_clips(cfg: EvalAppConfig, model_size: tuple[int, int], fmt: str | No
 
 # ----------------------------------------------------------------------------- evaluation
 def baseline_predictor(name: Baseline) -> Any:
-    from bootstap.baselines import lucas_kanade_predictor, static_predictor
+    from bootstap.evaluation.baselines import lucas_kanade_predictor, static_predictor
 
     return static_predictor if name is Baseline.static else lucas_kanade_predictor()
 
 
 def evaluate(cfg: EvalAppConfig, out_dir: Path) -> dict[str, Any]:
     """Run the evaluation described by `cfg`, write metrics.json (+ predictions.npz) to out_dir."""
-    from bootstap.eval_hook import EvalSettings, tracker_for
-    from bootstap.evaluation import evaluate_labeled
-    from bootstap.metrics import aggregate, format_table
-    from bootstap.predictor import parse_dtype, resolve_device
+    from bootstap.evaluation.hook import EvalSettings, tracker_for
+    from bootstap.evaluation.labeled import evaluate_labeled
+    from bootstap.evaluation.metrics import aggregate, format_table
+    from bootstap.evaluation.predictor import parse_dtype, resolve_device
 
     fmt = resolve_format(cfg.data.path, cfg.data.format)  # fail on a bad path before loading anything
     device = resolve_device(cfg.device)
@@ -251,7 +251,7 @@ def evaluate(cfg: EvalAppConfig, out_dir: Path) -> dict[str, Any]:
 
 
 def _summary(metrics: dict[str, float], rows: list[dict[str, Any]]) -> dict[str, Any]:
-    from bootstap.metrics import THRESHOLDS
+    from bootstap.evaluation.metrics import THRESHOLDS
 
     keys = ["average_jaccard", "average_pts_within_thresh", "occlusion_accuracy"]
     keys += [f"jaccard_{d}" for d in THRESHOLDS] + [f"pts_within_{d}" for d in THRESHOLDS]

@@ -6,7 +6,7 @@
 
 Labeled clips are scored with the TAP-Vid metrics (`bootstap.evaluation.evaluate_labeled`, in
 a 256×256 metric frame), unlabeled clips with the label-free metrics
-(`bootstap.label_free.evaluate_unlabeled`). Everything random is seeded by `settings.seed`, so
+(`bootstap.evaluation.label_free.evaluate_unlabeled`). Everything random is seeded by `settings.seed`, so
 two calls with the same model and sets return the same numbers. NaN means "nothing to count"
 (e.g. no visible prediction for the cycle error).
 """
@@ -19,9 +19,9 @@ from typing import Any, Sequence
 import numpy as np
 
 from bootstap.data.types import LabeledClip
-from bootstap.evaluation import evaluate_labeled, with_support_points
-from bootstap.label_free import ViewFn, evaluate_unlabeled
-from bootstap.predictor import model_predictor
+from bootstap.evaluation.labeled import evaluate_labeled, with_support_points
+from bootstap.evaluation.label_free import ViewFn, evaluate_unlabeled
+from bootstap.evaluation.predictor import model_predictor
 
 # label_free summary key -> name under eval/unlabeled/
 UNLABELED_KEYS = {
@@ -107,7 +107,7 @@ def unlabeled_scalars(summary: dict[str, Any], prefix: str = "eval/unlabeled/") 
 
 def baseline_scalars(sets: EvalSets, names: Sequence[str], query_mode: str = "first") -> dict[str, float]:
     """TAP-Vid metrics of reference trackers ('static', 'lk') on the labeled clips: eval/labeled/<name>/*."""
-    from bootstap.baselines import lucas_kanade_predictor, static_predictor
+    from bootstap.evaluation.baselines import lucas_kanade_predictor, static_predictor
 
     makers = {"static": lambda: static_predictor, "lk": lucas_kanade_predictor}
     unknown = sorted(set(names) - set(makers))

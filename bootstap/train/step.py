@@ -15,11 +15,11 @@ import math
 import torch
 from torch import nn
 
-from bootstap.losses import LossWeights, Targets, supervised_targets, tracking_loss
-from bootstap.pseudo_labels import PseudoLabelConfig, make_pseudo_labels
-from bootstap.schedules import cosine_ramp, warmup_cosine
-from bootstap.sharding import unwrap
-from bootstap.teacher import EmaTeacher
+from bootstap.train.losses import LossWeights, Targets, supervised_targets, tracking_loss
+from bootstap.train.pseudo_labels import PseudoLabelConfig, make_pseudo_labels
+from bootstap.train.schedules import cosine_ramp, warmup_cosine
+from bootstap.runtime.sharding import unwrap
+from bootstap.train.teacher import EmaTeacher
 
 
 @dataclasses.dataclass

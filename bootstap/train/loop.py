@@ -1,7 +1,7 @@
 """The training loop: build, resume, step, and the cadence of logging, evaluation and checkpoints.
 
 Shared by `bootstap train` (BootsTAP finetuning) and `bootstap pretrain` (supervised,
-synthetic only). The step math lives in `bootstap.step`; this module owns I/O.
+synthetic only). The step math lives in `bootstap.train.step`; this module owns I/O.
 """
 
 from __future__ import annotations
@@ -17,14 +17,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from bootstap import checkpoint as ckpt
-from bootstap import dist, sharding
-from bootstap.batches import BatchMaker, Feed
-from bootstap.config import ConfigError, TrainConf, validate
-from bootstap.losses import LossWeights
-from bootstap.step import StepConfig, TrainState, build_optimizer, train_step
-from bootstap.teacher import EmaTeacher
-from bootstap.train_log import MetricLogger
+from bootstap.train import checkpointing as ckpt
+from bootstap.runtime import dist, sharding
+from bootstap.train.batches import BatchMaker, Feed
+from bootstap.train.train_config import ConfigError, TrainConf, validate
+from bootstap.train.losses import LossWeights
+from bootstap.train.step import StepConfig, TrainState, build_optimizer, train_step
+from bootstap.train.teacher import EmaTeacher
+from bootstap.runtime.metric_log import MetricLogger
 from model.checkpoint import export_checkpoint
 from model.weights import SMALL_SYNTHETIC, load_model
 
@@ -33,7 +33,7 @@ log = logging.getLogger("bootstap")
 
 def code_version() -> str:
     try:
-        root = Path(__file__).resolve().parents[1]
+        root = Path(__file__).resolve().parents[2]
         return subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
                               timeout=5).stdout.strip() or "unknown"
     except (OSError, subprocess.SubprocessError):
@@ -227,7 +227,7 @@ def train(cfg: TrainConf, run_dir: Path, config_yaml: str) -> dict:
             logger.log(state.step, metrics, t_step, t_data, cfg.data.batch_size * cfg.optim.accum_steps)
         last = metrics
         if cfg.logging.panel_every and state.step % cfg.logging.panel_every == 0:
-            from bootstap.panel import write_panel
+            from bootstap.train.panel import write_panel
 
             t_plain, s_plain = sharding.plain_model(teacher.module, info.rank), sharding.plain_model(student, info.rank)
             if info.is_main:
@@ -268,9 +268,9 @@ def train(cfg: TrainConf, run_dir: Path, config_yaml: str) -> dict:
 
 def build_eval_sets(cfg: TrainConf, image_size):
     """Labeled clips (generator validation split or a TAP-Vid pickle) and held-out real clips."""
-    from bootstap.batches import build_real_source, generator_config
+    from bootstap.train.batches import build_real_source, generator_config
     from bootstap.data.synthetic import validation_set
-    from bootstap.eval_hook import EvalSets, with_benchmark_queries
+    from bootstap.evaluation.hook import EvalSets, with_benchmark_queries
 
     labeled = unlabeled = None
     e = cfg.eval
@@ -306,7 +306,7 @@ class _Evaluator:
             self.best = read_metadata(best_file).get(cfg.eval.best_metric)
 
     def run(self, model, step: int, logger: MetricLogger, run_dir: Path) -> None:
-        from bootstap.eval_hook import baseline_scalars, run_eval
+        from bootstap.evaluation.hook import baseline_scalars, run_eval
 
         metrics = run_eval(model, self.sets, num_queries=self.cfg.eval.num_queries,
                            query_mode=self.cfg.eval.query_mode, device=self.device, seed=self.cfg.trainer.seed)

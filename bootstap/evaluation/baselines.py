@@ -1,7 +1,7 @@
 """The tracker callable that evaluation takes, and two reference trackers that follow it.
 
-Contract (`Predictor`), shared by labeled (`bootstap.evaluation`) and label-free
-(`bootstap.label_free`) evaluation:
+Contract (`Predictor`), shared by labeled (`bootstap.evaluation.labeled`) and label-free
+(`bootstap.evaluation.label_free`) evaluation:
 
     predict(video, queries) -> (tracks, visible)
     video    uint8   [T, H, W, 3]  RGB

@@ -1,4 +1,4 @@
-"""A TAPNext as a `Predictor` (the contract of `bootstap.baselines`), for evaluation.
+"""A TAPNext as a `Predictor` (the contract of `bootstap.evaluation.baselines`), for evaluation.
 
     predict = model_predictor(model)
     tracks, visible = predict(video_uint8, queries_tyx)   # [Q,T,2] (x, y), [Q,T], pixels of `video`
@@ -34,7 +34,7 @@ from bootstap.data.tapvid import resize_video
 from model.heads import tracker_certainty, visibility
 
 
-from bootstap.sharding import unwrap  # noqa: E402  (re-exported: the one unwrapping rule)
+from bootstap.runtime.sharding import unwrap  # noqa: E402  (re-exported: the one unwrapping rule)
 
 
 resize_frames = resize_video  # one resize rule for every reader and predictor

@@ -13,7 +13,7 @@ from typing import Callable
 
 import torch
 
-from bootstap.losses import Targets
+from bootstap.train.losses import Targets
 from model.heads import tracker_certainty
 
 TeacherFn = Callable[[torch.Tensor, torch.Tensor], tuple]  # (video, queries) -> (tracks, logits, vis, ...)

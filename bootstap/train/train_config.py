@@ -18,8 +18,8 @@ from typing import Any, Dict, List, Optional
 from hydra.core.config_store import ConfigStore
 
 from augment.config import AugmentConfig
-from bootstap.losses import LossWeights
-from bootstap.pseudo_labels import PseudoLabelConfig
+from bootstap.train.losses import LossWeights
+from bootstap.train.pseudo_labels import PseudoLabelConfig
 
 
 @dataclass

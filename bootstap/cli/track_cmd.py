@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bootstap.viz import contact_sheet, draw_tracks, write_png, write_video
+from bootstap.evaluation.viz import contact_sheet, draw_tracks, write_png, write_video
 from model.checkpoint import CheckpointError
 from model.tracker import Tracker, grid_points, iter_video_frames
 from model.weights import load_model

@@ -1,0 +1,1 @@
+"""Evaluation: TAP-Vid metrics, label-free metrics, predictors, baselines, the training hook."""

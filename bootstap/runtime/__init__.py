@@ -1,0 +1,1 @@
+"""Runtime plumbing: process groups, model sharding, metric logging."""

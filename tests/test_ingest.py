@@ -12,10 +12,7 @@ from bootstap.data.ingest import main, shard_prefix
 from bootstap.data.shards import ShardClipSource, iter_samples
 from bootstap.data.types import ClipSampling
 
-try:
-    from test_mcap_helpers import NS, T0, frame_id_of, mono16_raw, pattern, ros2_rgb_stream, write_mp4, write_ros2
-except ImportError:
-    from tests.test_mcap_helpers import NS, T0, frame_id_of, mono16_raw, pattern, ros2_rgb_stream, write_mp4, write_ros2
+from media_files import NS, T0, frame_id_of, mono16_raw, pattern, ros2_rgb_stream, write_mp4, write_ros2
 
 VIDEOS = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "videos"
 
@@ -104,7 +101,7 @@ def test_fps_resampling_and_explicit_unsupported_file(inputs, tmp_path):
                  "--fps", "5", "--topics", "/cam/*", "--workers", "1"]) == 0
     m = json.loads((out / "manifest.json").read_text())
     assert m["total_clips"] == 2  # 1.9 s of 10 fps frames; a 4-frame clip at 5 fps spans 0.6 s, one per 0.8 s
-    assert {Path(s["item"]).name: s["reason"] for s in m["skipped"]}["notes.txt"] == "unsupported file type"
+    assert {Path(s["item"]).name: s["reason"] for s in m["skipped"]}["notes.txt"].startswith("not a decodable video")
     sample = next(iter_samples(str(out / m["shards"][0]["name"])))
     meta = json.loads(sample["json"])
     assert meta["fps"] == 5.0 and np.allclose(np.diff(meta["timestamps"]), 0.2)

@@ -8,10 +8,7 @@ import pytest
 from bootstap.cli import main as cli_main
 from bootstap.data.inspect import main
 
-try:
-    from test_mcap_helpers import NS, T0, mono16_raw, pattern, ros2_rgb_stream, truncate, write_foxglove_pb, write_mp4, write_ros2
-except ImportError:
-    from tests.test_mcap_helpers import (NS, T0, mono16_raw, pattern, ros2_rgb_stream, truncate, write_foxglove_pb,
+from media_files import NS, T0, mono16_raw, pattern, ros2_rgb_stream, truncate, write_foxglove_pb, write_mp4, write_ros2
                                          write_mp4, write_ros2)
 
 

@@ -12,13 +12,8 @@ from bootstap.data.mcap_reader import McapFile, build_indexes, choose_clock, dis
 from bootstap.data.mcap_source import McapClipSource
 from bootstap.data.types import ClipSampling
 
-try:
-    from test_mcap_helpers import (NS, T0, frame_id_of, jpeg, pattern, png, raw_fields, ros2_rgb_stream,
-                                   truncate, write_foxglove_pb, write_json, write_no_summary, write_ros1, write_ros2)
-except ImportError:  # tests/ imported as a package
-    from tests.test_mcap_helpers import (NS, T0, frame_id_of, jpeg, pattern, png, raw_fields,
-                                         ros2_rgb_stream, truncate, write_foxglove_pb, write_json, write_no_summary,
-                                         write_ros1, write_ros2)
+from media_files import (NS, T0, frame_id_of, jpeg, pattern, png, raw_fields, ros2_rgb_stream, truncate,
+                         write_foxglove_pb, write_json, write_no_summary, write_ros1, write_ros2)
 
 H, W = 24, 32
 

@@ -9,14 +9,11 @@ import numpy as np
 import pytest
 
 from bootstap.data.av_io import encode_mp4
-from bootstap.data.input_paths import expand_braces
+from bootstap.data.inputs import expand_braces
 from bootstap.data.shards import ShardClipSource, ShardWriter, iter_samples
 from bootstap.data.types import ClipSampling
 
-try:
-    from test_mcap_helpers import frame_id_of, pattern
-except ImportError:
-    from tests.test_mcap_helpers import frame_id_of, pattern
+from media_files import frame_id_of, pattern
 
 T = 6  # frames per stored clip
 
@@ -120,7 +117,7 @@ def test_damaged_and_missing_shards(tmp_path):
     assert sorted(g.rsplit(":", 1)[1] for g in got) == ["clip0000", "clip0001"]
     assert src.skips.total == 3
     reasons = {i["item"].rsplit("/", 1)[1]: i["reason"] for i in src.skips.items}
-    assert reasons["nope.tar"] == "no such file"
+    assert reasons["nope.tar"] == "does not exist"
     assert reasons["cut.tar"].startswith("unreadable shard after 2 samples")
     assert reasons["junk.tar"].startswith("unreadable shard after 0 samples")
     c = ShardClipSource(str(tmp_path / "cut.tar"), sampling=ClipSampling(length=T))

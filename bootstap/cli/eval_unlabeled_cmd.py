@@ -1,7 +1,7 @@
 """`bootstap eval-unlabeled`: label-free metrics of a TAPNext on real video (Hydra app).
 
     bootstap eval-unlabeled 'data.real=[/data/videos]' model.checkpoint=run/final.pt
-    bootstap eval-unlabeled 'data.real=[/data/shards/real-{000..015}.tar]' data.max_clips=32
+    bootstap eval-unlabeled "data.real=['/data/shards/real-{000..015}.tar']" data.max_clips=32
     bootstap eval-unlabeled 'data.real=[/logs/run.mcap]' 'data.topics=[/camera/front/*]'
     bootstap eval-unlabeled 'data.real=[clip.mp4]' view.kind=augment augment=strong eval.baselines=[static]
 
@@ -14,13 +14,14 @@ clip order are seeded by `eval.seed`, so two runs give the same numbers. Writes 
 
 from __future__ import annotations
 
-import glob
+import itertools
 import logging
 import sys
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
-from bootstap.data.input_paths import expand_braces
+from bootstap.data.inputs import InputError
+from bootstap.data.sources import build_clip_source
 from bootstap.data.types import Clip, ClipSampling
 from bootstap.cli.eval_cmd import CONF_DIR, UserError, config_dict, load_eval_model, run_app, run_task, write_json
 from bootstap.evaluation.eval_config import Baseline, EvalUnlabeledAppConfig, ViewKind, register_configs
@@ -28,78 +29,18 @@ from bootstap.evaluation.eval_config import Baseline, EvalUnlabeledAppConfig, Vi
 log = logging.getLogger(__name__)
 
 
-def _kind(path: str) -> str:
-    low = path.lower()
-    if low.endswith(".mcap"):
-        return "mcap"
-    if low.endswith(".tar") or ".tar" in Path(low).name:
-        return "shards"
-    return "video"
-
-
-def split_inputs(paths: list[str]) -> dict[str, list[str]]:
-    """Inputs (files, folders, globs, brace patterns) expanded and grouped by kind: video / shards / mcap.
-
-    A folder goes to every kind it holds (tar shards, .mcap files, else videos / image folders).
-    Raises UserError naming an input that matches nothing.
-    """
-    groups: dict[str, list[str]] = {"video": [], "shards": [], "mcap": []}
-    for raw in map(str, paths):
-        hits: list[str] = []
-        for pattern in expand_braces(raw):
-            hits += sorted(glob.glob(pattern)) if glob.has_magic(pattern) else [pattern] * Path(pattern).exists()
-        if not hits:
-            plain = not glob.has_magic(raw) and expand_braces(raw) == [raw]
-            raise UserError(f"data.real: {raw} {'does not exist' if plain else 'matches no file'}")
-        for hit in hits:
-            if Path(hit).is_dir():
-                kinds = [k for k, ext in (("shards", "*.tar"), ("mcap", "*.mcap")) if any(Path(hit).rglob(ext))]
-                for k in kinds or ["video"]:
-                    groups[k].append(hit)
-            else:
-                groups[_kind(hit)].append(hit)
-    return {k: list(dict.fromkeys(v)) for k, v in groups.items()}
-
-
-def _one_pass(source: Any) -> Iterator[Clip]:
-    """The clips of a source's first epoch (sources repeat forever)."""
-    for clip in source:
-        if getattr(source, "epoch", 0) != 0:
-            return
-        yield clip
-
-
 def collect_clips(cfg: EvalUnlabeledAppConfig) -> list[Clip]:
-    """Up to `data.max_clips` clips, round-robin over the input kinds."""
+    """Up to `data.max_clips` clips: one epoch of each input kind, interleaved (`data.sources`)."""
     data, seed = cfg.data, cfg.eval.seed
     sampling = ClipSampling(length=data.clip_len, stride=data.stride, fps=data.fps, max_side=data.max_side,
                             random_start=False)
-    groups = split_inputs(list(data.real))
-    iters: list[Iterator[Clip]] = []
-    if groups["video"]:
-        from bootstap.data.video import VideoClipSource
-
-        iters.append(_one_pass(VideoClipSource(groups["video"], sampling, seed=seed, image_fps=data.image_fps)))
-    if groups["shards"]:
-        from bootstap.data.shards import ShardClipSource
-
-        iters.append(_one_pass(ShardClipSource(groups["shards"], sampling, seed=seed)))
-    if groups["mcap"]:
-        from bootstap.data.mcap_source import McapClipSource
-
-        topics = list(data.topics) if data.topics else None
-        iters.append(_one_pass(McapClipSource(groups["mcap"], topics, sampling, seed=seed)))
-    clips: list[Clip] = []
-    limit = data.max_clips or float("inf")
-    while iters and len(clips) < limit:
-        for it in list(iters):
-            clip = next(it, None)
-            if clip is None:
-                iters.remove(it)
-                continue
-            clips.append(clip)
-            if len(clips) >= limit:
-                break
+    try:
+        source = build_clip_source(list(data.real), sampling, topics=data.topics, seed=seed, image_fps=data.image_fps,
+                                   one_pass=True)
+    except InputError as e:
+        raise UserError(str(e)) from None
+    limit = data.max_clips or None
+    clips = list(itertools.islice(source, limit))
     if not clips:
         raise UserError(f"data.real={list(data.real)}: no clip of {data.clip_len} frames could be read")
     return clips
@@ -181,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     return run_app(_hydra_entry, "bootstap eval-unlabeled", argv, _STATE)
 
 
-__all__ = ["Baseline", "collect_clips", "evaluate", "main", "make_view_fn", "split_inputs"]
+__all__ = ["Baseline", "collect_clips", "evaluate", "main", "make_view_fn"]
 
 if __name__ == "__main__":
     raise SystemExit(main(sys.argv[1:]))

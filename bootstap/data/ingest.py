@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from bootstap.data import av_io
-from bootstap.data.input_paths import MCAP_EXTS, VIDEO_EXTS, expand_inputs
+from bootstap.data.inputs import InputError, classify_one
 from bootstap.data.sampling import clip_starts, cut_clip, estimate_fps, nearest_indices, select_indices
 from bootstap.data.shards import ShardWriter, _fsync_dir
 from bootstap.data.types import Clip, ClipSampling
@@ -191,11 +191,6 @@ def ingest_one(path: str, kind: str, out: str, settings: dict[str, Any]) -> dict
     return res
 
 
-def _kind(path: str) -> str | None:
-    ext = Path(path).suffix.lower()
-    return "mcap" if ext in MCAP_EXTS else "video" if ext in VIDEO_EXTS else None
-
-
 def _write_json_atomic(path: Path, obj: Any) -> None:
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "w") as f:
@@ -266,7 +261,15 @@ def main(argv: list[str] | None = None) -> int:
         inputs = prev.get("inputs", {})
     for tmp in out.glob("*.tmp"):  # an interrupted shard or manifest write
         tmp.unlink()
-    files, missing = expand_inputs(args.inputs, MCAP_EXTS + VIDEO_EXTS)
+    found, missing = [], []
+    for spec in args.inputs:
+        try:
+            found += classify_one(spec, what="bootstap ingest")
+        except InputError as e:
+            missing.append(spec)
+            print(f"{e}", file=sys.stderr)
+    files = [i.path for i in dict.fromkeys(found)]
+    kinds = {i.path: i.kind for i in found}
     todo = []
     for f in files:
         key, st = os.path.abspath(f), os.stat(f)
@@ -274,10 +277,12 @@ def main(argv: list[str] | None = None) -> int:
         if old and old["status"] in ("done", "skipped") and old["size"] == st.st_size and old["mtime_ns"] == st.st_mtime_ns and all(
                 (out / s["name"]).exists() for s in old["shards"]):
             continue
-        kind = _kind(f)
-        if kind is None:
-            inputs[key] = {"input": key, "kind": None, "size": st.st_size, "mtime_ns": st.st_mtime_ns, "status": "skipped",
-                           "reason": "unsupported file type", "shards": [], "clips": 0, "duration_s": 0.0, "topics": {}, "skipped": []}
+        kind = kinds[f]
+        if kind not in ("mcap", "video"):
+            why = {"shards": "already a tar shard (train on it directly)",
+                   "frames": "an image folder (not ingested; train on the folder directly)"}[kind]
+            inputs[key] = {"input": key, "kind": kind, "size": st.st_size, "mtime_ns": st.st_mtime_ns, "status": "skipped",
+                           "reason": why, "shards": [], "clips": 0, "duration_s": 0.0, "topics": {}, "skipped": []}
             continue
         todo.append((f, kind))
 
@@ -305,7 +310,7 @@ def main(argv: list[str] | None = None) -> int:
                     except Exception as e:  # the worker process died (e.g. a decoder crash)
                         f = futs[fut]
                         st = os.stat(f)
-                        record({"input": os.path.abspath(f), "kind": _kind(f), "size": st.st_size, "mtime_ns": st.st_mtime_ns,
+                        record({"input": os.path.abspath(f), "kind": kinds[f], "size": st.st_size, "mtime_ns": st.st_mtime_ns,
                                 "status": "failed", "reason": f"worker failed: {type(e).__name__}", "shards": [],
                                 "clips": 0, "duration_s": 0.0, "topics": {}, "skipped": []})
                     bar.update()
@@ -314,4 +319,6 @@ def main(argv: list[str] | None = None) -> int:
     n_ok = sum(r["status"] == "done" for r in inputs.values())
     print(f"ingest: {manifest['total_clips']} clips in {len(manifest['shards'])} shards from {n_ok} inputs "
           f"({len(manifest['skipped'])} skipped) -> {out}")
+    for item in manifest["skipped"]:
+        print(f"  skipped {item['item']}: {item['reason']}")
     return 0 if n_ok or not files else 1

@@ -23,7 +23,7 @@ from typing import Any, Iterator, Sequence
 
 import numpy as np
 
-from bootstap.data.input_paths import MCAP_EXTS, expand_inputs
+from bootstap.data.inputs import paths_of
 from bootstap.data.mcap_reader import McapFile, StreamIndex, StreamInfo, build_indexes, discover, read_frames
 from bootstap.data.partition import reader_for
 from bootstap.data.sampling import clip_starts, cut_clip, select_indices
@@ -69,9 +69,7 @@ class McapClipSource:
         if self._ready and reader == self.reader:
             return
         self.reader = reader
-        files, missing = expand_inputs(self.inputs, MCAP_EXTS)
-        for m in missing:
-            self.skips.skip(m, "no such file")
+        files = paths_of(self.inputs, ("mcap",), self.skips.skip)
         streams: list[StreamInfo] = []
         built: dict[tuple[str, str], StreamIndex] = {}
         for path in files:

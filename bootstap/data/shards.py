@@ -36,7 +36,7 @@ from typing import Any, Iterator, Sequence
 import numpy as np
 
 from bootstap.data import av_io
-from bootstap.data.input_paths import expand_inputs
+from bootstap.data.inputs import paths_of
 from bootstap.data.partition import reader_for
 from bootstap.data.sampling import cut_clip
 from bootstap.data.types import Clip, ClipSampling, SkipLog
@@ -128,9 +128,7 @@ class ShardClipSource:
         if self.shards is not None and reader == self.reader:
             return
         self.reader = reader
-        files, missing = expand_inputs(self.inputs, (".tar",))
-        for m in missing:
-            self.skips.skip(m, "no such file")
+        files = paths_of(self.inputs, ("shards",), self.skips.skip)
         if not files:
             raise ValueError(f"ShardClipSource: no tar shards found in {self.inputs}")
         self.shards = files

@@ -31,7 +31,6 @@ streams, and audio.
 from __future__ import annotations
 
 import dataclasses
-import glob
 import hashlib
 import logging
 import os
@@ -44,13 +43,10 @@ import cv2
 import numpy as np
 
 from bootstap.data.av_io import to_rgb
-from bootstap.data.input_paths import expand_braces
+from bootstap.data.inputs import IMAGE_EXTS, paths_of
 from bootstap.data.partition import Reader, reader_for
 from bootstap.data.sampling import clip_starts, cut_clip, resize_max_side, select_indices
 from bootstap.data.types import Clip, ClipSampling, SkipLog
-
-VIDEO_EXTS = frozenset({".mp4", ".mov", ".mkv", ".webm", ".avi"})
-IMAGE_EXTS = frozenset({".png", ".jpg", ".jpeg"})
 
 log = logging.getLogger(__name__)
 
@@ -69,32 +65,9 @@ def _image_files(folder: Path) -> list[Path]:
 
 
 def discover(paths: Iterable[str | os.PathLike], on_skip: Callable[[str, str], None] | None = None) -> list[str]:
-    """Video files and image folders under ``paths`` (files, folders searched recursively, globs,
-    brace patterns), sorted and deduplicated. ``on_skip(path, reason)`` hears about inputs that
-    match nothing or name a file that is not a video.
-    """
-    found: set[str] = set()
-    for raw in paths:
-        for pat in expand_braces(os.fspath(raw)):
-            hits = sorted(glob.glob(pat, recursive=True)) if glob.has_magic(pat) else [pat]
-            if not hits or not Path(hits[0]).exists():
-                if on_skip is not None:
-                    on_skip(pat, "does not exist")
-                continue
-            for hit in hits:
-                p = Path(hit)
-                if p.is_file():
-                    if p.suffix.lower() in VIDEO_EXTS:
-                        found.add(str(p))
-                    elif on_skip is not None and not glob.has_magic(pat):
-                        on_skip(str(p), f"not a video file ({p.suffix or 'no extension'})")
-                elif p.is_dir():
-                    for root, dirs, files in os.walk(p):
-                        dirs.sort()
-                        if any(Path(f).suffix.lower() in IMAGE_EXTS for f in files):
-                            found.add(root)
-                        found.update(os.path.join(root, f) for f in files if Path(f).suffix.lower() in VIDEO_EXTS)
-    return sorted(found)
+    """Video files and image folders under ``paths`` (the `inputs` rule), sorted and deduplicated.
+    ``on_skip(spec, reason)`` hears about specs with no video in them (None: raise `InputError`)."""
+    return sorted(paths_of(paths, ("video", "frames"), on_skip))
 
 
 @dataclasses.dataclass

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-from typing import Any, Iterator
 
 import numpy as np
 import torch
@@ -20,7 +19,8 @@ from augment import AugmentConfig, ViewPipeline
 from bootstap.train.train_config import DataConf
 from bootstap.data.tapvid import resize_video
 from bootstap.data.synthetic import SyntheticConfig, SyntheticRealSource, SyntheticSource, target_domain_config
-from bootstap.data.types import ClipSampling, LabeledClip, SkipLog
+from bootstap.data.sources import build_clip_source
+from bootstap.data.types import ClipSampling, LabeledClip
 from bootstap.train.step import Batch, RealBatch, SynBatch
 
 log = logging.getLogger(__name__)
@@ -31,49 +31,6 @@ resize_frames = resize_video
 
 def to_model_range(frames: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(frames)).float().div_(127.5).sub_(1.0)
-
-
-class RoundRobin:
-    """Alternates between several clip sources (one per kind of input), resumable."""
-
-    def __init__(self, sources: list[Any]):
-        self.sources = sources
-        self.iters: list[Iterator | None] = [None] * len(sources)
-        self.turn = 0
-
-    def __iter__(self):
-        while True:
-            i = self.turn % len(self.sources)
-            self.turn += 1
-            if self.iters[i] is None:
-                self.iters[i] = iter(self.sources[i])
-            yield next(self.iters[i])
-
-    @property
-    def skips(self) -> SkipLog:
-        """The skipped items of every source, together."""
-        merged = SkipLog("real")
-        for s in self.sources:
-            merged.counts.update(s.skips.counts)
-            merged.items.extend(s.skips.items)
-        return merged
-
-    def state_dict(self) -> dict:
-        return {"turn": self.turn, "sources": [s.state_dict() for s in self.sources]}
-
-    def load_state_dict(self, state: dict) -> None:
-        self.turn = int(state["turn"])
-        for s, st in zip(self.sources, state["sources"]):
-            s.load_state_dict(st)
-        self.iters = [None] * len(self.sources)
-
-
-def _split_specs(specs: list[str]) -> dict[str, list[str]]:
-    kinds: dict[str, list[str]] = {"video": [], "shards": [], "mcap": []}
-    for s in specs:
-        low = s.lower()
-        kinds["shards" if ".tar" in low else "mcap" if low.endswith(".mcap") else "video"].append(s)
-    return kinds
 
 
 def build_real_source(d: DataConf, image_size: tuple[int, int], seed: int, rank: int, world: int,
@@ -87,21 +44,7 @@ def build_real_source(d: DataConf, image_size: tuple[int, int], seed: int, rank:
         return SyntheticRealSource(cfg, **kw)
     sampling = ClipSampling(length=d.clip_len, stride=d.stride, fps=d.fps, pad_short=d.pad_short,
                             max_side=d.max_side)
-    sources = []
-    kinds = _split_specs(specs)
-    if kinds["video"]:
-        from bootstap.data.video import VideoClipSource
-
-        sources.append(VideoClipSource(kinds["video"], sampling=sampling, **kw))
-    if kinds["shards"]:
-        from bootstap.data.shards import ShardClipSource
-
-        sources.append(ShardClipSource(kinds["shards"], sampling=sampling, **kw))
-    if kinds["mcap"]:
-        from bootstap.data.mcap_source import McapClipSource
-
-        sources.append(McapClipSource(kinds["mcap"], topics=d.topics, sampling=sampling, **kw))
-    return sources[0] if len(sources) == 1 else RoundRobin(sources)
+    return build_clip_source(specs, sampling, topics=d.topics, **kw)
 
 
 def generator_config(d: DataConf, image_size: tuple[int, int], num_points: int) -> SyntheticConfig:

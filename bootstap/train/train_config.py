@@ -8,8 +8,6 @@ edge only these dataclasses travel (no DictConfig).
 
 from __future__ import annotations
 
-import dataclasses
-import glob
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,6 +16,7 @@ from typing import Any, Dict, List, Optional
 from hydra.core.config_store import ConfigStore
 
 from augment.config import AugmentConfig
+from bootstap.data.inputs import KINDS, InputError, classify, expand
 from bootstap.train.losses import LossWeights
 from bootstap.train.pseudo_labels import PseudoLabelConfig
 
@@ -172,11 +171,6 @@ class ConfigError(ValueError):
     pass
 
 
-def _expand(spec: str) -> list[str]:
-    path = spec.split("::", 1)[0]
-    return glob.glob(path) if any(c in path for c in "*?[{") else ([path] if os.path.exists(path) else [])
-
-
 def validate(cfg: TrainConf, world_size: int = 1) -> None:
     """Cross-field checks with a message saying what to change."""
     d, t, o = cfg.data, cfg.trainer, cfg.optim
@@ -205,15 +199,14 @@ def validate(cfg: TrainConf, world_size: int = 1) -> None:
         if "until" not in stage or int(stage["until"]) <= prev:
             raise ConfigError(f"data.curriculum[{i}] needs an increasing integer 'until' step, got {stage}")
         prev = int(stage["until"])
-    for spec in list(d.real) + list(d.held_out):
-        if not _expand(spec):
-            raise ConfigError(f"data source {spec!r} does not exist (data.real / data.held_out)")
+    for key, specs in (("data.real", d.real), ("data.held_out", d.held_out), ("data.texture_videos", d.texture_videos)):
+        try:
+            classify(specs, kinds=("video", "frames") if key == "data.texture_videos" else KINDS, what=key)
+        except InputError as e:
+            raise ConfigError(str(e)) from None
     if d.synthetic == "realtex":
         if not d.texture_videos:
             raise ConfigError("data.synthetic=realtex needs data.texture_videos=[VIDEO_OR_FOLDER, ...]")
-        for spec in d.texture_videos:
-            if not _expand(spec):
-                raise ConfigError(f"data.texture_videos: {spec!r} does not exist")
     elif d.synthetic != "generator":
         kind, _, path = d.synthetic.partition(":")
         if kind not in ("kubric", "tapvid") or not path:
@@ -240,8 +233,11 @@ def validate(cfg: TrainConf, world_size: int = 1) -> None:
         raise ConfigError("trainer.keep_last and trainer.checkpoint_every must be >= 1")
     if t.precision not in ("auto", "fp32", "bf16") or t.device not in ("auto", "cpu", "cuda"):
         raise ConfigError("trainer.precision must be auto|fp32|bf16 and trainer.device auto|cpu|cuda")
-    if cfg.eval.labeled not in (None, "generator") and not _expand(cfg.eval.labeled):
+    if cfg.eval.labeled not in (None, "generator") and not expand(cfg.eval.labeled):
         raise ConfigError(f"eval.labeled={cfg.eval.labeled!r} does not exist (a TAP-Vid pickle, 'generator' or null)")
+    bad = sorted(set(cfg.eval.baselines) - {"static", "lk"})
+    if bad:
+        raise ConfigError(f"eval.baselines: unknown {', '.join(bad)} (known: static, lk)")
     if cfg.eval.query_mode not in ("first", "strided") or cfg.eval.best_mode not in ("max", "min"):
         raise ConfigError("eval.query_mode must be first|strided and eval.best_mode max|min")
     if cfg.mode == "finetune" and d.real_ratio == 0.0:
@@ -251,7 +247,3 @@ def validate(cfg: TrainConf, world_size: int = 1) -> None:
     if cfg.mode == "finetune" and real == 0:
         raise ConfigError(f"data.real_ratio={d.real_ratio} gives no real clip per rank (batch {per_rank}); "
                           "raise data.batch_size or data.real_ratio")
-
-
-def as_dict(cfg: Any) -> dict:
-    return dataclasses.asdict(cfg)

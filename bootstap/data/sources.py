@@ -1,0 +1,93 @@
+"""The one source builder: classified inputs (`inputs.classify`) -> one resumable clip stream.
+
+    source = build_clip_source(["videos/", "logs/run.mcap"], ClipSampling(length=24), seed=0)
+    for clip in source: ...        # endless; `source.state_dict()` resumes it exactly
+
+One source per kind of input (videos and image folders share the video source), alternated by
+`RoundRobin` when there are several. ``one_pass=True`` (evaluation) ends each source after its first
+epoch and the stream after the last one.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any, Iterable, Iterator, Sequence
+
+from bootstap.data.inputs import by_kind, classify
+from bootstap.data.types import ClipSampling, SkipLog
+
+
+class RoundRobin:
+    """Alternates between several clip sources (one per kind of input), resumable.
+
+    ``one_pass``: a source leaves the rotation once it starts its second epoch; iteration stops
+    when every source has left (the clips of one epoch of each, interleaved)."""
+
+    def __init__(self, sources: list[Any], one_pass: bool = False):
+        self.sources = sources
+        self.one_pass = one_pass
+        self.iters: list[Iterator | None] = [None] * len(sources)
+        self.turn = 0
+
+    def __iter__(self):
+        done: set[int] = set()
+        while len(done) < len(self.sources):
+            i = self.turn % len(self.sources)
+            self.turn += 1
+            if i in done:
+                continue
+            if self.iters[i] is None:
+                self.iters[i] = iter(self.sources[i])
+            clip = next(self.iters[i], None)
+            if clip is None or (self.one_pass and getattr(self.sources[i], "epoch", 0) != 0):
+                if not self.one_pass and clip is None:
+                    raise RuntimeError(f"source {i} ended")  # training sources are endless
+                done.add(i)
+                continue
+            yield clip
+
+    @property
+    def skips(self) -> SkipLog:
+        """The skipped items of every source, together."""
+        merged = SkipLog("real")
+        for s in self.sources:
+            merged.counts.update(s.skips.counts)
+            merged.items.extend(s.skips.items)
+        return merged
+
+    def state_dict(self) -> dict:
+        return {"turn": self.turn, "sources": [s.state_dict() for s in self.sources]}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.turn = int(state["turn"])
+        for s, st in zip(self.sources, state["sources"]):
+            s.load_state_dict(st)
+        self.iters = [None] * len(self.sources)
+
+
+def build_clip_source(specs: Iterable[str | os.PathLike], sampling: ClipSampling, *, topics: Sequence[str] | None = None,
+                      seed: int = 0, rank: int = 0, world_size: int = 1, image_fps: float = 30.0,
+                      one_pass: bool = False, what: str = "data.real") -> Any:
+    """The clip stream of the user's specs; `inputs.InputError` names a spec that matches nothing.
+
+    One kind of input gives its source itself (its state_dict is the source's), several a `RoundRobin`."""
+    groups = by_kind(classify(specs, what=what))
+    kw = dict(seed=seed, rank=rank, world_size=world_size)
+    sources: list[Any] = []
+    videos = groups.get("video", []) + groups.get("frames", [])
+    if videos:
+        from bootstap.data.video import VideoClipSource
+
+        sources.append(VideoClipSource(sorted(videos), sampling=sampling, image_fps=image_fps, **kw))
+    if "shards" in groups:
+        from bootstap.data.shards import ShardClipSource
+
+        sources.append(ShardClipSource(groups["shards"], sampling=sampling, **kw))
+    if "mcap" in groups:
+        from bootstap.data.mcap_source import McapClipSource
+
+        sources.append(McapClipSource(groups["mcap"], topics=list(topics) if topics else None, sampling=sampling, **kw))
+    return sources[0] if len(sources) == 1 and not one_pass else RoundRobin(sources, one_pass=one_pass)
+
+
+__all__ = ["RoundRobin", "build_clip_source"]

@@ -1,14 +1,19 @@
-"""Adaptation evidence (issue 7): finetune the small model on the shared real videos and measure.
+"""Adaptation evidence: finetune a small model with the BootsTAP recipe on real videos and measure.
 
 Runs, in order (each step is skipped when its output already exists, so the script resumes):
-  1. the real-texture labeled set (scripts/make_real_texture_set.py) from the held-out videos;
-  2. finetunes with `bootstap train experiment=finetune_real`: the recipe, and the ablations
-     without the synthetic stream and without augmentations;
-  3. `bootstap eval` (real-texture set, generator validation split; static + LK baselines) and
+  1. the real-texture labeled set (scripts/make_real_texture_set.py) from the held-out videos
+     (``--camera-only``: no pasted layers, the ego-motion domain);
+  2. with ``--mcap``, an MCAP log of the training videos' frames under camera motion
+     (scripts/make_ego_mcap.py), trained on beside the videos;
+  3. finetunes with `bootstap train experiment=<--experiment>`: the recipe (one run per ``--seeds``)
+     and the ablations chosen by ``--runs``;
+  4. `bootstap eval` (real-texture set, generator validation split; static + LK baselines) and
      `bootstap eval-unlabeled` (held-out videos) for the initial and every finetuned teacher;
-  4. docs/results.md tables and PNG curves (matplotlib).
+  5. results.json, the table (stdout) and PNG curves (matplotlib).
 
-    python scripts/adaptation_experiment.py [--init model/weights/small-synthetic.pt] [--steps 150]
+    python scripts/adaptation_experiment.py --videos DIR [--init model/weights/small-synthetic.pt] [--steps 150]
+    python scripts/adaptation_experiment.py --videos DIR --experiment finetune_ego --camera-only --mcap \
+        --init model/weights/ego-small.pt --seeds 0 1 --runs recipe no_ema no_augment no_synthetic no_cycle
 """
 
 from __future__ import annotations
@@ -20,12 +25,14 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-VIDEOS = REPO.parent / "shared" / "data" / "videos"
-HELD_OUT = [VIDEOS / "backpack.mp4", VIDEOS / "apple.mp4"]
+TRAIN = ["cat.mp4", "pillow.mp4", "paragliding-launch.mp4"]  # names inside --videos
+HELD_OUT = ["backpack.mp4", "apple.mp4"]
 RUNS = {
     "recipe": [],
+    "no_ema": ["ema.momentum=1.0", "ema.final_momentum=1.0"],  # the teacher stays the frozen start
     "no_synthetic": ["data.real_ratio=1.0"],
     "no_augment": ["augment=none"],
+    "no_cycle": ["pseudo_label.cycle_filter=false"],
 }
 
 
@@ -38,11 +45,12 @@ def bootstap(*args: str) -> None:
     sh([sys.executable, "-m", "bootstap.cli", *args])
 
 
-def evaluate(name: str, ckpt: Path, out: Path, real_texture: Path, n_gen: int) -> dict:
+def evaluate(name: str, ckpt: Path, out: Path, real_texture: Path, n_gen: int, held_out: list[Path],
+             gen_args: list[str]) -> dict:
     res = {}
     for kind, args in (
         ("real_texture", [f"data.path={real_texture}"]),
-        ("generator", ["data.path=generator", f"data.num_videos={n_gen}"]),
+        ("generator", ["data.path=generator", f"data.num_videos={n_gen}", *gen_args]),
     ):
         d = out / name / kind
         if not (d / "metrics.json").is_file():
@@ -50,7 +58,7 @@ def evaluate(name: str, ckpt: Path, out: Path, real_texture: Path, n_gen: int) -
         res[kind] = json.loads((d / "metrics.json").read_text())
     d = out / name / "unlabeled"
     if not (d / "metrics.json").is_file():
-        held = ",".join(str(p) for p in HELD_OUT)
+        held = ",".join(str(p) for p in held_out)
         bootstap("eval-unlabeled", f"model.checkpoint={ckpt}", f"data.real=[{held}]", "data.max_clips=6",
                  "eval.num_queries=64", "eval.baselines=[static,lk]", f"hydra.run.dir={d}")
     res["unlabeled"] = json.loads((d / "metrics.json").read_text())
@@ -109,30 +117,51 @@ def plot_curves(run_dirs: dict[str, Path], path: Path, keys: list[str]) -> None:
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--videos", type=Path, required=True,
+                   help=f"folder holding the training videos {', '.join(TRAIN)} and the held-out {', '.join(HELD_OUT)}")
     p.add_argument("--init", type=Path, default=REPO / "model" / "weights" / "small-synthetic.pt")
     p.add_argument("--out", type=Path, default=REPO / "outputs" / "adaptation")
+    p.add_argument("--experiment", default="finetune_real", help="conf/experiment preset of the finetunes")
     p.add_argument("--steps", type=int, default=150)
     p.add_argument("--gen-videos", type=int, default=8)
-    p.add_argument("--runs", nargs="*", default=list(RUNS))
+    p.add_argument("--runs", nargs="*", default=["recipe", "no_synthetic", "no_augment"], choices=list(RUNS))
+    p.add_argument("--seeds", type=int, nargs="*", default=[0], help="seeds of the recipe run (ablations use the first)")
+    p.add_argument("--camera-only", action="store_true", help="real-texture set without pasted layers (ego motion)")
+    p.add_argument("--mcap", action="store_true", help="also train on an MCAP log made from the training videos")
     p.add_argument("--tag", default="", help="suffix of the docs/img/finetune*_{losses,eval}.png plots")
     args = p.parse_args()
-    if not all(v.is_file() for v in HELD_OUT):
-        print(f"error: held-out videos not found under {VIDEOS}", file=sys.stderr)
+    train, held_out = [args.videos / v for v in TRAIN], [args.videos / v for v in HELD_OUT]
+    missing = [str(v) for v in train + held_out if not v.is_file()]
+    if missing:
+        print(f"error: not found: {', '.join(missing)}", file=sys.stderr)
         return 2
-    real_texture = args.out / "real_texture.pkl"
+    real_texture = args.out / ("camera_only.pkl" if args.camera_only else "real_texture.pkl")
     if not real_texture.is_file():
-        sh([sys.executable, "scripts/make_real_texture_set.py", "--out", str(real_texture), "--num", "20"])
+        sh([sys.executable, "scripts/make_real_texture_set.py", "--out", str(real_texture), "--num", "20",
+            "--videos", *map(str, held_out), *(["--layers", "0", "0"] if args.camera_only else [])])
+    real = [str(v) for v in train]
+    if args.mcap:
+        log = args.out / "ego.mcap"
+        if not log.is_file():
+            sh([sys.executable, "scripts/make_ego_mcap.py", "--videos", *real, "--out", str(log)])
+        real.append(str(log))
+    data = [f"data.real=[{','.join(real)}]", f"data.held_out=[{','.join(map(str, held_out))}]"]
+    gen_args = ["++data.generator={num_layers:0,camera_tilt:0.08,motion_blur:true,blur_samples:3}"] if args.camera_only else []
+    jobs = [(f"recipe_seed{s}" if len(args.seeds) > 1 else "recipe", RUNS["recipe"], s) for s in args.seeds]
+    jobs += [(name, RUNS[name], args.seeds[0]) for name in args.runs if name != "recipe"]
     run_dirs = {}
-    for name in args.runs:
+    for name, extra, seed in jobs:
         run = args.out / "runs" / name
         if not (run / "export" / "teacher.pt").is_file():
-            bootstap("train", "experiment=finetune_real", f"model.checkpoint={args.init}",
-                     f"trainer.steps={args.steps}", *RUNS[name], f"hydra.run.dir={run}")
+            bootstap("train", f"experiment={args.experiment}", f"model.checkpoint={args.init}", *data,
+                     f"trainer.steps={args.steps}", f"trainer.seed={seed}", f"data.seed={seed}", *extra,
+                     f"hydra.run.dir={run}")
         run_dirs[name] = run
-    results = {f"before ({args.init.stem})": evaluate("before", args.init, args.out / "eval", real_texture, args.gen_videos)}
+    ev = dict(out=args.out / "eval", real_texture=real_texture, n_gen=args.gen_videos, held_out=held_out,
+              gen_args=gen_args)
+    results = {f"before ({args.init.stem})": evaluate("before", args.init, **ev)}
     for name, run in run_dirs.items():
-        results[f"after: {name}"] = evaluate(name, run / "export" / "teacher.pt", args.out / "eval", real_texture,
-                                            args.gen_videos)
+        results[f"after: {name}"] = evaluate(name, run / "export" / "teacher.pt", **ev)
     (args.out / "results.json").write_text(json.dumps(results, indent=1, default=str))
     plot_curves(run_dirs, REPO / "docs" / "img" / f"finetune{args.tag}_losses.png", ["loss", "real/loss", "keep_rate"])
     plot_curves(run_dirs, REPO / "docs" / "img" / f"finetune{args.tag}_eval.png",

@@ -155,8 +155,8 @@ def labeled_clips(cfg: EvalAppConfig, model_size: tuple[int, int], fmt: str | No
     if fmt == "generator":
         from bootstap.data.synthetic import SyntheticConfig, validation_set
 
-        gen = SyntheticConfig(height=model_size[0], width=model_size[1], length=data.num_frames,
-                              num_points=data.num_points)
+        gen = SyntheticConfig(**{"height": model_size[0], "width": model_size[1], "length": data.num_frames,
+                                 "num_points": data.num_points, **data.generator})
         n = min(data.num_videos, ev.max_videos or data.num_videos)
         clips: Iterator[LabeledClip] = (with_benchmark_queries(c, mode, ev.stride)
                                         for c in validation_set(gen, n, seed=cfg.seed))

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-from typing import List, Optional
+from typing import Any, Dict, List, Optional
 
 from omegaconf import MISSING
 
@@ -56,6 +56,7 @@ class LabeledDataSection:
     num_frames: int = 24  # generator / kubric: clip length
     num_points: int = 256  # generator / kubric: tracks per clip (before benchmark query selection)
     kubric_num_val: int = 30  # kubric: the first N sequences (sorted) are the validation split
+    generator: Dict[str, Any] = dataclasses.field(default_factory=dict)  # generator: SyntheticConfig overrides
 
 
 @dataclasses.dataclass

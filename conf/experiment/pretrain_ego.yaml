@@ -27,8 +27,8 @@ data:
     - {until: 300, length: 2, motion_scale: 3.0}
     - {until: 700, length: 4, motion_scale: 2.0}
     - {until: 1300, length: 8, motion_scale: 1.5}
-    - {until: 2000, length: 16, motion_scale: 1.0}
-    - {until: 2600, length: 24, motion_scale: 1.0}
+    - {until: 1650, length: 16, motion_scale: 1.0}
+    - {until: 1900, length: 24, motion_scale: 1.0}
 optim:
   lr: 1.0e-3
   warmup_steps: 100
@@ -36,7 +36,7 @@ optim:
 loss:
   per_layer: true
 trainer:
-  steps: 2600
+  steps: 1900
   checkpoint_every: 100
   keep_last: 2
 eval:

@@ -30,8 +30,8 @@ import cv2
 import numpy as np
 
 from bootstap.data.queries import sample_training_queries
-from bootstap.data.types import LabeledClip, SkipLog
-from bootstap.data.partition import Reader, reader_for
+from bootstap.data.types import LabeledClip
+from bootstap.data.partition import SlotSource
 
 
 def list_sequences(root: str | os.PathLike) -> list[str]:
@@ -59,7 +59,7 @@ def read_annotations(seq_dir: Path) -> tuple[np.ndarray, np.ndarray]:
     return coords, occluded
 
 
-class KubricSource:
+class KubricSource(SlotSource):
     """Endless, resumable `LabeledClip`s from a CoTracker kubric_movif folder."""
 
     def __init__(
@@ -72,22 +72,12 @@ class KubricSource:
             raise ValueError(f"split must be 'train' or 'val', got {split!r}")
         if length < 2 or num_points < 1:
             raise ValueError(f"length must be >= 2 and num_points >= 1, got {length}, {num_points}")
-        reader_for(rank, world_size, worker, num_workers)  # validate the slot now
+        super().__init__(f"kubric-{split}", rank, world_size, worker, num_workers)
         self.root, self.length, self.num_points = Path(root), int(length), int(num_points)
         self.size, self.seed, self.split, self.num_val = (int(size[0]), int(size[1])), int(seed), split, int(num_val)
         self.p_first, self.pixel_centre = float(p_first), bool(pixel_centre)
-        self._slot = (rank, world_size, worker, num_workers)
-        self._reader: Reader | None = None
-        self.skips = SkipLog(f"kubric-{split}")
         self._seqs: list[str] | None = None
         self._bad: set[str] = set()
-        self.epoch, self.pos = 0, 0
-
-    @property
-    def reader(self) -> Reader:
-        if self._reader is None:
-            self._reader = reader_for(*self._slot)
-        return self._reader
 
     @property
     def split_sequences(self) -> list[str]:

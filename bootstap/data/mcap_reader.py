@@ -364,11 +364,3 @@ def read_frames(mf: McapFile, index: StreamIndex, ordinals: Iterable[int]) -> di
         raise ValueError(f"{len(missing)} of {len(wanted)} frames unreadable (first: message {min(missing)})"
                          + (f"; {mf.damage}" if mf.damage else ""))
     return out
-
-
-def __getattr__(name: str) -> Any:  # `from bootstap.data.mcap_reader import McapClipSource` also works
-    if name == "McapClipSource":
-        from bootstap.data.mcap_source import McapClipSource
-
-        return McapClipSource
-    raise AttributeError(name)

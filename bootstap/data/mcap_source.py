@@ -25,34 +25,24 @@ import numpy as np
 
 from bootstap.data.inputs import paths_of
 from bootstap.data.mcap_reader import McapFile, StreamIndex, StreamInfo, build_indexes, discover, read_frames
-from bootstap.data.partition import reader_for
+from bootstap.data.partition import SlotSource
 from bootstap.data.sampling import clip_starts, cut_clip, select_indices
-from bootstap.data.types import Clip, ClipSampling, SkipLog
+from bootstap.data.types import Clip, ClipSampling
 
 log = logging.getLogger(__name__)
 
 _OPEN_FILES = 8  # open handles kept per reader
 
 
-class McapClipSource:
-    def __init__(
-        self,
-        paths: str | Sequence[str],
-        topics: str | Sequence[str] | None = None,
-        sampling: ClipSampling | None = None,
-        seed: int = 0,
-        rank: int = 0,
-        world_size: int = 1,
-        worker: int = 0,
-        num_workers: int = 1,
-    ) -> None:
+class McapClipSource(SlotSource):
+    def __init__(self, paths: str | Sequence[str], topics: str | Sequence[str] | None = None,
+                 sampling: ClipSampling | None = None, seed: int = 0, rank: int = 0, world_size: int = 1,
+                 worker: int = 0, num_workers: int = 1) -> None:
+        super().__init__("mcap", rank, world_size, worker, num_workers)
         self.inputs = [paths] if isinstance(paths, str) else list(paths)
         self.topics = None if topics is None else ([topics] if isinstance(topics, str) else list(topics))
         self.sampling = sampling or ClipSampling()
         self.seed = int(seed)
-        self._slot = (rank, world_size, worker, num_workers)
-        self.skips = SkipLog("mcap")
-        self.epoch, self.pos = 0, 0
         self._ready = False
         self._files: OrderedDict[str, McapFile] = OrderedDict()
 
@@ -65,10 +55,8 @@ class McapClipSource:
         return mf
 
     def _setup(self) -> None:
-        reader = reader_for(*self._slot)  # re-checked: a copy handed to a DataLoader worker gets its own slot
-        if self._ready and reader == self.reader:
+        if not self.refresh_reader() and self._ready:  # a DataLoader worker's copy gets its own slot
             return
-        self.reader = reader
         files = paths_of(self.inputs, ("mcap",), self.skips.skip)
         streams: list[StreamInfo] = []
         built: dict[tuple[str, str], StreamIndex] = {}

@@ -49,3 +49,34 @@ def reader_for(rank: int = 0, world_size: int = 1, worker: int = 0, num_workers:
     if not (0 <= rank < world_size and 0 <= worker < num_workers):
         raise ValueError(f"bad reader slot rank={rank}/{world_size} worker={worker}/{num_workers}")
     return Reader(rank * num_workers + worker, world_size * num_workers)
+
+
+class SlotSource:
+    """What every clip source shares: its reader slot, skip log and epoch / position counters.
+
+    The slot (rank, world_size, worker, num_workers) is validated at construction and resolved
+    lazily, so a copy handed to a DataLoader worker resolves that worker's slot (`reader_for`).
+    Subclasses call ``super().__init__(name, rank, world_size, worker, num_workers)`` first.
+    """
+
+    def __init__(self, name: str, rank: int = 0, world_size: int = 1, worker: int = 0, num_workers: int = 1) -> None:
+        from bootstap.data.types import SkipLog
+
+        reader_for(rank, world_size, worker, num_workers)  # validate the slot now
+        self._slot = (rank, world_size, worker, num_workers)
+        self._reader: Reader | None = None
+        self.skips = SkipLog(name)
+        self.epoch, self.pos = 0, 0
+
+    @property
+    def reader(self) -> Reader:
+        if self._reader is None:
+            self._reader = reader_for(*self._slot)
+        return self._reader
+
+    def refresh_reader(self) -> bool:
+        """Resolve the slot again (a DataLoader worker's copy gets its own); True when it changed."""
+        reader = reader_for(*self._slot)
+        changed = reader != self._reader
+        self._reader = reader
+        return changed

@@ -37,9 +37,9 @@ import numpy as np
 
 from bootstap.data import av_io
 from bootstap.data.inputs import paths_of
-from bootstap.data.partition import reader_for
+from bootstap.data.partition import SlotSource
 from bootstap.data.sampling import cut_clip
-from bootstap.data.types import Clip, ClipSampling, SkipLog
+from bootstap.data.types import Clip, ClipSampling
 
 log = logging.getLogger(__name__)
 
@@ -99,35 +99,24 @@ def _shuffled(items: Iterator[Any], size: int, rng: np.random.Generator) -> Iter
         yield buf.pop()
 
 
-class ShardClipSource:
+class ShardClipSource(SlotSource):
     """Endless, resumable `Clip`s from tar shards; see the module docstring for the rules."""
 
-    def __init__(
-        self,
-        paths: str | Sequence[str],
-        sampling: ClipSampling | None = None,
-        seed: int = 0,
-        rank: int = 0,
-        world_size: int = 1,
-        worker: int = 0,
-        num_workers: int = 1,
-        shuffle_buffer: int = 64,
-    ) -> None:
+    def __init__(self, paths: str | Sequence[str], sampling: ClipSampling | None = None, seed: int = 0,
+                 rank: int = 0, world_size: int = 1, worker: int = 0, num_workers: int = 1,
+                 shuffle_buffer: int = 64) -> None:
+        super().__init__("shards", rank, world_size, worker, num_workers)
         self.inputs = [paths] if isinstance(paths, str) else list(paths)
         self.sampling = sampling or ClipSampling()
         self.seed = int(seed)
         self.shuffle_buffer = max(1, int(shuffle_buffer))
-        self._slot = (rank, world_size, worker, num_workers)
-        self.skips = SkipLog("shards")
-        self.epoch, self.pos, self.offset = 0, 0, 0
+        self.offset = 0
         self._bad_shards: set[str] = set()
         self.shards: list[str] | None = None
 
     def _setup(self) -> None:
-        reader = reader_for(*self._slot)  # re-checked: a copy handed to a DataLoader worker gets its own slot
-        if self.shards is not None and reader == self.reader:
+        if not self.refresh_reader() and self.shards is not None:  # a DataLoader worker's copy gets its own slot
             return
-        self.reader = reader
         files = paths_of(self.inputs, ("shards",), self.skips.skip)
         if not files:
             raise ValueError(f"ShardClipSource: no tar shards found in {self.inputs}")

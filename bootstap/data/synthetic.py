@@ -32,7 +32,7 @@ from typing import Any, Callable, Iterator
 import cv2
 import numpy as np
 
-from bootstap.data.partition import Reader, reader_for
+from bootstap.data.partition import SlotSource
 from bootstap.data.queries import sample_training_queries
 from bootstap.data.synth_scene import NUM_PARAMS, Path, Plane, Scene, project_points, render, sample_bilinear
 from bootstap.data.synth_textures import FAMILIES, PALETTES, SHAPES, random_texture, shape_mask
@@ -270,25 +270,16 @@ def validation_set(cfg: SyntheticConfig, n: int, seed: int = 0) -> list[LabeledC
     return [generate_clip(cfg, [SPLITS["val"], seed, i]) for i in range(n)]
 
 
-class SyntheticSource:
+class SyntheticSource(SlotSource):
     """Endless, resumable `LabeledClip` stream (state = the next local index)."""
 
     def __init__(self, cfg: SyntheticConfig, seed: int = 0, rank: int = 0, world_size: int = 1, worker: int = 0,
                  num_workers: int = 1, split: str = "train") -> None:
         if split not in ("train", "val"):
             raise ValueError(f"split must be 'train' or 'val', got {split!r}")
-        reader_for(rank, world_size, worker, num_workers)  # validate the slot now
+        super().__init__(f"synthetic-{split}", rank, world_size, worker, num_workers)
         self.cfg, self.seed, self.split = cfg, int(seed), split
-        self._slot = (rank, world_size, worker, num_workers)
-        self._reader: Reader | None = None  # resolved lazily: DataLoader worker info (partition.py)
         self.index = 0
-        self.skips = SkipLog(f"synthetic-{split}")
-
-    @property
-    def reader(self) -> Reader:
-        if self._reader is None:
-            self._reader = reader_for(*self._slot)
-        return self._reader
 
     def global_index(self, local: int) -> int:
         return self.reader.index + local * self.reader.count

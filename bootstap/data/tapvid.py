@@ -35,9 +35,9 @@ import cv2
 import numpy as np
 from PIL import Image
 
-from bootstap.data.partition import reader_for
+from bootstap.data.partition import SlotSource
 from bootstap.data.queries import sample_training_queries
-from bootstap.data.types import LabeledClip, SkipLog
+from bootstap.data.types import LabeledClip
 
 FORMATS = ("davis", "robotap", "rgb_stacking", "kinetics")
 _KINETICS_SHARD = re.compile(r"\d{4}_of_\d{4}\.pkl$")
@@ -272,7 +272,7 @@ def _jpeg(frame: np.ndarray, quality: int) -> bytes:
     return buf.getvalue()
 
 
-class TapVidSource:
+class TapVidSource(SlotSource):
     """Endless labeled training clips from TAP-Vid pickles (e.g. finetuning on a labeled domain).
 
     Each video is one unit (split over readers by `partition.py`); an epoch visits this
@@ -287,16 +287,14 @@ class TapVidSource:
     def __init__(self, path: Paths, size: tuple[int, int] = (256, 256), num_points: int = 256, length: int = 24,
                  seed: int = 0, rank: int = 0, world_size: int = 1, worker: int = 0, num_workers: int = 1,
                  p_first: float = 0.8) -> None:
-        reader_for(rank, world_size, worker, num_workers)  # validate the slot now
+        super().__init__("tapvid", rank, world_size, worker, num_workers)
         self.path, self.size, self.num_points, self.length = path, (int(size[0]), int(size[1])), num_points, length
-        self.seed, self.p_first, self._slot = int(seed), float(p_first), (rank, world_size, worker, num_workers)
-        self.skips = SkipLog("tapvid")
+        self.seed, self.p_first = int(seed), float(p_first)
         self._videos: list[tuple[str, dict[str, Any]]] | None = None
-        self.epoch, self.pos = 0, 0
 
     def _load(self) -> list[tuple[str, dict[str, Any]]]:
         if self._videos is None:
-            self.reader = reader_for(*self._slot)
+            self.refresh_reader()
             raw = list(iter_raw(self.path))
             mine = self.reader.units(len(raw)) if self.reader.by_unit(len(raw)) else range(len(raw))
             self._videos = [raw[i] for i in mine if self._usable(*raw[i])]

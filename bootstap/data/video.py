@@ -44,9 +44,9 @@ import numpy as np
 
 from bootstap.data.av_io import to_rgb
 from bootstap.data.inputs import IMAGE_EXTS, paths_of
-from bootstap.data.partition import Reader, reader_for
+from bootstap.data.partition import SlotSource
 from bootstap.data.sampling import clip_starts, cut_clip, resize_max_side, select_indices
-from bootstap.data.types import Clip, ClipSampling, SkipLog
+from bootstap.data.types import Clip, ClipSampling
 
 log = logging.getLogger(__name__)
 
@@ -227,7 +227,7 @@ def read_video(path: str | os.PathLike, max_side: int | None = None, image_fps: 
     return np.stack(out), info.timestamps.copy()
 
 
-class VideoClipSource:
+class VideoClipSource(SlotSource):
     """Endless, resumable stream of `Clip`s from video files and image folders."""
 
     def __init__(self, paths: str | os.PathLike | Sequence[str | os.PathLike], sampling: ClipSampling | None = None,
@@ -235,26 +235,16 @@ class VideoClipSource:
                  image_fps: float = 30.0) -> None:
         if image_fps <= 0:
             raise ValueError(f"image_fps must be > 0, got {image_fps}")
-        reader_for(rank, world_size, worker, num_workers)  # validate the slot now
+        super().__init__("video", rank, world_size, worker, num_workers)
         self.paths = [str(paths)] if isinstance(paths, (str, os.PathLike)) else [str(p) for p in paths]
         self.sampling = sampling or ClipSampling()
         self.seed, self.image_fps = int(seed), float(image_fps)
-        self._slot = (rank, world_size, worker, num_workers)
-        self.skips = SkipLog("video")
-        self._reader: Reader | None = None  # resolved lazily (DataLoader worker info)
         self._all: list[str] | None = None
         self._probes: dict[str, StreamInfo | None] = {}  # None = failed probe / too short
         self._bad: set[str] = set()  # failed while decoding a clip
         self._plan: tuple[int, list[tuple[int, int]]] | None = None
-        self.epoch, self.pos = 0, 0
 
     # ---- items, probes, plan --------------------------------------------------------
-    @property
-    def reader(self) -> Reader:
-        if self._reader is None:
-            self._reader = reader_for(*self._slot)
-        return self._reader
-
     @property
     def all_items(self) -> list[str]:
         """Every stream of the inputs (discovered at first use), the same list on every reader."""

@@ -28,12 +28,17 @@ def run(dcfg: DictConfig) -> None:
     run_dir.mkdir(parents=True, exist_ok=True)
     text = OmegaConf.to_yaml(dcfg, resolve=True)
     (run_dir / "config.yaml").write_text(text)  # the resolved config, saved with the run
+    from bootstap.data.types import NoUsableData
     from model.checkpoint import CheckpointError
 
     try:
         train(cfg, run_dir, text)
     except (ConfigError, CheckpointError) as e:
         raise SystemExit(f"bootstap: {e}") from None
+    except NoUsableData as e:  # bad input: one line, exit 2 (the traceback is in the run's log file)
+        log.debug("no usable data", exc_info=True)
+        print(f"bootstap: data.real: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
 
 
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="train")

@@ -27,7 +27,7 @@ from bootstap.data.inputs import paths_of
 from bootstap.data.mcap_reader import McapFile, StreamIndex, StreamInfo, build_indexes, discover, read_frames
 from bootstap.data.partition import SlotSource
 from bootstap.data.sampling import clip_starts, cut_clip, select_indices
-from bootstap.data.types import Clip, ClipSampling
+from bootstap.data.types import Clip, ClipSampling, NoUsableData
 
 log = logging.getLogger(__name__)
 
@@ -74,14 +74,12 @@ class McapClipSource(SlotSource):
             streams += found
             built.update({(path, t): v for t, v in idx.items()})
         if not streams:
-            raise ValueError(
-                f"McapClipSource: no usable camera stream in {self.inputs} (topics={self.topics}); "
-                f"skipped: {self.skips.items[:10] or 'nothing matched'}"
-            )
+            topics = f" with topics {self.topics}" if self.topics else ""
+            raise NoUsableData(f"no usable camera stream in {', '.join(self.inputs)}{topics}: {self.skips.summary()}")
         self.streams = sorted(streams, key=lambda s: (s.path, s.topic))
         self.by_unit = self.reader.by_unit(len(self.streams))
         self._index(self.reader.units(len(self.streams)), built)
-        if not self.indexes and self.by_unit:
+        if not self.indexes and self.by_unit and self.reader.count > 1:
             # every stream this reader owns turned out unusable (too short, undecodable): rather than
             # stop training, fall back to taking every R-th clip of all streams (may overlap others)
             log.warning("mcap: reader %d/%d has no usable stream of its own; reading a share of all streams",
@@ -89,10 +87,8 @@ class McapClipSource(SlotSource):
             self.by_unit = False
             self._index(list(range(len(self.streams))), built)
         if not self.indexes:
-            raise ValueError(
-                f"McapClipSource: no usable stream among {len(self.streams)} in {self.inputs}; "
-                f"skipped: {self.skips.items[:10]}"
-            )
+            raise NoUsableData(f"no usable stream among {len(self.streams)} in {', '.join(self.inputs)}: "
+                               f"{self.skips.summary()}")
         self._ready = True
 
     def _index(self, mine: list[int], built: dict[tuple[str, str], StreamIndex]) -> None:
@@ -164,8 +160,8 @@ class McapClipSource(SlotSource):
                     produced += 1
                     yield clip
             if fresh_epoch and produced == 0:
-                raise ValueError(f"McapClipSource: a whole epoch of {len(items)} clips failed in {self.inputs}; "
-                                 f"skipped: {self.skips.items[-5:]}")
+                raise NoUsableData(f"a whole epoch of {len(items)} clips failed in {', '.join(self.inputs)}: "
+                                   f"{self.skips.summary()}")
             self.epoch, self.pos = self.epoch + 1, 0
 
     # ---- state ----

@@ -39,7 +39,7 @@ from bootstap.data import av_io
 from bootstap.data.inputs import paths_of
 from bootstap.data.partition import SlotSource
 from bootstap.data.sampling import cut_clip
-from bootstap.data.types import Clip, ClipSampling
+from bootstap.data.types import Clip, ClipSampling, NoUsableData
 
 log = logging.getLogger(__name__)
 
@@ -119,7 +119,7 @@ class ShardClipSource(SlotSource):
             return
         files = paths_of(self.inputs, ("shards",), self.skips.skip)
         if not files:
-            raise ValueError(f"ShardClipSource: no tar shards found in {self.inputs}")
+            raise NoUsableData(f"no tar shard in {', '.join(self.inputs)}: {self.skips.summary()}")
         self.shards = files
         self.by_unit = self.reader.by_unit(len(files))
 
@@ -185,8 +185,8 @@ class ShardClipSource(SlotSource):
                     yield clip
             empty_epochs = 0 if produced else empty_epochs + 1
             if counter[0] == 0 or empty_epochs > self.reader.count:
-                raise ValueError(f"ShardClipSource: no usable clip in {self.inputs} "
-                                 f"({counter[0]} samples read; skipped: {self.skips.items[-5:]})")
+                raise NoUsableData(f"no usable clip in {', '.join(self.inputs)} ({counter[0]} samples read): "
+                                   f"{self.skips.summary()}")
             self.offset += counter[0] if not self.by_unit else 0
             self.epoch, self.pos = self.epoch + 1, 0
 

@@ -10,11 +10,14 @@ epoch and the stream after the last one.
 
 from __future__ import annotations
 
+import logging
 import os
 from typing import Any, Iterable, Iterator, Sequence
 
 from bootstap.data.inputs import by_kind, classify
-from bootstap.data.types import ClipSampling, SkipLog
+from bootstap.data.types import ClipSampling, NoUsableData, SkipLog
+
+log = logging.getLogger(__name__)
 
 
 class RoundRobin:
@@ -27,10 +30,11 @@ class RoundRobin:
         self.sources = sources
         self.one_pass = one_pass
         self.iters: list[Iterator | None] = [None] * len(sources)
+        self.failed: dict[int, str] = {}
         self.turn = 0
 
     def __iter__(self):
-        done: set[int] = set()
+        done: set[int] = set(self.failed)
         while len(done) < len(self.sources):
             i = self.turn % len(self.sources)
             self.turn += 1
@@ -38,7 +42,15 @@ class RoundRobin:
                 continue
             if self.iters[i] is None:
                 self.iters[i] = iter(self.sources[i])
-            clip = next(self.iters[i], None)
+            try:
+                clip = next(self.iters[i], None)
+            except NoUsableData as e:  # this input kind gives nothing; the others go on
+                self.failed[i] = str(e)
+                if len(self.failed) == len(self.sources):
+                    raise NoUsableData(" | ".join(self.failed[k] for k in sorted(self.failed))) from None
+                log.warning("no clip from %s; training on the other inputs", e)
+                done.add(i)
+                continue
             if clip is None or (self.one_pass and getattr(self.sources[i], "epoch", 0) != 0):
                 if not self.one_pass and clip is None:
                     raise RuntimeError(f"source {i} ended")  # training sources are endless

@@ -76,8 +76,12 @@ class ClipSampling:
             raise ValueError(f"ClipSampling.max_side must be >= 8, got {self.max_side}")
 
 
+class NoUsableData(ValueError):
+    """No input of a source can give a clip; the message is one line listing each input and why."""
+
+
 class SkipLog:
-    """Counts skipped items by reason and writes one warning line per skipped item."""
+    """Counts skipped items by reason and writes one warning line per skipped item (once per item and reason)."""
 
     def __init__(self, name: str = "data") -> None:
         self.name = name
@@ -85,9 +89,22 @@ class SkipLog:
         self.items: list[dict[str, str]] = []
 
     def skip(self, item: str, reason: str) -> None:
+        entry = {"item": str(item), "reason": reason}
+        if entry in self.items[-64:]:  # the same item for the same reason (e.g. a re-index): said already
+            return
         self.counts[reason] += 1
-        self.items.append({"item": str(item), "reason": reason})
+        self.items.append(entry)
         log.warning("%s: skipped %s: %s", self.name, item, reason)
+
+    def summary(self, limit: int = 8) -> str:
+        """'item (reason); item (reason); ...' for a one-line message, with a fix for too-short inputs."""
+        parts = [f"{i['item']} ({i['reason']})" for i in self.items[:limit]]
+        if len(self.items) > limit:
+            parts.append(f"{len(self.items) - limit} more")
+        text = "; ".join(parts) or "nothing matched"
+        if any(i["reason"].startswith("too short") for i in self.items):
+            text += " -- lower data.clip_len or set data.pad_short=true"
+        return text
 
     @property
     def total(self) -> int:

@@ -46,7 +46,7 @@ from bootstap.data.av_io import to_rgb
 from bootstap.data.inputs import IMAGE_EXTS, paths_of
 from bootstap.data.partition import SlotSource
 from bootstap.data.sampling import clip_starts, cut_clip, resize_max_side, select_indices
-from bootstap.data.types import Clip, ClipSampling
+from bootstap.data.types import Clip, ClipSampling, NoUsableData
 
 log = logging.getLogger(__name__)
 
@@ -303,11 +303,9 @@ class VideoClipSource(SlotSource):
         if not self.by_unit:
             plan = [e for p, e in enumerate(plan) if r.owns_position(p, len(self.all_items))]
         if not plan:
-            raise ValueError(
-                f"VideoClipSource: no usable video file or image folder in {self.paths} for reader "
-                f"{r.index} of {r.count} ({len(entries)} clips in all; "
-                f"skipped: {dict(self.skips.counts) or 'nothing found'})"
-            )
+            who = f" for reader {r.index} of {r.count} ({len(entries)} clips in all)" if r.count > 1 else ""
+            raise NoUsableData(f"no usable video file or image folder in {', '.join(self.paths)}{who}: "
+                               f"{self.skips.summary()}")
         self._plan = (epoch, plan)
         return plan
 
@@ -333,7 +331,7 @@ class VideoClipSource(SlotSource):
             plan = self.plan(self.epoch)
             if self.pos >= len(plan):
                 if all(self.items[i] in self._bad for i, _ in plan):
-                    raise ValueError(f"VideoClipSource: every stream in {self.paths} failed to decode")
+                    raise NoUsableData(f"every stream in {', '.join(self.paths)} failed to decode: {self.skips.summary()}")
                 self.epoch, self.pos = self.epoch + 1, 0
                 continue
             i, start = plan[self.pos]

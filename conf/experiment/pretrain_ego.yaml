@@ -26,9 +26,9 @@ data:
   curriculum:
     - {until: 300, length: 2, motion_scale: 3.0}
     - {until: 700, length: 4, motion_scale: 2.0}
-    - {until: 1300, length: 8, motion_scale: 1.5}
-    - {until: 1650, length: 16, motion_scale: 1.0}
-    - {until: 1900, length: 24, motion_scale: 1.0}
+    - {until: 1100, length: 8, motion_scale: 1.5}
+    - {until: 1350, length: 16, motion_scale: 1.0}
+    - {until: 1450, length: 24, motion_scale: 1.0}
 optim:
   lr: 1.0e-3
   warmup_steps: 100
@@ -36,7 +36,7 @@ optim:
 loss:
   per_layer: true
 trainer:
-  steps: 1900
+  steps: 1450
   checkpoint_every: 100
   keep_last: 2
 eval:

@@ -51,10 +51,12 @@ def test_brace_patterns():
 def test_writer_is_atomic_and_samples_round_trip(tmp_path):
     w = ShardWriter(tmp_path, "x", 2)
     w.add("a", {"mp4": b"1", "json": b"{}"})
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["x-000000.tar.tmp"]  # not visible as a shard yet
+    names = [p.name for p in tmp_path.iterdir()]  # not visible as a shard yet, only as a temporary
+    assert len(names) == 1 and names[0].startswith(".x-000000.tar.") and names[0].endswith(".tmp")
     w.add("b", {"mp4": b"22", "json": b"{}"})
     w.add("c", {"mp4": b"333"})
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["x-000000.tar", "x-000001.tar.tmp"]
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names[1] == "x-000000.tar" and names[0].startswith(".x-000001.tar.") and names[0].endswith(".tmp")
     assert w.finish() == [{"name": "x-000000.tar", "clips": 2}, {"name": "x-000001.tar", "clips": 1}]
     got = [s for p in sorted(tmp_path.glob("*.tar")) for s in iter_samples(str(p))]
     assert [(s["__key__"], s["mp4"]) for s in got] == [("a", b"1"), ("b", b"22"), ("c", b"333")]
@@ -126,7 +128,7 @@ def test_damaged_and_missing_shards(tmp_path):
 
     with pytest.raises(ValueError, match="junk.tar"):
         next(iter(ShardClipSource(str(tmp_path / "junk.tar"))))
-    with pytest.raises(ValueError, match="no tar shards"):
+    with pytest.raises(ValueError, match="no tar shard in .*matches no file"):
         next(iter(ShardClipSource(str(tmp_path / "none-{0..3}.tar"))))
     with pytest.raises(ValueError, match="no usable clip"):  # every clip shorter than asked: fail, don't spin
         next(iter(ShardClipSource(str(tmp_path / "good0-000000.tar"), sampling=ClipSampling(length=50))))

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import glob
 import itertools
-import json
 import logging
 import math
 import os
@@ -91,10 +90,9 @@ def jsonable(obj: Any) -> Any:
 
 
 def write_json(path: Path, obj: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(jsonable(obj), indent=2, allow_nan=False) + "\n")
-    os.replace(tmp, path)
+    from model.files import atomic_write_json
+
+    atomic_write_json(path, jsonable(obj), indent=2, allow_nan=False)
 
 
 def load_eval_model(checkpoint: str | None, seed: int) -> tuple[Any, str]:

@@ -32,7 +32,8 @@ import numpy as np
 from bootstap.data import av_io
 from bootstap.data.inputs import InputError, classify_one
 from bootstap.data.sampling import clip_starts, cut_clip, estimate_fps, nearest_indices, select_indices
-from bootstap.data.shards import ShardWriter, _fsync_dir
+from bootstap.data.shards import ShardWriter
+from model.files import atomic_write_json
 from bootstap.data.types import Clip, ClipSampling
 
 log = logging.getLogger(__name__)
@@ -191,16 +192,6 @@ def ingest_one(path: str, kind: str, out: str, settings: dict[str, Any]) -> dict
     return res
 
 
-def _write_json_atomic(path: Path, obj: Any) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1, sort_keys=True)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    _fsync_dir(path.parent)
-
-
 def build_manifest(settings: dict[str, Any], inputs: dict[str, dict], missing: list[str]) -> dict[str, Any]:
     shards, skipped = [], [{"item": m, "reason": "no such file"} for m in missing]
     for key in sorted(inputs):
@@ -290,7 +281,7 @@ def main(argv: list[str] | None = None) -> int:
         inputs[res["input"]] = res
         if res["status"] != "done":
             log.warning("ingest: skipped %s: %s", res["input"], res.get("reason"))
-        _write_json_atomic(mpath, build_manifest(settings, inputs, missing))
+        atomic_write_json(mpath, build_manifest(settings, inputs, missing), indent=1, sort_keys=True)
 
     from tqdm import tqdm
 
@@ -315,7 +306,7 @@ def main(argv: list[str] | None = None) -> int:
                                 "clips": 0, "duration_s": 0.0, "topics": {}, "skipped": []})
                     bar.update()
     manifest = build_manifest(settings, inputs, missing)
-    _write_json_atomic(mpath, manifest)
+    atomic_write_json(mpath, manifest, indent=1, sort_keys=True)
     n_ok = sum(r["status"] == "done" for r in inputs.values())
     print(f"ingest: {manifest['total_clips']} clips in {len(manifest['shards'])} shards from {n_ok} inputs "
           f"({len(manifest['skipped'])} skipped) -> {out}")

@@ -37,6 +37,7 @@ import numpy as np
 
 from bootstap.data import av_io
 from bootstap.data.inputs import paths_of
+from model.files import AtomicFile
 from bootstap.data.partition import SlotSource
 from bootstap.data.sampling import cut_clip
 from bootstap.data.types import Clip, ClipSampling, NoUsableData
@@ -199,22 +200,9 @@ class ShardClipSource(SlotSource):
         self.skips.load_state_dict(state.get("skips", {}))
 
 
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
 class ShardWriter:
     """Writes samples into ``{prefix}-{000000}.tar``, ``max_samples`` per shard, each shard
-    appearing atomically (tmp + fsync + rename). `finish()` closes the last one."""
+    appearing atomically (`model.files.AtomicFile`). `finish()` closes the last one."""
 
     def __init__(self, out_dir: str | Path, prefix: str, max_samples: int) -> None:
         self.out_dir, self.prefix, self.max_samples = Path(out_dir), prefix, max(1, int(max_samples))
@@ -227,8 +215,8 @@ class ShardWriter:
     def _open(self) -> None:
         name = f"{self.prefix}-{len(self.written):06d}.tar"
         self._name = name
-        self._f = open(self.out_dir / (name + ".tmp"), "wb")
-        self._tar = tarfile.open(fileobj=self._f, mode="w", format=tarfile.USTAR_FORMAT)
+        self._f = AtomicFile(self.out_dir / name)
+        self._tar = tarfile.open(fileobj=self._f.file, mode="w", format=tarfile.USTAR_FORMAT)
         self._count = 0
 
     def add(self, key: str, members: dict[str, bytes]) -> None:
@@ -246,11 +234,7 @@ class ShardWriter:
         if self._tar is None:
             return
         self._tar.close()
-        self._f.flush()
-        os.fsync(self._f.fileno())
-        self._f.close()
-        os.replace(self.out_dir / (self._name + ".tmp"), self.out_dir / self._name)
-        _fsync_dir(self.out_dir)
+        self._f.commit()
         self.written.append({"name": self._name, "clips": self._count})
         self._tar = self._f = None
 
@@ -263,7 +247,6 @@ class ShardWriter:
         if self._tar is not None:
             try:
                 self._tar.close()
-                self._f.close()
             finally:
-                (self.out_dir / (self._name + ".tmp")).unlink(missing_ok=True)
+                self._f.abort()
             self._tar = self._f = None

@@ -36,6 +36,7 @@ import numpy as np
 from PIL import Image
 
 from bootstap.data.partition import SlotSource
+from model.files import AtomicFile
 from bootstap.data.queries import sample_training_queries
 from bootstap.data.types import LabeledClip
 
@@ -256,14 +257,8 @@ def write_tapvid_pickle(
         data = list(out.values())
     else:
         data = out
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        pickle.dump(data, f, protocol=pickle.HIGHEST_PROTOCOL)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    with AtomicFile(path) as f:
+        pickle.dump(data, f.file, protocol=pickle.HIGHEST_PROTOCOL)
 
 
 def _jpeg(frame: np.ndarray, quality: int) -> bytes:

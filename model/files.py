@@ -1,0 +1,84 @@
+"""Atomic file writes: a reader sees the old file or the whole new one, never a part.
+
+    with AtomicFile(path) as f:      # a temporary '.<name>.<random>.tmp' beside `path`
+        f.write(data)                # committed (fsync, rename, fsync of the folder) on a clean exit,
+                                     # removed on an exception
+    atomic_write(path, b"...")       # bytes or str in one call
+    atomic_write_json(path, obj)
+
+The one implementation for checkpoints, exports, shards, manifests, pickles and metrics files.
+Temporary names end in ``.tmp``, so a start-up clean-up can find what a killed process left.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, BinaryIO
+
+
+def fsync_dir(path: str | os.PathLike) -> None:
+    """Make a rename inside ``path`` durable (best effort where directories cannot be opened)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+class AtomicFile:
+    """A binary file that appears at ``path`` only on `commit` (or a clean ``with`` exit)."""
+
+    def __init__(self, path: str | os.PathLike) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.", suffix=".tmp")
+        self.tmp = Path(tmp)
+        self.file: BinaryIO = os.fdopen(fd, "wb")
+
+    def write(self, data: bytes) -> int:
+        return self.file.write(data)
+
+    def commit(self) -> Path:
+        self.file.flush()
+        os.fsync(self.file.fileno())
+        self.file.close()
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(self.tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file the usual mode
+        os.replace(self.tmp, self.path)
+        fsync_dir(self.path.parent)
+        return self.path
+
+    def abort(self) -> None:
+        self.file.close()
+        self.tmp.unlink(missing_ok=True)
+
+    def __enter__(self) -> "AtomicFile":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.commit()
+        else:
+            self.abort()
+
+
+def atomic_write(path: str | os.PathLike, data: bytes | str) -> Path:
+    with AtomicFile(path) as f:
+        f.write(data.encode() if isinstance(data, str) else data)
+    return Path(path)
+
+
+def atomic_write_json(path: str | os.PathLike, obj: Any, **dumps: Any) -> Path:
+    return atomic_write(path, json.dumps(obj, **dumps) + "\n")
+
+
+__all__ = ["AtomicFile", "atomic_write", "atomic_write_json", "fsync_dir"]

@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import dataclasses
 import io
+import json
 import os
 import re
 import tempfile
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 import torch
@@ -237,7 +238,12 @@ def read_metadata(path: str | os.PathLike) -> dict[str, Any]:
 
 
 # ----------------------------------------------------------------------------- writing
-def atomic_write_bytes(path: Path, data: bytes) -> None:
+BeforeReplace = Callable[[Path], None]
+
+
+def atomic_write_bytes(path: Path, data: bytes, before_replace: BeforeReplace | None = None) -> None:
+    """Write `data` to `.<name>.<random>.tmp` beside `path`, fsync, rename over `path`.
+    `before_replace(path)` runs between the fsync and the rename (a seam for crash tests)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
@@ -245,6 +251,8 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
+        if before_replace is not None:
+            before_replace(path)
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file the usual mode
@@ -255,8 +263,17 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         raise
 
 
+def remove_stale_temp_files(folder: str | os.PathLike) -> list[Path]:
+    """Delete the `.<name>.<random>.tmp` files an interrupted `atomic_write_bytes` left in `folder`.
+    Only when no other process writes there (e.g. at the start of the run that owns it)."""
+    stale = [p for p in Path(folder).glob(".*.tmp") if p.is_file()]
+    for p in stale:
+        p.unlink(missing_ok=True)
+    return stale
+
+
 def export_checkpoint(model: TAPNext, path: str | os.PathLike, format: str = "bootstap",
-                      meta: Mapping[str, Any] | None = None) -> Path:
+                      meta: Mapping[str, Any] | None = None, before_replace: BeforeReplace | None = None) -> Path:
     """Write `model` as 'bootstap' (project: config + weights, no derived buffers), 'torch'
     (the official state dict, query_pos_embed included, loads strictly into the official
     TAPNext) or 'npz' (the official JAX layout). Weights are written in float32."""
@@ -275,5 +292,37 @@ def export_checkpoint(model: TAPNext, path: str | os.PathLike, format: str = "bo
         payload = {"format": PROJECT_FORMAT, "version": 1, "config": cfg,
                    "state_dict": {k: v for k, v in sd.items() if k not in _BUFFERS}, "meta": dict(meta or {})}
         torch.save(payload, buf)
-    atomic_write_bytes(path, buf.getvalue())
+    atomic_write_bytes(path, buf.getvalue(), before_replace)
     return path
+
+
+# file name -> format of the three exported copies of a trained model
+EXPORT_FILES = {"teacher.pt": "bootstap", "teacher_ckpt.npz": "npz", "teacher_torch.pt": "torch"}
+EXPORT_MARKER = "COMPLETE"
+EXPORT_README = """\
+teacher.pt        project format (config + weights + meta): model.checkpoint.load_checkpoint(path),
+                  `bootstap track VIDEO --checkpoint teacher.pt`, `bootstap eval model.checkpoint=teacher.pt`,
+                  `bootstap train model.checkpoint=teacher.pt`, `bootstap export teacher.pt OUT --format ...`
+teacher_ckpt.npz  official JAX layout (tapnext_torch_utils.restore_model_from_jax_checkpoint); any of the
+                  commands above read it too
+teacher_torch.pt  official torch state dict (TAPNext(...).load_state_dict(sd, strict=True))
+COMPLETE          written last: without it the export was interrupted and is incomplete
+"""
+
+
+def export_all(model: TAPNext, out_dir: str | os.PathLike, meta: Mapping[str, Any] | None = None,
+               before_replace: BeforeReplace | None = None) -> Path:
+    """Write `model` in the three formats (`EXPORT_FILES`) and a README into `out_dir`, then the
+    `COMPLETE` marker (JSON: meta and file sizes). Each file is atomic; the marker is removed
+    first and written last, so a folder with a marker holds one complete export."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / EXPORT_MARKER).unlink(missing_ok=True)
+    for name, fmt in EXPORT_FILES.items():
+        export_checkpoint(model, out_dir / name, fmt, meta if fmt == "bootstap" else None, before_replace)
+    atomic_write_bytes(out_dir / "README.txt", EXPORT_README.encode(), before_replace)
+    files = {name: (out_dir / name).stat().st_size for name in (*EXPORT_FILES, "README.txt")}
+    marker = {"meta": dict(meta or {}), "bytes": files}
+    atomic_write_bytes(out_dir / EXPORT_MARKER, (json.dumps(marker, indent=2, default=str) + "\n").encode(),
+                       before_replace)
+    return out_dir

@@ -41,7 +41,7 @@ sys.path.insert(0, str(REPO))
 from bootstap.train.batches import prepare_syn, to_model_range  # noqa: E402
 from bootstap.data.synthetic import SyntheticConfig, generate_clip, validation_set  # noqa: E402
 from bootstap.train.losses import LossWeights, supervised_targets, tracking_loss  # noqa: E402
-from bootstap.train.step import build_optimizer  # noqa: E402
+from bootstap.train.build import build_optimizer  # noqa: E402
 from model.tapnext import TAPNext  # noqa: E402
 
 VIDEOS = REPO.parent / "shared" / "data" / "videos"

@@ -28,11 +28,12 @@ def run(dcfg: DictConfig) -> None:
     run_dir.mkdir(parents=True, exist_ok=True)
     text = OmegaConf.to_yaml(dcfg, resolve=True)
     (run_dir / "config.yaml").write_text(text)  # the resolved config, saved with the run
+    from bootstap.train.checkpointing import ResumeError
     from model.checkpoint import CheckpointError
 
     try:
         train(cfg, run_dir, text)
-    except (ConfigError, CheckpointError) as e:
+    except (ConfigError, CheckpointError, ResumeError) as e:
         raise SystemExit(f"bootstap: {e}") from None
 
 

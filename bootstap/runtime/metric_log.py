@@ -1,4 +1,10 @@
-"""Training logs: a progress line, metrics.jsonl and TensorBoard scalars (rank 0 only)."""
+"""Training logs: a progress line, metrics.jsonl and TensorBoard scalars (rank 0 only).
+
+A run resumed from the checkpoint of step S forgets what was logged after S (the steps it
+is about to redo): `metrics.jsonl` keeps its rows with step <= S (rewritten atomically) and
+TensorBoard purges events from step S + 1 on (`SummaryWriter(purge_step=...)`), so each
+logged step appears once whatever killed the previous process.
+"""
 
 from __future__ import annotations
 
@@ -8,24 +14,35 @@ import math
 import time
 from pathlib import Path
 
+from model.checkpoint import atomic_write_bytes
+
 log = logging.getLogger("bootstap")
 
 _SHOWN = ("loss", "syn/loss", "real/loss", "lr", "momentum", "keep_rate", "grad_norm")
 
 
 class MetricLogger:
-    def __init__(self, run_dir: Path, total_steps: int, enabled: bool = True, tensorboard: bool = True):
+    def __init__(self, run_dir: Path, total_steps: int, enabled: bool = True, tensorboard: bool = True,
+                 resume_step: int = 0):
+        """`resume_step`: the step the run restarts from (0 for a new run); later rows are dropped."""
         self.enabled = enabled
         self.total = total_steps
         self.path = Path(run_dir) / "metrics.jsonl"
         self.tb = None
         self.t_start = time.perf_counter()
         self.first_step: int | None = None
+        if enabled:
+            dropped = truncate_jsonl(self.path, resume_step)
+            if dropped:
+                log.info("metrics.jsonl: dropped %d row(s) logged after step %d (redone by this run)", dropped,
+                         resume_step)
         if enabled and tensorboard:
             try:
                 from torch.utils.tensorboard import SummaryWriter
 
-                self.tb = SummaryWriter(str(Path(run_dir) / "tensorboard"))
+                tb_dir = Path(run_dir) / "tensorboard"
+                purge = resume_step + 1 if tb_dir.is_dir() else None  # hides older events at steps >= purge
+                self.tb = SummaryWriter(str(tb_dir), purge_step=purge)
             except ImportError as e:  # tensorboard is a dependency; say so if it is missing
                 log.warning("TensorBoard logging off: %s", e)
 
@@ -66,6 +83,27 @@ class MetricLogger:
     def close(self) -> None:
         if self.tb is not None:
             self.tb.close()
+
+
+def truncate_jsonl(path: Path, max_step: int) -> int:
+    """Keep the rows of a metrics file with step <= `max_step` (and drop a torn last line).
+    Rewrites the file atomically when anything goes; returns the number of rows dropped."""
+    path = Path(path)
+    if not path.is_file():
+        return 0
+    lines = path.read_text().splitlines(keepends=True)
+    kept = []
+    for line in lines:
+        try:
+            row = json.loads(line)
+        except ValueError:  # a row torn by a kill mid-write
+            continue
+        if line.endswith("\n") and isinstance(row, dict) and row.get("step", 0) <= max_step:
+            kept.append(line)
+    if len(kept) == len(lines):
+        return 0
+    atomic_write_bytes(path, "".join(kept).encode())
+    return len(lines) - len(kept)
 
 
 def _clean(v):

@@ -17,11 +17,11 @@ import numpy as np
 import torch
 
 from augment import AugmentConfig, ViewPipeline
-from bootstap.train.train_config import DataConf
-from bootstap.data.tapvid import resize_video
 from bootstap.data.synthetic import SyntheticConfig, SyntheticRealSource, SyntheticSource, target_domain_config
+from bootstap.data.tapvid import resize_video
 from bootstap.data.types import ClipSampling, LabeledClip, SkipLog
-from bootstap.train.step import Batch, RealBatch, SynBatch
+from bootstap.train.batch_types import Batch, RealBatch, SynBatch
+from bootstap.train.train_config import DataConf
 
 log = logging.getLogger(__name__)
 
@@ -259,21 +259,34 @@ class BatchMaker:
 class Feed:
     """Batches for consecutive steps, optionally prepared `prefetch` steps ahead in a thread.
 
-    Each item carries the BatchMaker state *after* producing it, so a checkpoint taken after
-    consuming step s resumes exactly at step s + 1 whatever was prefetched.
+    A stateful part of the run checkpoint: `state_dict()` is the BatchMaker state *after* the
+    last batch handed out (not after what was prefetched), so a checkpoint taken after step s
+    resumes exactly at step s + 1. `load_state_dict` only before the first `next`.
     """
 
-    def __init__(self, maker: BatchMaker, start_step: int, accum: int, prefetch: int = 0):
+    def __init__(self, maker: BatchMaker, accum: int, prefetch: int = 0):
         self.maker, self.accum, self.prefetch = maker, accum, prefetch
-        self.next_step = start_step
+        self.next_step: int | None = None  # set by the first `next`
         self.queue = None
-        if prefetch > 0:
+        self._state: dict | None = None  # None: nothing handed out yet, the maker's own state is current
+
+    def state_dict(self) -> dict:
+        return self.maker.state_dict() if self._state is None else self._state
+
+    def load_state_dict(self, state: dict) -> None:
+        if self.next_step is not None:
+            raise RuntimeError("Feed.load_state_dict after the first batch")
+        self.maker.load_state_dict(state)
+
+    def _start(self, step: int) -> None:
+        self.next_step = step
+        if self.prefetch > 0:
             import queue
             import threading
 
-            self.queue = queue.Queue(maxsize=prefetch)
+            self.queue = queue.Queue(maxsize=self.prefetch)
             self.stop = threading.Event()
-            self.thread = threading.Thread(target=self._produce, args=(start_step,), daemon=True)
+            self.thread = threading.Thread(target=self._produce, args=(step,), daemon=True)
             self.thread.start()
 
     def _make(self, step: int):
@@ -291,13 +304,18 @@ class Feed:
             self.queue.put(item)
             step += 1
 
-    def next(self):
-        """(micro-batches, data state after them, skipped-item count) for the next step."""
-        item = self._make(self.next_step) if self.queue is None else self.queue.get()
+    def next(self, step: int):
+        """(micro-batches, skipped-item count) for `step` (consecutive steps from the first call)."""
+        if self.next_step is None:
+            self._start(step)
+        if step != self.next_step:
+            raise RuntimeError(f"Feed: asked for step {step}, the next one is {self.next_step}")
+        item = self._make(step) if self.queue is None else self.queue.get()
         if isinstance(item, BaseException):
             raise item
         self.next_step += 1
-        return item
+        micro, self._state, skipped = item
+        return micro, skipped
 
     def close(self) -> None:
         if self.queue is not None:

@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from bootstap.train.pseudo_labels import warp_yx
-from bootstap.runtime.sharding import unwrap
-from bootstap.train.step import Batch
 from bootstap.evaluation.viz import contact_sheet, draw_tracks, write_png
+from bootstap.runtime.sharding import unwrap
+from bootstap.train.batch_types import Batch
+from bootstap.train.pseudo_labels import warp_yx
 
 
 def _to_uint8(video: torch.Tensor) -> np.ndarray:

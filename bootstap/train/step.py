@@ -13,80 +13,42 @@ import dataclasses
 import math
 
 import torch
-from torch import nn
 
-from bootstap.train.losses import LossWeights, Targets, supervised_targets, tracking_loss
+from bootstap.runtime.sharding import unwrap
+from bootstap.train.batch_types import Batch
+from bootstap.train.losses import supervised_targets, tracking_loss
 from bootstap.train.pseudo_labels import PseudoLabelConfig, make_pseudo_labels
 from bootstap.train.schedules import cosine_ramp, warmup_cosine
-from bootstap.runtime.sharding import unwrap
+from bootstap.train.state import TrainState
 from bootstap.train.teacher import EmaTeacher
-
-
-@dataclasses.dataclass
-class RealBatch:
-    teacher_video: torch.Tensor  # [B, T, h, w, 3] in [-1, 1]: clean full frame at model size
-    student_video: torch.Tensor  # [B, T, h, w, 3] in [-1, 1]: warped + corrupted view
-    matrices: torch.Tensor  # [B, T, 3, 3]: teacher raster (x, y) -> student raster (x, y)
-    weight: torch.Tensor  # [B]: 0 for a bad clip (kept in the batch so ranks stay in step)
-    frame_valid: torch.Tensor  # bool [B, T]: False on padded frames (data.pad_short), never supervised
-
-
-@dataclasses.dataclass
-class SynBatch:
-    video: torch.Tensor  # [B, T, h, w, 3] in [-1, 1]
-    query_points: torch.Tensor  # [B, Q, 3] (t, y, x) model pixels
-    tracks_yx: torch.Tensor  # [B, T, Q, 2] (y, x) model pixels
-    visible: torch.Tensor  # [B, T, Q] bool
-    weight: torch.Tensor  # [B, Q]
-
-
-@dataclasses.dataclass
-class Batch:
-    real: RealBatch | None = None
-    syn: SynBatch | None = None
-
-    def to(self, device: torch.device) -> "Batch":
-        def move(x):
-            if x is None:
-                return None
-            return type(x)(**{k: v.to(device, non_blocking=True) for k, v in dataclasses.asdict(x).items()})
-
-        return Batch(move(self.real), move(self.syn))
+from bootstap.train.train_config import EmaConf, LossConf, OptimConf, TrainConf
 
 
 @dataclasses.dataclass
 class StepConfig:
+    """The step's settings: the typed config sections themselves, plus what the loop derives."""
+
     total_steps: int
-    lr: float
-    warmup_steps: int = 0
-    final_lr_ratio: float = 0.0
-    grad_clip: float = 1.0
-    momentum_start: float = 0.99
-    momentum_end: float = 0.99
-    num_queries: int = 32
-    real_weight: float = 1.0
-    syn_weight: float = 1.0
-    loss: LossWeights = dataclasses.field(default_factory=LossWeights)
+    optim: OptimConf = dataclasses.field(default_factory=OptimConf)
+    ema: EmaConf = dataclasses.field(default_factory=EmaConf)
+    loss: LossConf = dataclasses.field(default_factory=LossConf)
     pseudo_label: PseudoLabelConfig = dataclasses.field(default_factory=PseudoLabelConfig)
-    autocast_dtype: torch.dtype | None = None
+    num_queries: int = 32  # teacher queries per real clip (data.num_queries)
     max_nonfinite: int = 5
+    autocast_dtype: torch.dtype | None = None
+
+    @classmethod
+    def from_conf(cls, cfg: TrainConf, autocast_dtype: torch.dtype | None = None) -> "StepConfig":
+        return cls(total_steps=cfg.trainer.steps, optim=cfg.optim, ema=cfg.ema, loss=cfg.loss,
+                   pseudo_label=cfg.pseudo_label, num_queries=cfg.data.num_queries,
+                   max_nonfinite=cfg.trainer.max_nonfinite, autocast_dtype=autocast_dtype)
 
     def lr_at(self, step: int) -> float:
-        return warmup_cosine(step, self.total_steps, self.lr, self.warmup_steps, self.final_lr_ratio)
+        o = self.optim
+        return warmup_cosine(step, self.total_steps, o.lr, o.warmup_steps, o.final_lr_ratio)
 
     def momentum_at(self, step: int) -> float:
-        return cosine_ramp(step, self.total_steps, self.momentum_start, self.momentum_end)
-
-
-@dataclasses.dataclass
-class TrainState:
-    student: nn.Module  # possibly DDP-wrapped
-    teacher: EmaTeacher | None  # None for supervised pretraining without an EMA
-    optimizer: torch.optim.Optimizer
-    generator: torch.Generator  # pseudo-label randomness (queries, re-sampling)
-    step: int = 0
-    nonfinite_in_row: int = 0
-    nonfinite_total: int = 0
+        return cosine_ramp(step, self.total_steps, self.ema.momentum, self.ema.final_momentum)
 
 
 class NonFiniteError(RuntimeError):
@@ -110,7 +72,7 @@ def _micro_loss(state: TrainState, batch: Batch, cfg: StepConfig, metrics: dict)
         with _autocast(dev, cfg.autocast_dtype):
             out = state.student(s.video, s.query_points, return_intermediates=cfg.loss.per_layer)
         terms = tracking_loss(out, tgt, nb, bs, cfg.loss)
-        total = total + cfg.syn_weight * terms["loss"]
+        total = total + cfg.loss.syn_weight * terms["loss"]
         for k, v in terms.items():
             metrics.setdefault(f"syn/{k}", []).append(float(v.detach()))
     if batch.real is not None and state.teacher is not None:
@@ -122,7 +84,7 @@ def _micro_loss(state: TrainState, batch: Batch, cfg: StepConfig, metrics: dict)
         with _autocast(dev, cfg.autocast_dtype):
             out = state.student(r.student_video, pl.query_points, return_intermediates=cfg.loss.per_layer)
         terms = tracking_loss(out, pl.targets, nb, bs, cfg.loss)
-        total = total + cfg.real_weight * terms["loss"]
+        total = total + cfg.loss.real_weight * terms["loss"]
         for k, v in terms.items():
             metrics.setdefault(f"real/{k}", []).append(float(v.detach()))
         for k, v in pl.stats.items():
@@ -149,7 +111,7 @@ def train_step(state: TrainState, micro_batches: list[Batch], cfg: StepConfig) -
             loss = _micro_loss(state, mb, cfg, raw) / n
             loss.backward()
         loss_sum += float(loss.detach())
-    norm = torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip if cfg.grad_clip > 0 else math.inf)
+    norm = torch.nn.utils.clip_grad_norm_(params, cfg.optim.grad_clip if cfg.optim.grad_clip > 0 else math.inf)
     grad_norm = float(norm.full_tensor() if hasattr(norm, "full_tensor") else norm)  # DTensor under FSDP
     lr = cfg.lr_at(state.step)
     momentum = cfg.momentum_at(state.step)
@@ -177,18 +139,4 @@ def train_step(state: TrainState, micro_batches: list[Batch], cfg: StepConfig) -
     return metrics
 
 
-def build_optimizer(model: nn.Module, lr: float, weight_decay: float, betas=(0.9, 0.999), eps: float = 1e-8,
-                    decay_norm_and_bias: bool = False) -> torch.optim.AdamW:
-    """AdamW; by default no weight decay on norms, biases, tokens and 1-D parameters."""
-    decay, no_decay = [], []
-    for name, p in model.named_parameters():
-        if not p.requires_grad:
-            continue
-        (decay if decay_norm_and_bias or (p.ndim >= 2 and "token" not in name and "pos_emb" not in name) else no_decay).append(p)
-    groups = [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
-    return torch.optim.AdamW([g for g in groups if g["params"]], lr=lr, betas=tuple(betas), eps=eps,
-                             foreach=True)
-
-
-__all__ = ["Batch", "RealBatch", "SynBatch", "StepConfig", "TrainState", "Targets", "train_step", "build_optimizer",
-           "NonFiniteError"]
+__all__ = ["StepConfig", "NonFiniteError", "train_step"]

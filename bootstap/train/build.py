@@ -1,0 +1,84 @@
+"""From the typed config to the objects a run is made of: device, model, teacher, optimizer, state.
+
+The teacher is copied from the student before any DDP/FSDP wrapping (style.md §7.5), and
+the optimizer holds the student's parameters only.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import torch
+from torch import nn
+
+from bootstap.runtime import sharding
+from bootstap.runtime.dist import DistInfo
+from bootstap.train.state import TrainState
+from bootstap.train.teacher import EmaTeacher
+from bootstap.train.train_config import TrainConf
+from model.weights import SMALL_SYNTHETIC, load_model
+
+log = logging.getLogger("bootstap")
+
+
+def pick_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ValueError("trainer.device=cuda but no CUDA device is available")
+    return torch.device(name)
+
+
+def autocast_dtype(precision: str, device: torch.device) -> torch.dtype | None:
+    if precision == "bf16" or (precision == "auto" and device.type == "cuda"):
+        return torch.bfloat16
+    return None
+
+
+def build_model(cfg: TrainConf):
+    """(student, description of where its weights came from)."""
+    m = cfg.model
+    overrides = dict(use_checkpointing=m.use_checkpointing, broadcast_query=m.broadcast_query,
+                     forget_gate_clip=tuple(m.forget_gate_clip) if m.forget_gate_clip else None)
+    size = dict(image_size=tuple(m.image_size), width=m.width, depth=m.depth, num_heads=m.num_heads,
+                lru_width=m.lru_width, pos_init=m.pos_init)
+    if m.random_init:
+        from model.tapnext import TAPNextConfig
+
+        return TAPNextConfig(**size, **overrides).build(), "random init (model.random_init)"
+    if m.checkpoint is None and not SMALL_SYNTHETIC.is_file():
+        if cfg.trainer.init_checkpoint_required:
+            raise ValueError(f"no model.checkpoint given and the bundled model {SMALL_SYNTHETIC} is absent")
+        overrides.update(size)
+    return load_model(m.checkpoint, **overrides)
+
+
+def build_optimizer(model: nn.Module, lr: float, weight_decay: float, betas=(0.9, 0.999), eps: float = 1e-8,
+                    decay_norm_and_bias: bool = False) -> torch.optim.AdamW:
+    """AdamW; by default no weight decay on norms, biases, tokens and 1-D parameters."""
+    decay, no_decay = [], []
+    for name, p in model.named_parameters():
+        if not p.requires_grad:
+            continue
+        (decay if decay_norm_and_bias or (p.ndim >= 2 and "token" not in name and "pos_emb" not in name) else no_decay).append(p)
+    groups = [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
+    return torch.optim.AdamW([g for g in groups if g["params"]], lr=lr, betas=tuple(betas), eps=eps,
+                             foreach=True)
+
+
+def build_state(cfg: TrainConf, info: DistInfo, device: torch.device) -> tuple[TrainState, str]:
+    """A fresh TrainState (step 0) on `device`, wrapped for DDP/FSDP/compile; and the model's source.
+
+    The global RNGs must be seeded before: they initialise a random model."""
+    student, source = build_model(cfg)
+    student.to(device)
+    log.info("model: %s (%s parameters, image %s)", source, f"{sum(p.numel() for p in student.parameters()):,}",
+             student.image_size)
+    teacher = EmaTeacher(student).to(device)  # before any DDP wrapping; pretraining keeps it too: it is exported
+    wrapped = sharding.wrap(student, teacher.module, info.enabled, cfg.dist.fsdp, device, info.local_rank)
+    if cfg.trainer.compile:
+        wrapped = torch.compile(wrapped)
+    o = cfg.optim
+    opt = build_optimizer(student, o.lr, o.weight_decay, o.betas, o.eps, o.decay_norm_and_bias)
+    gen = torch.Generator().manual_seed(cfg.trainer.seed * 1000 + info.rank)
+    return TrainState(student=wrapped, teacher=teacher, optimizer=opt, generator=gen), source

@@ -16,7 +16,7 @@ import json
 import os
 import tempfile
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any, BinaryIO, Callable
 
 
 def fsync_dir(path: str | os.PathLike) -> None:
@@ -46,10 +46,14 @@ class AtomicFile:
     def write(self, data: bytes) -> int:
         return self.file.write(data)
 
-    def commit(self) -> Path:
+    def commit(self, before_replace: Callable[[Path], None] | None = None) -> Path:
+        """fsync, rename over ``path``, fsync the folder; ``before_replace(path)`` runs just before the
+        rename (a seam for crash tests)."""
         self.file.flush()
         os.fsync(self.file.fileno())
         self.file.close()
+        if before_replace is not None:
+            before_replace(self.path)
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(self.tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file the usual mode
@@ -58,7 +62,8 @@ class AtomicFile:
         return self.path
 
     def abort(self) -> None:
-        self.file.close()
+        if not self.file.closed:
+            self.file.close()
         self.tmp.unlink(missing_ok=True)
 
     def __enter__(self) -> "AtomicFile":
@@ -71,14 +76,38 @@ class AtomicFile:
             self.abort()
 
 
-def atomic_write(path: str | os.PathLike, data: bytes | str) -> Path:
-    with AtomicFile(path) as f:
+def atomic_write(path: str | os.PathLike, data: bytes | str, before_replace: Callable[[Path], None] | None = None) -> Path:
+    f = AtomicFile(path)
+    try:
         f.write(data.encode() if isinstance(data, str) else data)
-    return Path(path)
+        return f.commit(before_replace)
+    except BaseException:
+        f.abort()
+        raise
+
+
+def durable_write(path: str | os.PathLike, write: Callable[[BinaryIO], Any] | bytes | str) -> None:
+    """Write a file in place and fsync it (inside a temporary folder that is renamed as a whole)."""
+    with open(path, "wb") as f:
+        if callable(write):
+            write(f)
+        else:
+            f.write(write.encode() if isinstance(write, str) else write)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def remove_stale_temp_files(folder: str | os.PathLike) -> list[Path]:
+    """Delete the `.<name>.<random>.tmp` files an interrupted `AtomicFile` left in ``folder``.
+    Only when no other process writes there (e.g. at the start of the run that owns it)."""
+    stale = [p for p in Path(folder).glob(".*.tmp") if p.is_file()]
+    for p in stale:
+        p.unlink(missing_ok=True)
+    return stale
 
 
 def atomic_write_json(path: str | os.PathLike, obj: Any, **dumps: Any) -> Path:
     return atomic_write(path, json.dumps(obj, **dumps) + "\n")
 
 
-__all__ = ["AtomicFile", "atomic_write", "atomic_write_json", "fsync_dir"]
+__all__ = ["AtomicFile", "atomic_write", "atomic_write_json", "durable_write", "fsync_dir", "remove_stale_temp_files"]

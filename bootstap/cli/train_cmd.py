@@ -29,11 +29,12 @@ def run(dcfg: DictConfig) -> None:
     text = OmegaConf.to_yaml(dcfg, resolve=True)
     (run_dir / "config.yaml").write_text(text)  # the resolved config, saved with the run
     from bootstap.data.types import NoUsableData
+    from bootstap.train.checkpointing import ResumeError
     from model.checkpoint import CheckpointError
 
     try:
         train(cfg, run_dir, text)
-    except (ConfigError, CheckpointError) as e:
+    except (ConfigError, CheckpointError, ResumeError) as e:
         raise SystemExit(f"bootstap: {e}") from None
     except NoUsableData as e:  # bad input: one line, exit 2 (the traceback is in the run's log file)
         log.debug("no usable data", exc_info=True)

@@ -19,7 +19,7 @@ as WebDataset does.
   and discards the first ``pos`` emitted samples without decoding them, so the next clips are
   identical to an uninterrupted run. Cost: re-reading (not decoding) that part of the epoch.
 
-Writing (`ShardWriter`): samples go to ``NAME.tar.tmp``, which is fsynced and renamed to
+Writing (`ShardWriter`): samples go to a temporary ``.NAME.tar.<random>.tmp`` (`model.files.AtomicFile`), renamed to
 ``NAME.tar`` only when the shard is complete, so a crash never leaves a partial ``.tar``.
 """
 

@@ -1,22 +1,21 @@
 """A tracker for people: frames of any size in, tracks in input pixels out.
 
-User convention (documented in the README): queries are (t, x, y) in input pixels, raster
-coordinates (pixel i spans [i, i+1), so the centre of the top-left pixel is (0.5, 0.5)).
-Outputs are tracks [Q, T, 2] as (x, y) input pixels and visibility [Q, T]. Internally the
-frames are resized to the model resolution and coordinates are scaled (raster scaling:
-x_model = x * W_model / W_input), the model's (t, y, x) / (y, x) order is handled here.
+Queries are (t, x, y) in input pixels and tracks [Q, T, 2] come back as (x, y) input pixels,
+with visibility [Q, T]: the public convention of `model.frames`, which also does every
+conversion to and from the model (resize, [-1, 1], raster scaling, axis order).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from pathlib import Path
 from typing import Iterable, Iterator
 
-import cv2
 import numpy as np
 import torch
 
+from model.frames import model_frames, queries_to_model, tracks_from_model
 from model.heads import tracker_certainty
 from model.tapnext import TAPNext
 
@@ -57,15 +56,21 @@ class Tracker:
     """Online (frame by frame, constant memory) or offline TAPNext tracking in input pixels.
 
     support_grid: n adds an n x n grid of support points at frame 0, tracked jointly and
-    dropped from the output (method.md §G.2). use_certainty applies the §A.8 rule.
-    compile: online frames run through `torch.compile(model)` (fused kernels for the
-    overhead-bound per-frame step; the first frames pay the compile time, see bench/RESULTS.md).
+    dropped from the output (method.md §G.2). use_certainty applies the §A.8 rule
+    (visible = sigmoid(logit) * certainty > 0.5, else logit > 0); the certainty window is in
+    coordinate-head bins. compile: online frames run through `torch.compile(model)` (fused
+    kernels for the overhead-bound per-frame step; the first frames pay the compile time, see
+    bench/RESULTS.md). batch_queries: offline, track at most this many queries per model call
+    (bounds memory; point tokens attend to each other, so the numbers change a little).
+    The model runs in eval mode during `track` and is put back in its previous mode afterwards.
     """
 
     def __init__(self, model: TAPNext, device: str | torch.device = "cpu", use_certainty: bool = False,
                  certainty_radius: int = 8, support_grid: int = 0, autocast_dtype: torch.dtype | None = None,
-                 compile: bool = False):
-        self.model = model.to(device).eval()
+                 compile: bool = False, batch_queries: int | None = None):
+        if batch_queries is not None and batch_queries < 1:
+            raise ValueError(f"batch_queries must be >= 1 or None, got {batch_queries}")
+        self.model = model.to(device)
         # the per-frame step is a fixed-shape graph; `step` (a Python int) becomes dynamic on recompile
         self._frame_model = torch.compile(self.model) if compile else self.model
         self.device = torch.device(device)
@@ -73,50 +78,67 @@ class Tracker:
         self.certainty_radius = certainty_radius
         self.support_grid = support_grid
         self.autocast_dtype = autocast_dtype
+        self.batch_queries = batch_queries
 
     # ------------------------------------------------------------------ helpers
-    def _prep(self, frame: np.ndarray) -> torch.Tensor:
-        if frame.ndim != 3 or frame.shape[-1] != 3 or frame.dtype != np.uint8:
-            raise ValueError(f"frames must be uint8 HxWx3 RGB, got {frame.dtype} {frame.shape}")
-        mh, mw = self.model.image_size
-        if frame.shape[:2] != (mh, mw):  # the rule of bootstap.data.tapvid.resize_video (eval, training)
-            interp = cv2.INTER_AREA if frame.shape[0] >= mh and frame.shape[1] >= mw else cv2.INTER_LINEAR
-            frame = cv2.resize(frame, (mw, mh), interpolation=interp)
-        return torch.from_numpy(frame).to(self.device).float().div_(127.5).sub_(1.0)
-
     def _model_queries(self, queries_txy: np.ndarray, size: tuple[int, int]) -> torch.Tensor:
         q = np.asarray(queries_txy, np.float32).reshape(-1, 3)
         if not np.all(np.isfinite(q)):
             raise ValueError("queries contain non-finite values")
         if np.any(q[:, 0] != np.round(q[:, 0])) or np.any(q[:, 0] < 0):
             raise ValueError("query times must be non-negative integers (frame indices)")
-        h, w = size
-        mh, mw = self.model.image_size
         if self.support_grid:
             q = np.concatenate([q, grid_points(size, self.support_grid)], 0)
-        tyx = np.stack([q[:, 0], q[:, 2] * mh / h, q[:, 1] * mw / w], -1)
-        return torch.from_numpy(tyx)[None].to(self.device)
+        return torch.from_numpy(queries_to_model(q, size, self.model.image_size))[None].to(self.device)
+
+    @contextlib.contextmanager
+    def _eval_mode(self):
+        was_training = self.model.training
+        self.model.eval()
+        try:
+            yield
+        finally:
+            self.model.train(was_training)
 
     def _step(self, frames: torch.Tensor, queries: torch.Tensor | None, state, online: bool = False):
+        """(tracks [T, Q, 2] (y, x) model px, visible prob [T, Q], visible [T, Q], state)."""
         model = self._frame_model if online else self.model
         with torch.inference_mode(), torch.autocast(self.device.type, dtype=self.autocast_dtype or torch.bfloat16,
                                                     enabled=self.autocast_dtype is not None):
             tracks, logits, vis, state = model(frames[None], queries, state)
-            prob = torch.sigmoid(vis.float())[..., 0]
-            if self.use_certainty:  # the certainty window lives in coordinate-head bins
-                bins = tracks / tracks.new_tensor(self.model.bin_size)
-                prob = prob * tracker_certainty(bins, logits, self.certainty_radius, self.model.num_bins[0])[..., 0]
-        return tracks[0], prob[0], state
+        tracks, prob = tracks.float(), torch.sigmoid(vis.float())[..., 0]
+        if self.use_certainty:  # the certainty window lives in coordinate-head bins
+            bins = tracks / tracks.new_tensor(self.model.bin_size)
+            prob = prob * tracker_certainty(bins, logits.float(), self.certainty_radius, self.model.num_bins[0])[..., 0]
+            visible = prob > 0.5
+        else:
+            visible = vis[..., 0] > 0
+        return tracks[0], prob[0], visible[0], state
 
-    def _finish(self, tracks_yx: list[torch.Tensor], probs: list[torch.Tensor], n: int,
+    def _finish(self, tracks_yx: torch.Tensor, prob: torch.Tensor, visible: torch.Tensor,
                 size: tuple[int, int]) -> TrackResult:
-        h, w = size
-        mh, mw = self.model.image_size
-        yx = torch.cat(tracks_yx, 0).float().cpu().numpy()[:, :n]  # [T, Q, 2]
-        prob = torch.cat(probs, 0).float().cpu().numpy()[:, :n]
-        xy = np.stack([yx[..., 1] * w / mw, yx[..., 0] * h / mh], -1).transpose(1, 0, 2)
-        p = prob.T.astype(np.float32)
-        return TrackResult(tracks=xy.astype(np.float32), visible=p > 0.5, visible_prob=p, size=size)
+        """[T, Q, ...] model outputs -> a TrackResult [Q, T, ...] in input pixels."""
+        xy = tracks_from_model(tracks_yx.cpu().numpy(), size, self.model.image_size).transpose(1, 0, 2)
+        return TrackResult(tracks=np.ascontiguousarray(xy), visible=np.ascontiguousarray(visible.cpu().numpy().T),
+                           visible_prob=np.ascontiguousarray(prob.cpu().numpy().T, dtype=np.float32), size=size)
+
+    def _offline(self, frames: np.ndarray, queries: np.ndarray) -> TrackResult:
+        if frames.ndim != 4:
+            raise ValueError(f"video must be [T,H,W,3], got shape {frames.shape}")
+        size, n = tuple(frames.shape[1:3]), len(queries)
+        if n and queries[:, 0].max() >= len(frames):
+            raise ValueError(f"a query time is past the last frame ({len(frames)} frames)")
+        x = model_frames(frames, self.model.image_size, self.device)
+        step = self.batch_queries or max(n, 1)
+        parts = []
+        for i in range(0, n, step):
+            tracks, prob, visible, _ = self._step(x, self._model_queries(queries[i:i + step], size), None)
+            k = len(queries[i:i + step])  # support points come after the queries: dropped
+            parts.append((tracks[:, :k], prob[:, :k], visible[:, :k]))
+        if not parts:
+            t = len(frames)
+            return self._finish(torch.zeros(t, 0, 2), torch.zeros(t, 0), torch.zeros(t, 0, dtype=torch.bool), size)
+        return self._finish(*(torch.cat(p, 1) for p in zip(*parts)), size)
 
     # ------------------------------------------------------------------ API
     def track(self, video: np.ndarray | str | Path | Iterable[np.ndarray], queries: np.ndarray,
@@ -124,29 +146,22 @@ class Tracker:
         """Track `queries` (t, x, y input pixels) through `video` (frames, array or file path)."""
         if isinstance(video, (str, Path)):
             video = iter_video_frames(video)
-        n = int(np.asarray(queries).reshape(-1, 3).shape[0])
-        if not online:
-            frames = np.asarray(list(video) if not isinstance(video, np.ndarray) else video)
-            if frames.ndim != 4:
-                raise ValueError(f"video must be [T,H,W,3], got shape {frames.shape}")
-            size = frames.shape[1:3]
-            q = self._model_queries(queries, size)
-            if q[0, :, 0].max().item() >= len(frames):
-                raise ValueError(f"a query time is past the last frame ({len(frames)} frames)")
-            batch = torch.stack([self._prep(f) for f in frames])
-            tracks, prob, _ = self._step(batch, q, None)
-            return self._finish([tracks], [prob], n, size)
-        state, size, q = None, None, None
-        out_t, out_p = [], []
-        for frame in video:
+        queries = np.asarray(queries, np.float32).reshape(-1, 3)
+        n = len(queries)
+        with self._eval_mode():
+            if not online:
+                return self._offline(np.asarray(list(video) if not isinstance(video, np.ndarray) else video), queries)
+            state, size, q = None, None, None
+            out = []
+            for frame in video:
+                if state is None:
+                    size = tuple(frame.shape[:2])
+                    q = self._model_queries(queries, size)
+                elif frame.shape[:2] != size:
+                    raise ValueError(f"frame size changed from {size} to {frame.shape[:2]}")
+                x = model_frames(np.asarray(frame)[None], self.model.image_size, self.device)
+                tracks, prob, visible, state = self._step(x, q if state is None else None, state, online=True)
+                out.append((tracks[:, :n], prob[:, :n], visible[:, :n]))
             if state is None:
-                size = frame.shape[:2]
-                q = self._model_queries(queries, size)
-            elif frame.shape[:2] != size:
-                raise ValueError(f"frame size changed from {size} to {frame.shape[:2]}")
-            tracks, prob, state = self._step(self._prep(frame)[None], q if state is None else None, state, online=True)
-            out_t.append(tracks)
-            out_p.append(prob)
-        if state is None:
-            raise ValueError("video has no frames")
-        return self._finish(out_t, out_p, n, size)
+                raise ValueError("video has no frames")
+            return self._finish(*(torch.cat(p, 0) for p in zip(*out)), size)

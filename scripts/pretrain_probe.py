@@ -38,7 +38,8 @@ from torch.nn import functional as F
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from bootstap.train.batches import prepare_syn, to_model_range  # noqa: E402
+from bootstap.train.batches import prepare_syn  # noqa: E402
+from model.frames import to_model_range  # noqa: E402
 from bootstap.data.synthetic import SyntheticConfig, generate_clip, validation_set  # noqa: E402
 from bootstap.train.losses import LossWeights, supervised_targets, tracking_loss  # noqa: E402
 from bootstap.train.step import build_optimizer  # noqa: E402

@@ -35,18 +35,18 @@ def translating_video(num_frames: int = 10, size: int = 64, velocity=VELOCITY, s
 
 
 def true_tracks(queries: np.ndarray, num_frames: int, velocity=VELOCITY) -> np.ndarray:
-    """(x, y) [Q, T, 2] of points moving with `velocity` from their (t, y, x) queries."""
+    """(x, y) [Q, T, 2] of points moving with `velocity` from their (t, x, y) queries."""
     dt = np.arange(num_frames)[None, :, None] - queries[:, 0, None, None]
-    return (queries[:, None, [2, 1]] + dt * np.asarray(velocity)).astype(np.float32)
+    return (queries[:, None, 1:] + dt * np.asarray(velocity)).astype(np.float32)
 
 
 def labeled_clip(size: int = 64, num_frames: int = 10, stride: int = 5) -> LabeledClip:
     """A translating clip with strided queries (frames 0, 5) and some labelled occlusions."""
     video = translating_video(num_frames, size)
     rng = np.random.default_rng(3)
-    yx = rng.uniform(16, size - 16, size=(12, 2))
-    t_q = np.repeat(np.arange(0, num_frames, stride), len(yx) // len(range(0, num_frames, stride)))
-    queries = np.concatenate([t_q[:, None], yx], axis=1).astype(np.float32)
+    xy = rng.uniform(16, size - 16, size=(12, 2))
+    t_q = np.repeat(np.arange(0, num_frames, stride), len(xy) // len(range(0, num_frames, stride)))
+    queries = np.concatenate([t_q[:, None], xy], axis=1).astype(np.float32)
     tracks = true_tracks(queries, num_frames)
     occluded = np.zeros(tracks.shape[:2], bool)
     occluded[::3, 2:4] = True
@@ -117,18 +117,18 @@ def test_metrics_are_measured_in_256_pixels():
 
 
 def test_support_grid_geometry():
-    grid = support_grid(np.array([3.0, 30.0, 40.0]), (64, 96))
+    grid = support_grid(np.array([3.0, 40.0, 30.0]), (64, 96))  # (t, x, y)
     assert grid.shape == (81 + 16, 3) and grid.dtype == np.float32
     assert np.all(grid[:, 0] == 3.0)  # at the query's own frame
     local, glob = grid[:81], grid[81:]
-    np.testing.assert_allclose(local[:, 1:].mean(0), [30.0, 40.0], atol=1e-4)  # centred on the query
-    np.testing.assert_allclose([local[:, 1].min(), local[:, 1].max()], [18.0, 42.0], atol=1e-4)  # ±12 px
-    np.testing.assert_allclose(np.unique(glob[:, 1]), [8, 24, 40, 56])  # cell centres over H=64
-    np.testing.assert_allclose(np.unique(glob[:, 2]), [12, 36, 60, 84])  # over W=96
-    corner = support_grid(np.array([0.0, 1.0, 95.0]), (64, 96), global_=0)
+    np.testing.assert_allclose(local[:, 1:].mean(0), [40.0, 30.0], atol=1e-4)  # centred on the query
+    np.testing.assert_allclose([local[:, 2].min(), local[:, 2].max()], [18.0, 42.0], atol=1e-4)  # ±12 px
+    np.testing.assert_allclose(np.unique(glob[:, 2]), [8, 24, 40, 56])  # cell centres over H=64
+    np.testing.assert_allclose(np.unique(glob[:, 1]), [12, 36, 60, 84])  # over W=96
+    corner = support_grid(np.array([0.0, 95.0, 1.0]), (64, 96), global_=0)
     assert corner.shape == (81, 3)
-    assert corner[:, 1].min() >= 0 and corner[:, 2].max() < 96  # shifted inside the frame
-    np.testing.assert_allclose(np.diff(np.unique(corner[:, 2])), 3.0, atol=1e-4)  # spacing kept
+    assert corner[:, 2].min() >= 0 and corner[:, 1].max() < 96  # shifted inside the frame
+    np.testing.assert_allclose(np.diff(np.unique(corner[:, 1])), 3.0, atol=1e-4)  # spacing kept
 
 
 def test_support_point_wrapper_tracks_each_query_alone():
@@ -158,16 +158,16 @@ def test_static_predictor_holds_query_positions():
     queries = np.float32([[0, 10, 20], [3, 30.5, 40.25]])
     tracks, visible = static_predictor(video, queries)
     assert tracks.shape == (2, 6, 2) and visible.all()
-    np.testing.assert_array_equal(tracks[1], np.tile([40.25, 30.5], (6, 1)))
+    np.testing.assert_array_equal(tracks[1], np.tile([30.5, 40.25], (6, 1)))  # (t, x, y) -> (x, y)
 
 
 def test_lucas_kanade_tracks_a_translation_within_half_a_pixel():
     num_frames = 10
     video = translating_video(num_frames, size=96)
     rng = np.random.default_rng(5)
-    yx = rng.uniform(28, 68, size=(40, 2))
+    xy = rng.uniform(28, 68, size=(40, 2))
     t_q = np.repeat([0, 4], 20)
-    queries = np.concatenate([t_q[:, None], yx], axis=1).astype(np.float32)
+    queries = np.concatenate([t_q[:, None], xy], axis=1).astype(np.float32)
     tracks, visible = lucas_kanade_predictor(win=21, levels=3, fb_threshold=1.0)(video, queries)
     truth = true_tracks(queries, num_frames)
     after = np.arange(num_frames)[None, :] >= t_q[:, None]
@@ -177,13 +177,13 @@ def test_lucas_kanade_tracks_a_translation_within_half_a_pixel():
     assert np.all(err[after] < 0.5)
     # Before the query: held at the query position, occluded.
     assert not visible[~after].any()
-    np.testing.assert_allclose(tracks[20:, :4], np.repeat(queries[20:, None, [2, 1]], 4, axis=1))
+    np.testing.assert_allclose(tracks[20:, :4], np.repeat(queries[20:, None, 1:], 4, axis=1))
 
 
 def test_lucas_kanade_marks_a_vanished_texture_occluded():
     video = translating_video(6, size=64)
     video[3:] = texture(np.random.default_rng(9), 64)  # the scene changes completely at frame 3
-    queries = np.float32([[0, y, x] for y in (20, 32, 44) for x in (20, 32, 44)])
+    queries = np.float32([[0, x, y] for y in (20, 32, 44) for x in (20, 32, 44)])
     _, visible = lucas_kanade_predictor()(video, queries)
     assert visible[:, 1:3].mean() > 0.9
     assert visible[:, 3].mean() < 0.5

@@ -82,7 +82,7 @@ def test_reads_window_scales_points_and_negates_flags(root):
         assert 0 not in rows and 19 not in rows  # always occluded / always outside
         t = clip.query_points[:, 0].astype(int)
         assert not clip.occluded[np.arange(16), t].any()
-        np.testing.assert_allclose(clip.query_points[:, 1:], clip.tracks[np.arange(16), t][:, ::-1])
+        np.testing.assert_allclose(clip.query_points[:, 1:], clip.tracks[np.arange(16), t])
 
 
 def test_query_mixture_and_pixel_centre_option(root):

@@ -69,7 +69,7 @@ class MotionOracle:
 
     def __call__(self, video, queries):
         kind, mats, out_size = self.known[_key(video)]
-        t_q, xy_q = queries[:, 0].astype(np.int64), queries[:, [2, 1]].astype(np.float64)
+        t_q, xy_q = queries[:, 0].astype(np.int64), queries[:, 1:].astype(np.float64)
         if kind == "clean":
             tracks, visible = self.clean(t_q, xy_q)
         elif kind == "reversed":
@@ -157,7 +157,7 @@ def test_cycle_error_of_a_drifting_tracker():
 
     def drifting(video, queries):
         dt = np.maximum(np.arange(len(video))[None, :] - queries[:, 0, None], 0)
-        tracks = queries[:, None, [2, 1]] + dt[..., None] * drift
+        tracks = queries[:, None, 1:] + dt[..., None] * drift
         return tracks.astype(np.float32), np.ones(dt.shape, bool)
 
     queries = np.float32([[0, 20, 20], [4, 30, 30], [9, 40, 40]])
@@ -188,7 +188,7 @@ def test_queries_and_runs_are_deterministic():
     q2 = sample_queries(shape, 100, np.random.default_rng(0))
     np.testing.assert_array_equal(q1, q2)
     assert (q1[:, 0] == 0).sum() == 50 and q1[:, 0].max() <= FRAMES - 2
-    assert q1[:, 1].max() < SIZE and q1[:, 2].min() >= 0
+    assert q1[:, 1:].max() < SIZE and q1[:, 1:].min() >= 0
     clips = [translating_clip(0), Clip(frames=translating_clip(1), timestamps=np.arange(FRAMES) / 10.0, source="b")]
     lk = lucas_kanade_predictor()
     a = evaluate_unlabeled(clips, lk, num_queries=32, seed=3)

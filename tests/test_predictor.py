@@ -9,7 +9,7 @@ import torch
 
 from bootstap.evaluation.baselines import run_predictor
 from bootstap.evaluation.labeled import evaluate_labeled
-from bootstap.evaluation.predictor import model_predictor, parse_dtype, resize_frames
+from bootstap.evaluation.predictor import model_predictor, parse_dtype
 from model import TAPNext
 from model.heads import tracker_certainty
 
@@ -29,16 +29,17 @@ def random_clip(shape, seed=0):
 def random_queries(n, shape, seed=1):
     rng = np.random.default_rng(seed)
     t, h, w = shape
-    return np.stack([rng.integers(0, t, n), rng.uniform(0, h, n), rng.uniform(0, w, n)], 1).astype(np.float32)
+    times, ys, xs = rng.integers(0, t, n), rng.uniform(0, h, n), rng.uniform(0, w, n)
+    return np.stack([times, xs, ys], 1).astype(np.float32)  # (t, x, y)
 
 
 def manual(model, video, queries, interp):
-    """Resize, scale queries, call the model, flip (y,x)->(x,y) and scale back, by hand."""
+    """Resize, scale (t,x,y) queries to model (t,y,x), call the model, flip (y,x)->(x,y) and scale back, by hand."""
     mh, mw = model.image_size
     h, w = video.shape[1:3]
     frames = np.stack([cv2.resize(f, (mw, mh), interpolation=interp) for f in video]) if (h, w) != (mh, mw) else video
     x = torch.from_numpy(frames).float()[None] / 127.5 - 1.0
-    q = torch.from_numpy(queries * np.float32([1, mh / h, mw / w]))[None]
+    q = torch.from_numpy(np.stack([queries[:, 0], queries[:, 2] * mh / h, queries[:, 1] * mw / w], -1))[None]
     with torch.no_grad():
         tracks, logits, vis, _ = model(x, q)
     yx = tracks[0].numpy()  # [T, Q, 2]
@@ -109,13 +110,6 @@ def test_autocast_bf16_runs_close_on_cpu():
         parse_dtype("int8")
 
 
-def test_resize_frames_rules():
-    video = random_clip((2, 48, 40))
-    np.testing.assert_array_equal(resize_frames(video, (24, 20))[0], cv2.resize(video[0], (20, 24),
-                                                                                 interpolation=cv2.INTER_AREA))
-    assert resize_frames(video, (48, 40)) is video
-
-
 def test_labeled_evaluation_at_another_size():
     """The adapter plugs into evaluate_labeled for clips whose size is not the model's."""
     from bootstap.data.types import LabeledClip
@@ -125,7 +119,7 @@ def test_labeled_evaluation_at_another_size():
     rng = np.random.default_rng(0)
     tracks = rng.uniform([0, 0], [56, 40], size=(7, 6, 2)).astype(np.float32)
     occluded = np.zeros((7, 6), bool)
-    query = np.concatenate([np.zeros((7, 1)), tracks[:, 0, ::-1]], 1).astype(np.float32)
+    query = np.concatenate([np.zeros((7, 1)), tracks[:, 0]], 1).astype(np.float32)  # (t, x, y)
     clip = LabeledClip(video, tracks, occluded, query, source="x")
     out = evaluate_labeled([clip], model_predictor(model), query_mode="strided")
     m = out["metrics"]

@@ -137,7 +137,7 @@ def test_deterministic_per_seed_and_consistent_with_the_parts():
     assert ((~a.occluded).sum(axis=1) >= SMALL.min_visible).all()
     t = a.query_points[:, 0].astype(int)  # TAP-Vid 'first': the first visible frame
     assert np.array_equal(t, np.argmax(~a.occluded, axis=1))
-    np.testing.assert_allclose(a.query_points[:, 1:], a.tracks[np.arange(64), t][:, ::-1])
+    np.testing.assert_allclose(a.query_points[:, 1:], a.tracks[np.arange(64), t])
     # the clip is exactly the tested pieces: render of build_real_scene, tracks of sample_tracks
     scene = build_real_scene(pool, SMALL, 4)
     assert np.array_equal(a.video, to_uint8(render_scene(scene, SMALL)))

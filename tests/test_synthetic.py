@@ -51,7 +51,7 @@ def test_deterministic_per_seed_and_well_formed():
     assert np.array_equal(a.query_points[:, 0], t)
     rows = np.arange(48)
     assert not a.occluded[rows, t].any()  # queried where visible
-    np.testing.assert_allclose(a.query_points[:, 1:], a.tracks[rows, t][:, ::-1])  # (y, x) of the track
+    np.testing.assert_allclose(a.query_points[:, 1:], a.tracks[rows, t])  # (x, y) of the track
     after = np.array([(~a.occluded[i, t[i] + 1 :]).any() for i in rows])
     assert after.all()  # every track is visible again after its query
 
@@ -173,7 +173,7 @@ def test_sample_training_queries_rules():
     for _ in range(50):
         idx, q = sample_training_queries(tracks, occ, 4, rng)
         assert sorted(idx.tolist()) == [0, 2]  # fewer than asked, no padding by default
-        for i, (t, y, x) in zip(idx, q):
+        for i, (t, x, y) in zip(idx, q):
             assert (x, y) == tuple(tracks[i, int(t)])
             if i == 2:
                 assert t == 1

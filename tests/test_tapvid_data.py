@@ -59,7 +59,7 @@ def test_davis_first_queries_match_hand_computation(tmp_path):
     assert c.video.shape == (T, 256, 256, 3)
     np.testing.assert_array_equal(c.video[3], cv2.resize(video(0)[3], (256, 256), interpolation=cv2.INTER_LINEAR))
     # track 2 is never visible: dropped; first visible frames 0, 4, 10
-    expect_q = [(0, px(0, 0)[1], px(0, 0)[0]), (4, px(1, 4)[1], px(1, 4)[0]), (10, px(3, 10)[1], px(3, 10)[0])]
+    expect_q = [(0, *px(0, 0)), (4, *px(1, 4)), (10, *px(3, 10))]  # (t, x, y)
     np.testing.assert_allclose(c.query_points, np.array(expect_q), rtol=1e-6)
     np.testing.assert_array_equal(c.occluded, OCC[[0, 1, 3]])
     np.testing.assert_allclose(c.tracks[1, 7], px(1, 7), rtol=1e-6)
@@ -71,7 +71,7 @@ def test_davis_strided_queries_duplicate_tracks(tmp_path):
     c = load_tapvid(path, "strided")[0]
     # frame-major: t=0 -> [0]; t=5 -> [0, 1]; t=10 -> [0, 3]
     groups, times = [0, 0, 1, 0, 3], [0, 5, 5, 10, 10]
-    expect_q = [(t, px(g, t)[1], px(g, t)[0]) for g, t in zip(groups, times)]
+    expect_q = [(t, *px(g, t)) for g, t in zip(groups, times)]
     np.testing.assert_allclose(c.query_points, np.array(expect_q), rtol=1e-6)
     np.testing.assert_array_equal(c.occluded, OCC[groups])
     np.testing.assert_allclose(c.tracks[2], np.array([px(1, t) for t in range(T)]), rtol=1e-6)  # full track 1
@@ -89,7 +89,7 @@ def test_kinetics_jpeg_shards_glob_and_directory(tmp_path):
     assert [c.source for c in clips] == ["0000_of_0010_0", "0000_of_0010_1", "0001_of_0010_0", "0001_of_0010_1"]
     frame = np.asarray(Image.open(io.BytesIO(jpeg(video(11)[2]))).convert("RGB"))
     np.testing.assert_array_equal(clips[3].video[2], cv2.resize(frame, (48, 32), interpolation=cv2.INTER_AREA))
-    np.testing.assert_allclose(clips[0].query_points[1], [4, px(1, 4, (32, 48))[1], px(1, 4, (32, 48))[0]], rtol=1e-6)
+    np.testing.assert_allclose(clips[0].query_points[1], [4, *px(1, 4, (32, 48))], rtol=1e-6)
     assert len(load_tapvid(shards, "strided")) == 4
 
 
@@ -167,7 +167,7 @@ def test_tapvid_training_source_windows_queries_and_resume(tmp_path):
         assert c.video.shape == (5, 32, 32, 3) and c.tracks.shape == (6, 5, 2)
         t = c.query_points[:, 0].astype(int)
         assert not c.occluded[np.arange(6), t].any()
-        np.testing.assert_allclose(c.query_points[:, 1:], c.tracks[np.arange(6), t][:, ::-1])
+        np.testing.assert_allclose(c.query_points[:, 1:], c.tracks[np.arange(6), t])
     state = src.state_dict()
     expect = [next(it) for _ in range(3)]
     fresh = TapVidSource(path, size=(32, 32), num_points=6, length=5, seed=2)

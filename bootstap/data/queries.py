@@ -1,10 +1,10 @@
 """Training query sampling (method.md §D.2): the 0.8 / 0.2 mixture of t = 0 and later queries.
 
-A query is one (t, y, x) point on a track at a frame where the track is visible. Each query
+A query is one (t, x, y) point on a track (the public order of `model.frames`) at a frame where the track is visible. Each query
 slot draws its component independently:
 
 * with probability ``p_first``: the **t = 0 component**. A track visible at frame 0 is
-  re-queried at (0, y_0, x_0).
+  re-queried at (0, x_0, y_0).
 * otherwise: the **later component**. A track is queried at a random visible frame t > 0.
 
 A frame is eligible as a query frame only if the track is visible there **and** at one or
@@ -57,7 +57,7 @@ def sample_training_queries(
 
     Returns:
       indices: int64 [M] rows of ``tracks`` (M = num, or fewer when not ``pad``).
-      query_points: float32 [M,3] (t, y, x), t integer-valued, in the track's own coordinates.
+      query_points: float32 [M,3] (t, x, y), t integer-valued, in the track's own coordinates.
     """
     tracks = np.asarray(tracks)
     occluded = np.asarray(occluded, dtype=bool)
@@ -99,6 +99,11 @@ def sample_training_queries(
     if pad and 0 < len(idx) < num:
         rep = np.arange(num) % len(idx)
         idx, t = idx[rep], t[rep]
-    xy = tracks[idx, t] if len(idx) else np.zeros((0, 2), dtype=np.float32)
-    query = np.stack([t.astype(np.float32), xy[:, 1], xy[:, 0]], axis=-1).astype(np.float32)
-    return idx, query.reshape(-1, 3)
+    return idx, queries_at(tracks, idx, t)
+
+
+def queries_at(tracks: np.ndarray, rows: np.ndarray, frames: np.ndarray) -> np.ndarray:
+    """float32 [M, 3] (t, x, y) queries: track ``rows[i]`` ([N, T, 2] (x, y)) at frame ``frames[i]``."""
+    rows, frames = np.asarray(rows, dtype=np.int64), np.asarray(frames, dtype=np.int64)
+    xy = np.asarray(tracks)[rows, frames] if len(rows) else np.zeros((0, 2))
+    return np.concatenate([frames[:, None], xy], axis=1).astype(np.float32).reshape(-1, 3)

@@ -14,10 +14,11 @@ raster) and ``'occluded'`` (bool [N,T]):
 Reading is structure driven (dict vs list, arrays vs bytes), so a pickle works whatever its
 name; `detect_format` names a layout from file names, falling back on the content.
 
-Frames are resized to ``size`` = (H, W) (default 256x256; INTER_AREA when shrinking, else
-INTER_LINEAR) and points are scaled by (W, H) of the output, as tapnet's readers do.
-Queries (t, y, x) follow tapnet's ``sample_queries_first`` (each track's first visible frame;
-never-visible tracks dropped) or ``sample_queries_strided`` (a query at frames 0, s, 2s, ... for
+Frames are resized to ``size`` = (H, W) (default 256x256) by `model.frames.resize_frames`, the
+rule the model's inputs follow, and points are scaled by (W, H) of the output, as tapnet's
+readers do.
+Queries are (t, x, y), the order of every record here (tapnet writes (t, y, x)); they follow
+tapnet's ``sample_queries_first`` (each track's first visible frame; never-visible tracks dropped) or ``sample_queries_strided`` (a query at frames 0, s, 2s, ... for
 every track visible there, each query with its own copy of the full track).
 """
 
@@ -31,13 +32,13 @@ import re
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Mapping, Sequence
 
-import cv2
 import numpy as np
 from PIL import Image
 
 from bootstap.data.partition import reader_for
-from bootstap.data.queries import sample_training_queries
+from bootstap.data.queries import queries_at, sample_training_queries
 from bootstap.data.types import LabeledClip, SkipLog
+from model.frames import resize_frames
 
 FORMATS = ("davis", "robotap", "rgb_stacking", "kinetics")
 _KINETICS_SHARD = re.compile(r"\d{4}_of_\d{4}\.pkl$")
@@ -131,25 +132,13 @@ def iter_raw(path: Paths) -> Iterator[tuple[str, dict[str, Any]]]:
             yield name, entry
 
 
-def resize_video(video: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """Resize uint8 [T,H,W,3] to (H, W): area filter when shrinking, else bilinear."""
-    h, w = size
-    if video.shape[1:3] == (h, w):
-        return video
-    shrink = h <= video.shape[1] and w <= video.shape[2]
-    interp = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
-    return np.stack([cv2.resize(np.ascontiguousarray(f), (w, h), interpolation=interp) for f in video])
-
-
 def sample_queries_first(tracks: np.ndarray, occluded: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """'first' mode: (query_points [M,3] (t,y,x), tracks [M,T,2], occluded [M,T]) for visible tracks."""
+    """'first' mode: (query_points [M,3] (t,x,y), tracks [M,T,2], occluded [M,T]) for visible tracks."""
     occluded = np.asarray(occluded, dtype=bool)
     keep = (~occluded).any(axis=1)
     tracks, occluded = tracks[keep], occluded[keep]
     t = np.argmax(~occluded, axis=1)
-    xy = tracks[np.arange(len(t)), t]
-    query = np.stack([t.astype(np.float32), xy[:, 1], xy[:, 0]], axis=-1).astype(np.float32)
-    return query.reshape(-1, 3), tracks, occluded
+    return queries_at(tracks, np.arange(len(t)), t), tracks, occluded
 
 
 def sample_queries_strided(
@@ -161,14 +150,10 @@ def sample_queries_strided(
     order (all queries of frame 0, then frame ``stride``, ...); trackgroup is the source track.
     """
     occluded = np.asarray(occluded, dtype=bool)
-    qs, ids = [], []
-    for t in range(0, occluded.shape[1], stride):
-        vis = np.flatnonzero(~occluded[:, t])
-        ids.append(vis)
-        qs.append(np.stack([np.full(len(vis), t, np.float32), tracks[vis, t, 1], tracks[vis, t, 0]], axis=-1))
-    group = np.concatenate(ids) if ids else np.zeros(0, np.int64)
-    query = np.concatenate(qs).astype(np.float32).reshape(-1, 3) if qs else np.zeros((0, 3), np.float32)
-    return query, tracks[group], occluded[group], group.astype(np.int64)
+    ids = [np.flatnonzero(~occluded[:, t]) for t in range(0, occluded.shape[1], stride)]
+    group = np.concatenate(ids).astype(np.int64) if ids else np.zeros(0, np.int64)
+    frames = np.concatenate([np.full(len(v), i * stride) for i, v in enumerate(ids)]) if ids else np.zeros(0)
+    return queries_at(tracks, group, frames), tracks[group], occluded[group], group
 
 
 def to_labeled_clip(
@@ -184,7 +169,7 @@ def to_labeled_clip(
     if points.shape[1] != len(video):
         raise ValueError(f"{name}: {points.shape[1]} track frames for {len(video)} video frames")
     if size is not None:
-        video = resize_video(video, size)
+        video = resize_frames(video, size)
     h, w = video.shape[1:3]
     tracks = (points * np.array([w, h])).astype(np.float32)
     if query_mode == "first":
@@ -313,7 +298,7 @@ class TapVidSource:
     def make(self, name: str, entry: Mapping[str, Any], rng: np.random.Generator) -> LabeledClip:
         t0 = int(rng.integers(0, len(entry["video"]) - self.length + 1))
         sl = slice(t0, t0 + self.length)
-        video = resize_video(decode_video(entry["video"][sl]), self.size)
+        video = resize_frames(decode_video(entry["video"][sl]), self.size)
         h, w = self.size
         tracks = (np.asarray(entry["points"], dtype=np.float64)[:, sl] * np.array([w, h])).astype(np.float32)
         occ = np.asarray(entry["occluded"], dtype=bool)[:, sl] | (tracks[..., 0] < 0) | (tracks[..., 0] >= w) \

@@ -1,7 +1,8 @@
 """The records every data source yields, and the protocol every source follows.
 
 Conventions (method.md §B): raster pixel coordinates, pixel i spans [i, i+1) with its
-centre at i + 0.5. Tracks are (x, y); query points are (t, y, x) with integer t.
+centre at i + 0.5. Tracks are (x, y); query points are (t, x, y) with integer t: the public
+convention of `model.frames`, which alone converts to the model's (t, y, x).
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ class LabeledClip:
     video: np.ndarray  # uint8 [T, H, W, 3], RGB
     tracks: np.ndarray  # float32 [N, T, 2], (x, y) raster pixels of `video`
     occluded: np.ndarray  # bool [N, T]
-    query_points: np.ndarray  # float32 [N, 3], (t, y, x), t integer-valued, y/x raster pixels
+    query_points: np.ndarray  # float32 [N, 3], (t, x, y), t integer-valued, x/y raster pixels
     source: str = ""
 
     def __post_init__(self) -> None:

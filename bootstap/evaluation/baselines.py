@@ -5,11 +5,12 @@ Contract (`Predictor`), shared by labeled (`bootstap.evaluation.labeled`) and la
 
     predict(video, queries) -> (tracks, visible)
     video    uint8   [T, H, W, 3]  RGB
-    queries  float32 [Q, 3]        (t, y, x): integer-valued frame index, raster pixels of `video`
+    queries  float32 [Q, 3]        (t, x, y): integer-valued frame index, raster pixels of `video`
     tracks   float32 [Q, T, 2]     (x, y) raster pixels of `video`, for every frame
     visible  bool    [Q, T]
 
-Raster pixels (method.md §B): pixel i spans [i, i+1), its centre is i + 0.5. The tracker is
+Points follow the public convention of `model.frames` (README "Coordinates"): raster pixels
+(method.md §B), pixel i spans [i, i+1), its centre is i + 0.5. The tracker is
 treated as causal: evaluation reads its output only from the query frame on, unless it runs it a
 second time on the time-reversed clip (strided evaluation, method.md §G.1).
 """
@@ -33,7 +34,7 @@ def run_predictor(predict: Predictor, video: np.ndarray, queries: np.ndarray) ->
     if video.ndim != 4 or video.shape[-1] != 3 or video.dtype != np.uint8:
         raise ValueError(f"video must be uint8 [T,H,W,3], got {video.dtype} {video.shape}")
     if queries.ndim != 2 or queries.shape[1] != 3:
-        raise ValueError(f"queries must be [Q,3] (t,y,x), got {queries.shape}")
+        raise ValueError(f"queries must be [Q,3] (t,x,y), got {queries.shape}")
     q, t = len(queries), len(video)
     tracks, visible = predict(video, queries)
     tracks = np.asarray(tracks, dtype=np.float32)
@@ -56,7 +57,7 @@ def query_frames(queries: np.ndarray, num_frames: int) -> np.ndarray:
 
 def static_predictor(video: np.ndarray, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Every point stays at its query position and is visible in every frame."""
-    xy = np.asarray(queries, dtype=np.float32)[:, [2, 1]]
+    xy = np.asarray(queries, dtype=np.float32)[:, 1:]
     tracks = np.repeat(xy[:, None, :], len(video), axis=1)
     return tracks, np.ones(tracks.shape[:2], dtype=bool)
 
@@ -94,7 +95,7 @@ class LucasKanadePredictor:
         queries = np.asarray(queries, dtype=np.float32)
         t_q = query_frames(queries, num_frames)
         gray = [cv2.cvtColor(np.ascontiguousarray(f), cv2.COLOR_RGB2GRAY) for f in video]
-        pos = queries[:, [2, 1]] - 0.5  # cv2 pixel-centre coordinates (x, y)
+        pos = queries[:, 1:] - 0.5  # cv2 pixel-centre coordinates (x, y)
         tracks = np.repeat(pos[:, None, :], num_frames, axis=1)
         visible = np.arange(num_frames)[None, :] == t_q[:, None]
         for t in range(int(t_q.min(initial=num_frames)), num_frames - 1):

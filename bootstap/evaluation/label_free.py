@@ -1,7 +1,7 @@
 """Label-free metrics of a tracker on unlabeled clips: did adaptation help where no labels exist?
 
 The tracker is a `Predictor` (contract in `bootstap.evaluation.baselines`): predict(video uint8 [T,H,W,3],
-queries float32 [Q,3] (t,y,x) raster px) -> (tracks float32 [Q,T,2] (x,y) raster px, visible
+queries float32 [Q,3] (t,x,y) raster px) -> (tracks float32 [Q,T,2] (x,y) raster px, visible
 bool [Q,T]). It is read as causal: only frames after each query's frame are scored.
 
 Per clip, from one run on the clean clip, one on an augmented view and one on the reversed clip:
@@ -163,7 +163,7 @@ def _inside(xy: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 def sample_queries(
     shape: tuple[int, int, int], num_queries: int, rng: np.random.Generator, first_frame_fraction: float = 0.5
 ) -> np.ndarray:
-    """Queries float32 [Q, 3] (t, y, x): uniform over [0,H)×[0,W); a fraction at t=0, the rest in [1, T-2]."""
+    """Queries float32 [Q, 3] (t, x, y): uniform over [0,W)×[0,H); a fraction at t=0, the rest in [1, T-2]."""
     num_frames, height, width = shape
     n_first = int(round(num_queries * first_frame_fraction)) if num_frames > 2 else num_queries
     t = np.zeros(num_queries)
@@ -171,7 +171,7 @@ def sample_queries(
         t[n_first:] = rng.integers(1, num_frames - 1, size=num_queries - n_first)
     y = rng.uniform(0.0, height, size=num_queries)
     x = rng.uniform(0.0, width, size=num_queries)
-    return np.stack([t, y, x], axis=1).astype(np.float32)
+    return np.stack([t, x, y], axis=1).astype(np.float32)
 
 
 def _stats(values: np.ndarray, name: str) -> dict[str, float]:
@@ -209,7 +209,7 @@ def cycle_queries(queries: np.ndarray, tracks: np.ndarray, visible: np.ndarray) 
     rows = np.flatnonzero(later.any(axis=1))
     t_last = num_frames - 1 - np.argmax(later[rows, ::-1], axis=1)
     xy = tracks[rows, t_last]
-    rev = np.stack([num_frames - 1 - t_last, xy[:, 1], xy[:, 0]], axis=1).astype(np.float32)
+    rev = np.concatenate([(num_frames - 1 - t_last)[:, None], xy], axis=1).astype(np.float32)
     return rows, rev
 
 
@@ -242,7 +242,7 @@ def appearance_error(video: np.ndarray, queries: np.ndarray, tracks: np.ndarray,
     ref = np.zeros((len(queries), 2 * radius + 1, 2 * radius + 1), dtype=np.float32)
     for t in np.unique(t_q):
         rows = np.flatnonzero(t_q == t)
-        ref[rows] = _patches(gray[t], queries[rows][:, [2, 1]], radius)
+        ref[rows] = _patches(gray[t], queries[rows][:, 1:], radius)
     scored = visible & _after_query(t_q, num_frames)
     errors = []
     for t in range(num_frames):
@@ -264,9 +264,9 @@ def evaluate_clip(video: np.ndarray, predict: Predictor, queries: np.ndarray, vi
     mats = np.asarray(mats, dtype=np.float64)
     if mats.shape != (num_frames, 3, 3):
         raise ValueError(f"view_fn returned matrices {mats.shape}, expected ({num_frames}, 3, 3)")
-    q_view = apply_matrices(queries[:, [2, 1]].astype(np.float64), mats[t_q])
+    q_view = apply_matrices(queries[:, 1:].astype(np.float64), mats[t_q])
     in_view = np.flatnonzero(_inside(q_view, out_size))
-    v_queries = np.stack([queries[in_view, 0], q_view[in_view, 1], q_view[in_view, 0]], axis=1).astype(np.float32)
+    v_queries = np.concatenate([queries[in_view, :1], q_view[in_view]], axis=1).astype(np.float32)
     if in_view.size:
         v_tracks, v_visible = run_predictor(predict, view, v_queries)
     else:  # nothing to compare: the metrics come out NaN
@@ -279,7 +279,7 @@ def evaluate_clip(video: np.ndarray, predict: Predictor, queries: np.ndarray, vi
         b_tracks, b_visible = run_predictor(predict, np.ascontiguousarray(video[::-1]), rev_queries)
         back_t = num_frames - 1 - t_q[rows]
         ends = b_tracks[np.arange(rows.size), back_t]
-        cycle_err = np.linalg.norm(ends - queries[rows][:, [2, 1]], axis=-1)
+        cycle_err = np.linalg.norm(ends - queries[rows][:, 1:], axis=-1)
         returned = b_visible[np.arange(rows.size), back_t]
     out.update(_stats(cycle_err, "cycle_px"))
     out["cycle_return_visible"] = float(returned.mean()) if returned.size else float("nan")

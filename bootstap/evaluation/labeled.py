@@ -27,6 +27,8 @@ from bootstap.evaluation.baselines import (
 )
 from bootstap.data.types import LabeledClip
 from bootstap.evaluation.metrics import aggregate, compute_tapvid_metrics, format_table
+from model.frames import scale_points
+from model.tracker import grid_points
 
 log = logging.getLogger(__name__)
 
@@ -86,16 +88,14 @@ def evaluate_labeled(
             tracks, visible = run_predictor(predict, clip.video, queries)
         predictions.append({"tracks": tracks, "occluded": ~visible})
 
-        height, width = clip.video.shape[1:3]
-        sy, sx = (1.0, 1.0) if metric_size is None else (metric_size[0] / height, metric_size[1] / width)
-        scale_xy = np.array([sx, sy], dtype=np.float64)
-        scaled_queries = queries.astype(np.float64) * np.array([1.0, sy, sx])
+        size = clip.video.shape[1:3]
+        to_metric = size if metric_size is None else metric_size
         scores = compute_tapvid_metrics(
-            scaled_queries[None],
+            queries[None],  # only the frame index is read
             np.asarray(clip.occluded, dtype=bool)[None],
-            (np.asarray(clip.tracks, dtype=np.float64) * scale_xy)[None],
+            scale_points(clip.tracks, size, to_metric)[None],
             (~visible)[None],
-            (tracks.astype(np.float64) * scale_xy)[None],
+            scale_points(tracks, size, to_metric)[None],
             query_mode=query_mode,
         )
         row: dict[str, Any] = {"source": clip.source}
@@ -120,13 +120,13 @@ def support_grid(
     local_extent: float = 24.0,
     global_: int = 4,
 ) -> np.ndarray:
-    """Support queries for one query (t, y, x) in a frame of `size` (H, W): float32 [local² + global_², 3].
+    """Support queries for one query (t, x, y) in a frame of `size` (H, W): float32 [local² + global_², 3].
 
     The local grid is local×local points spanning query ± local_extent/2 (shifted to stay
     inside the frame), the global grid is global_×global_ cell centres over the whole frame;
     all at the query's own frame ([D] of method.md §G.2).
     """
-    t, y, x = (float(v) for v in np.asarray(query, dtype=np.float64).reshape(3))
+    t, x, y = (float(v) for v in np.asarray(query, dtype=np.float64).reshape(3))
     height, width = size
     points = []
     if local > 0:
@@ -136,18 +136,15 @@ def support_grid(
         cy = float(np.clip(y, half + 0.5, height - half - 0.5)) if height > local_extent + 1 else height / 2
         ys, xs = _grid_1d(cy - half, cy + half, local), _grid_1d(cx - half, cx + half, local)
         gy, gx = np.meshgrid(ys, xs, indexing="ij")
-        points.append(np.stack([gy.ravel(), gx.ravel()], axis=1))
+        points.append(np.stack([gx.ravel(), gy.ravel()], axis=1))
     if global_ > 0:
-        ys = (np.arange(global_) + 0.5) * height / global_
-        xs = (np.arange(global_) + 0.5) * width / global_
-        gy, gx = np.meshgrid(ys, xs, indexing="ij")
-        points.append(np.stack([gy.ravel(), gx.ravel()], axis=1))
+        points.append(grid_points(size, global_)[:, 1:])
     if not points:
         return np.zeros((0, 3), dtype=np.float32)
-    yx = np.concatenate(points)
-    yx[:, 0] = np.clip(yx[:, 0], 0.0, np.nextafter(height, 0))
-    yx[:, 1] = np.clip(yx[:, 1], 0.0, np.nextafter(width, 0))
-    return np.concatenate([np.full((len(yx), 1), t), yx], axis=1).astype(np.float32)
+    xy = np.concatenate(points)
+    xy[:, 0] = np.clip(xy[:, 0], 0.0, np.nextafter(width, 0))  # inside: 0 <= x < W (raster)
+    xy[:, 1] = np.clip(xy[:, 1], 0.0, np.nextafter(height, 0))
+    return np.concatenate([np.full((len(xy), 1), t), xy], axis=1).astype(np.float32)
 
 
 class SupportPointPredictor:

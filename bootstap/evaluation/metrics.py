@@ -3,8 +3,9 @@
 `compute_tapvid_metrics` has the signature, conventions and numbers of the official
 `tapnet.tapvid.evaluation_datasets.compute_tapvid_metrics` (tapnet c2cbab81):
 
-- query_points [b, n, 3] are (t, y, x); tracks [b, n, T, 2] are (x, y); occluded [b, n, T] bool;
-  all in raster pixels of the (256×256) evaluation frame (method.md §B);
+- query_points [b, n, 3]: only the frame index (column 0) is read, so the official (t, y, x)
+  and this project's (t, x, y) records both pass as they are; tracks [b, n, T, 2] are (x, y);
+  occluded [b, n, T] bool; all in raster pixels of the (256×256) evaluation frame (method.md §B);
 - 'first' evaluates the frames strictly after round(t_q), 'strided' every frame except it;
 - a prediction is within δ when its squared distance is < δ² (strict);
 - values are per video ([b]) or per track ([b, n]); a video (or track) with nothing to count

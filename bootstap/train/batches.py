@@ -17,20 +17,13 @@ import torch
 
 from augment import AugmentConfig, ViewPipeline
 from bootstap.train.train_config import DataConf
-from bootstap.data.tapvid import resize_video
 from bootstap.data.synthetic import SyntheticConfig, SyntheticRealSource, SyntheticSource, target_domain_config
 from bootstap.data.sources import build_clip_source
 from bootstap.data.types import ClipSampling, LabeledClip
 from bootstap.train.step import Batch, RealBatch, SynBatch
+from model.frames import queries_to_model, resize_frames, to_model_range, tracks_to_model
 
 log = logging.getLogger(__name__)
-
-
-resize_frames = resize_video
-
-
-def to_model_range(frames: np.ndarray) -> torch.Tensor:
-    return torch.from_numpy(np.ascontiguousarray(frames)).float().div_(127.5).sub_(1.0)
 
 
 def build_real_source(d: DataConf, image_size: tuple[int, int], seed: int, rank: int, world: int,
@@ -93,10 +86,8 @@ def prepare_real(frames: np.ndarray, image_size: tuple[int, int], pipeline: View
 
 
 def prepare_syn(clip: LabeledClip, image_size: tuple[int, int], num_queries: int) -> dict[str, np.ndarray]:
-    """Model-size video and (t, y, x) queries / (y, x) tracks, exactly `num_queries` of them."""
-    h, w = image_size
-    src_h, src_w = clip.video.shape[1:3]
-    sy, sx = h / src_h, w / src_w
+    """Model-size video and (t, y, x) queries / (y, x) tracks (model pixels), exactly `num_queries` of them."""
+    src_size = clip.video.shape[1:3]
     video = resize_frames(clip.video, image_size)
     n = clip.tracks.shape[0]
     idx = np.arange(num_queries) % max(n, 1)
@@ -106,9 +97,8 @@ def prepare_syn(clip: LabeledClip, image_size: tuple[int, int], num_queries: int
         yx = np.zeros((clip.video.shape[0], num_queries, 2), np.float32)
         vis = np.zeros((clip.video.shape[0], num_queries), bool)
     else:
-        q = clip.query_points[idx] * np.array([1.0, sy, sx], np.float32)
-        tracks = clip.tracks[idx]  # [Q, T, 2] (x, y)
-        yx = np.stack([tracks[..., 1] * sy, tracks[..., 0] * sx], -1).transpose(1, 0, 2)
+        q = queries_to_model(clip.query_points[idx], src_size, image_size)
+        yx = tracks_to_model(clip.tracks[idx], src_size, image_size).transpose(1, 0, 2)  # [T, Q, 2]
         vis = ~clip.occluded[idx].T
     bad = ~np.isfinite(yx).all() or ~np.isfinite(q).all()
     if bad:

@@ -105,27 +105,41 @@ def invert_affine(matrix: Any) -> Any:
     return out
 
 
-def warp_points(points: Any, matrix: Any) -> Any:
-    """Map (x, y) raster points through an affine matrix.
+def homogeneous_points(points: Any, matrix: Any) -> Any:
+    """matrix @ [x, y, 1] for (x, y) points [..., 2] -> [..., 3] (numpy float64, or torch).
 
-    points: [..., 2] numpy array or torch tensor. matrix: (3, 3), or a stack (..., 3, 3) whose
-    leading shape broadcasts against points.shape[:-1] (numpy rules, aligned from the right).
-    So a per-frame (T, 3, 3) applies along the points' axis -2: tracks [N, T, 2] map frame t
-    through matrix[t]. Floating dtypes are kept (the maths is float64 for numpy); integer
-    points come back float64. Torch points give a torch result on their device.
+    matrix: (3, 3), or a stack (..., 3, 3) whose leading shape broadcasts against
+    points.shape[:-1] (numpy rules, aligned from the right). Torch points give a torch result in
+    their dtype on their device; anything else is computed in float64.
     """
     if _is_torch(points):
         import torch
 
         m = torch.as_tensor(matrix, dtype=points.dtype, device=points.device)
-        return (m[..., :2, :2] @ points[..., None])[..., 0] + m[..., :2, 2]
+        return (m[..., :2] @ points[..., None])[..., 0] + m[..., 2]
     if _is_torch(matrix):
         matrix = matrix.detach().cpu().numpy()
-    p = np.asarray(points)
-    dtype = p.dtype if np.issubdtype(p.dtype, np.floating) else np.float64
     m = np.asarray(matrix, dtype=np.float64)
-    out = (m[..., :2, :2] @ p.astype(np.float64)[..., None])[..., 0] + m[..., :2, 2]
-    return out.astype(dtype, copy=False)
+    return (m[..., :2] @ np.asarray(points, dtype=np.float64)[..., None])[..., 0] + m[..., 2]
+
+
+def warp_points(points: Any, matrix: Any) -> Any:
+    """Map (x, y) raster points through a 3x3 matrix: affine, or projective (divided by w).
+
+    points: [..., 2] numpy array or torch tensor. matrix: (3, 3), or a stack (..., 3, 3) whose
+    leading shape broadcasts against points.shape[:-1] (numpy rules, aligned from the right).
+    So a per-frame (T, 3, 3) applies along the points' axis -2: tracks [N, T, 2] map frame t
+    through matrix[t]. Floating dtypes are kept (the maths is float64 for numpy); integer
+    points come back float64. Torch points give a torch result on their device. The one
+    implementation of "a point through a matrix" in the project (an affine matrix's w is
+    exactly 1, so the division changes nothing there).
+    """
+    h = homogeneous_points(points, matrix)
+    out = h[..., :2] / h[..., 2:]
+    if _is_torch(points):
+        return out
+    p = np.asarray(points)
+    return out.astype(p.dtype if np.issubdtype(p.dtype, np.floating) else np.float64, copy=False)
 
 
 def unwarp_points(points: Any, matrix: Any) -> Any:
@@ -134,8 +148,10 @@ def unwarp_points(points: Any, matrix: Any) -> Any:
 
 
 def inside_view(points: Any, size: Size, margin: float = 0.0) -> Any:
-    """Bool mask [...]: the point lies in [margin, W - margin) x [margin, H - margin).
+    """Bool mask [...]: the (x, y) point lies in [margin, W - margin) x [margin, H - margin).
 
+    The project's one border rule (raster pixels, method.md §B): pixel i spans [i, i+1), so a
+    point is inside a W x H view when 0 <= x < W and 0 <= y < H; x = W is past the last pixel.
     Points outside (or NaN) become "not visible" targets; their coordinates are left as they are.
     """
     h, w = size
@@ -280,3 +296,40 @@ def sample_affine_path(
         for t in u
     ]
     return np.stack(mats)
+
+
+def similarity_matrix(scale: float, angle_deg: float, shift: tuple[float, float], in_size: Size,
+                      out_size: Size) -> np.ndarray:
+    """Scale and rotate (counter-clockwise on screen) about the input centre, which lands at the
+    output centre + shift (x, y, output pixels)."""
+    (h, w), (oh, ow) = in_size, out_size
+    return (translate_matrix(ow / 2 + shift[0], oh / 2 + shift[1]) @ scale_matrix(scale, scale)
+            @ rotation_matrix(angle_deg) @ translate_matrix(-w / 2, -h / 2))
+
+
+def sample_similarity_path(
+    rng: np.random.Generator,
+    in_size: Size,
+    out_size: Size,
+    num_frames: int,
+    *,
+    max_rotation_deg: float = 10.0,
+    scale_range: tuple[float, float] = (0.85, 1.15),
+    max_shift_frac: float = 0.08,
+) -> np.ndarray:
+    """(T, 3, 3) similarity maps whose parameters move linearly from a random start to a random end.
+
+    Each end draws a scale (uniform in scale_range; > 1 zooms in), a rotation (uniform in
+    ±max_rotation_deg) and a shift of the centre (uniform in ±max_shift_frac of the output size,
+    per axis); frame t interpolates them at t / (T - 1). A tracker that never moves is then
+    not equivariant, which a constant warp would let pass.
+    """
+    if num_frames < 1:
+        raise ValueError(f"num_frames must be >= 1, got {num_frames}")
+    oh, ow = out_size
+    ends = [(rng.uniform(*scale_range), rng.uniform(-max_rotation_deg, max_rotation_deg),
+             rng.uniform(-1, 1, size=2) * max_shift_frac * np.array([ow, oh])) for _ in range(2)]
+    (s0, a0, d0), (s1, a1, d1) = ends
+    u = np.linspace(0.0, 1.0, num_frames) if num_frames > 1 else np.zeros(1)
+    return np.stack([similarity_matrix(s0 + k * (s1 - s0), a0 + k * (a1 - a0), d0 + k * (d1 - d0), in_size, out_size)
+                     for k in u])

@@ -73,6 +73,20 @@ class ViewParams:
         return mapped, occluded | ~inside_view(mapped, self.out_size, margin)
 
 
+    def render(self, video: np.ndarray) -> np.ndarray:
+        """The view of `video` (uint8 [T, H, W, 3]): warp, corruptions, JPEG; deterministic."""
+        video = np.asarray(video)
+        if video.dtype != np.uint8 or video.ndim != 4 or video.shape[-1] != 3:
+            raise ValueError(f"video must be uint8 [T, H, W, 3], got {video.dtype} {video.shape}")
+        if tuple(video.shape[1:3]) != tuple(self.in_size) or len(video) != self.num_frames:
+            raise ValueError(f"video {video.shape} does not match params ({self.num_frames}, {self.in_size})")
+        view = warp_video(video, self.matrices, self.out_size, antialias=self.antialias)
+        view = apply_corruptions(view, self.corrupt)
+        if self.jpeg_quality is not None:
+            view = jpeg(view, np.asarray(self.jpeg_quality))
+        return view
+
+
 class ViewPipeline:
     """Samples and applies student views according to an AugmentConfig."""
 
@@ -102,16 +116,7 @@ class ViewPipeline:
 
     def apply(self, video: np.ndarray, params: ViewParams) -> np.ndarray:
         """Render the view described by params; deterministic (bit-exact on one machine)."""
-        video = np.asarray(video)
-        if video.dtype != np.uint8 or video.ndim != 4 or video.shape[-1] != 3:
-            raise ValueError(f"video must be uint8 [T, H, W, 3], got {video.dtype} {video.shape}")
-        if tuple(video.shape[1:3]) != tuple(params.in_size) or len(video) != params.num_frames:
-            raise ValueError(f"video {video.shape} does not match params ({params.num_frames}, {params.in_size})")
-        view = warp_video(video, params.matrices, params.out_size, antialias=params.antialias)
-        view = apply_corruptions(view, params.corrupt)
-        if params.jpeg_quality is not None:
-            view = jpeg(view, np.asarray(params.jpeg_quality))
-        return view
+        return params.render(video)
 
     def __call__(self, video: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, ViewParams]:
         params = self.sample(rng, video.shape[1:3], len(video))

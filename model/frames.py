@@ -14,7 +14,7 @@ Model convention (the official port, method.md §B): frames float32 [T, h, w, 3]
 the model size (h, w) = `model.image_size`; queries (t, y, x) and tracks (y, x) in model pixels.
 
 Between the two: `resize_frames` (cv2 INTER_AREA when neither side grows, else INTER_LINEAR),
-`to_model_range` (x / 127.5 - 1), and raster scaling of coordinates, x_model = x * w / W and
+`to_model_range` (x / 127.5 - 1; `from_model_range` back), and raster scaling of coordinates, x_model = x * w / W and
 y_model = y * h / H (no half-pixel terms, so frame corners map to frame corners), with the axis
 order swapped. The tracker, the evaluation adapter and the training batches all call these.
 """
@@ -46,6 +46,11 @@ def resize_frames(video: np.ndarray, size: Size) -> np.ndarray:
 def to_model_range(frames: np.ndarray, device: Any = None) -> torch.Tensor:
     """uint8 frames of any shape -> float32 tensor in [-1, 1] (x / 127.5 - 1), on `device`."""
     return torch.from_numpy(np.ascontiguousarray(frames)).to(device).float().div_(127.5).sub_(1.0)
+
+
+def from_model_range(frames: torch.Tensor) -> np.ndarray:
+    """Inverse of `to_model_range`: [-1, 1] -> uint8 numpy, rounded (exact on model-range uint8 frames)."""
+    return ((frames.detach().float().clamp(-1, 1) + 1) * 127.5).round().byte().cpu().numpy()
 
 
 def model_frames(video: np.ndarray, model_size: Size, device: Any = None) -> torch.Tensor:

@@ -13,7 +13,8 @@ import torch
 
 from bootstap.cli import main as cli
 from bootstap.evaluation.hook import EvalSets, run_eval, with_benchmark_queries
-from bootstap.evaluation.label_free import apply_matrices, evaluate_unlabeled, pipeline_view_fn
+from augment import warp_points
+from bootstap.evaluation.label_free import evaluate_unlabeled, pipeline_view_fn
 from model import TAPNext
 from model.checkpoint import export_checkpoint
 
@@ -210,7 +211,7 @@ def test_pipeline_view_matrices_match_the_rendered_view():
     for t in range(frames):
         w = view[t, :, :, 0].astype(np.float64)
         centroid = np.array([(w * xs[None, :]).sum(), (w * xs[:, None]).sum()]) / w.sum()
-        np.testing.assert_allclose(centroid, apply_matrices(c, mats[t]), atol=0.15)
+        np.testing.assert_allclose(centroid, warp_points(c, mats[t]), atol=0.15)
     view2, mats2, size2 = pipeline_view_fn(cfg, out_size=(48, 64))(video, np.random.default_rng(2))
     assert view2.shape == (frames, 48, 64, 3) and size2 == (48, 64)
 

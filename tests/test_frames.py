@@ -14,6 +14,7 @@ from bootstap.evaluation.predictor import model_predictor
 from bootstap.train.batches import prepare_real, prepare_syn
 from model import TAPNext
 from model.frames import (
+    from_model_range,
     model_frames,
     queries_from_model,
     queries_to_model,
@@ -63,6 +64,8 @@ def test_resize_and_range_rules():
     assert resize_frames(video, (48, 40)) is video
     x = to_model_range(np.uint8([0, 127, 255]))
     assert x.dtype == torch.float32 and x.tolist() == [-1.0, float(np.float32(127) / np.float32(127.5) - 1), 1.0]
+    levels = np.arange(256, dtype=np.uint8)
+    np.testing.assert_array_equal(from_model_range(to_model_range(levels)), levels)  # exact way back
     with pytest.raises(ValueError, match="uint8"):
         model_frames(video.astype(np.float32), (32, 32))
 

@@ -10,9 +10,9 @@ import pytest
 
 from bootstap.evaluation.baselines import lucas_kanade_predictor, static_predictor
 from bootstap.data.types import Clip
+from augment import inside_view, warp_points
 from bootstap.evaluation.label_free import (
     AffineJpegView,
-    apply_matrices,
     evaluate_clip,
     evaluate_unlabeled,
     format_label_free,
@@ -34,10 +34,6 @@ def translating_clip(seed: int = 0) -> np.ndarray:
 
 def _key(video: np.ndarray) -> str:
     return hashlib.sha1(np.ascontiguousarray(video).tobytes()).hexdigest()
-
-
-def _inside(xy: np.ndarray, size) -> np.ndarray:
-    return (xy[..., 0] >= 0) & (xy[..., 0] < size[1]) & (xy[..., 1] >= 0) & (xy[..., 1] < size[0])
 
 
 class MotionOracle:
@@ -65,7 +61,7 @@ class MotionOracle:
     def clean(self, t_q, xy_q):
         dt = np.arange(FRAMES)[None, :, None] - t_q[:, None, None]
         tracks = xy_q[:, None, :] + dt * self.velocity
-        return tracks, _inside(tracks, self.size)
+        return tracks, inside_view(tracks, self.size)
 
     def __call__(self, video, queries):
         kind, mats, out_size = self.known[_key(video)]
@@ -76,10 +72,10 @@ class MotionOracle:
             tracks, visible = self.clean(FRAMES - 1 - t_q, xy_q)
             tracks, visible = tracks[:, ::-1], visible[:, ::-1]
         else:
-            xy_clean = apply_matrices(xy_q, np.linalg.inv(mats[t_q]))
+            xy_clean = warp_points(xy_q, np.linalg.inv(mats[t_q]))
             clean_tracks, visible = self.clean(t_q, xy_clean)
-            tracks = apply_matrices(clean_tracks, mats)
-            visible = visible & _inside(tracks, out_size)
+            tracks = warp_points(clean_tracks, mats)
+            visible = visible & inside_view(tracks, out_size)
         tracks = tracks + self.sigma * self.rng.normal(size=tracks.shape)
         return tracks.astype(np.float32), visible
 
@@ -137,7 +133,7 @@ def test_default_view_warp_is_half_pixel_exact():
     for t in range(4):
         w = view[t, :, :, 0].astype(np.float64)
         centroid = np.array([(w * xs[None, :]).sum(), (w * xs[:, None]).sum()]) / w.sum()
-        np.testing.assert_allclose(centroid, apply_matrices(c, mats[t]), atol=0.05)
+        np.testing.assert_allclose(centroid, warp_points(c, mats[t]), atol=0.05)
 
 
 def test_default_view_is_deterministic_and_jpeg_changes_pixels():

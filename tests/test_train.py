@@ -215,7 +215,7 @@ def test_crash_in_the_middle_of_a_save_keeps_the_previous(tmp_path, monkeypatch)
 
 def test_oracle_teacher_targets_equal_ground_truth_warped_by_the_view():
     """A "teacher" that returns the ground truth gives student targets = GT through the view."""
-    from augment import AugmentConfig, ViewPipeline
+    from augment import AugmentConfig, ViewPipeline, inside_view
 
     b, t, q, size = 1, 6, 40, 64
     rng = np.random.default_rng(0)
@@ -254,7 +254,7 @@ def test_oracle_teacher_targets_equal_ground_truth_warped_by_the_view():
     assert torch.allclose(pl.targets.yx[0][mask], gt_student[mask], atol=1e-3)
     assert pl.stats["cycle_reject_rate"] == 0.0  # the oracle passes its own cycle check
     assert pl.stats["keep_rate"] > 0.3  # the rest start outside the crop and have no candidate frame
-    inside = (gt_student >= 1).all(-1) & (gt_student <= size - 1).all(-1)
+    inside = inside_view(gt_student.flip(-1), (size, size), margin=1.0)  # [1, W - 1): the one border rule
     after = torch.arange(t)[:, None] >= ts[None]
     weight = pl.track_weight[0] > 0
     assert torch.equal(pl.targets.visible[0][:, weight].bool(), (inside & after)[:, weight])

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from augment.affine import inside_view
 from bootstap.evaluation.viz import contact_sheet, draw_tracks, write_png, write_video
 from model.checkpoint import CheckpointError
 from model.tracker import Tracker, grid_points, iter_video_frames
@@ -74,7 +75,7 @@ def main(argv: list[str]) -> int:
     video = np.stack(frames)
     size = video.shape[1:3]
     queries = np.array(args.queries, np.float32) if args.queries else grid_points(size, args.grid)
-    bad = (queries[:, 0] >= len(video)) | (queries[:, 1] < 0) | (queries[:, 1] > size[1]) | (queries[:, 2] < 0) | (queries[:, 2] > size[0])
+    bad = (queries[:, 0] >= len(video)) | ~inside_view(queries[:, 1:], size)  # the one border rule: 0 <= x < W
     if bad.any():
         print(f"bootstap track: query {queries[bad][0].tolist()} is outside the video "
               f"({len(video)} frames, {size[1]}x{size[0]} px)", file=sys.stderr)

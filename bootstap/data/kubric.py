@@ -29,9 +29,11 @@ from typing import Any, Iterator
 import cv2
 import numpy as np
 
+from augment.affine import inside_view
 from bootstap.data.queries import sample_training_queries
 from bootstap.data.types import LabeledClip, SkipLog
 from bootstap.data.partition import Reader, reader_for
+from model.frames import resize_frames, scale_points
 
 
 def list_sequences(root: str | os.PathLike) -> list[str]:
@@ -143,26 +145,23 @@ class KubricSource:
         start = 0 if self.split == "val" else int(rng.integers(0, t_total - self.length + 1))
         sl = slice(start, start + self.length)
         h, w = self.size
-        video, src_hw = [], None
+        images = []
         for p in frames[sl]:
             img = cv2.imread(str(p), cv2.IMREAD_COLOR)
             if img is None:
                 raise ValueError(f"unreadable frame {p.name}")
-            src_hw = src_hw or img.shape[:2]
-            if img.shape[:2] != src_hw:
+            if images and img.shape != images[0].shape:
                 raise ValueError(f"frame size changes at {p.name}")
-            interp = cv2.INTER_AREA if (h <= img.shape[0] and w <= img.shape[1]) else cv2.INTER_LINEAR
-            video.append(cv2.cvtColor(cv2.resize(img, (w, h), interpolation=interp), cv2.COLOR_BGR2RGB))
-        assert src_hw is not None
+            images.append(cv2.cvtColor(img, cv2.COLOR_BGR2RGB))
+        src_hw = images[0].shape[:2]
+        video = resize_frames(np.stack(images), (h, w))
         xy = coords[:, sl] + (0.5 if self.pixel_centre else 0.0)
-        tracks = (xy * np.array([w / src_hw[1], h / src_hw[0]])).astype(np.float32)
-        occ = occluded[:, sl].copy()
-        occ |= (tracks[..., 0] < 0) | (tracks[..., 0] >= w) | (tracks[..., 1] < 0) | (tracks[..., 1] >= h)
-        occ |= ~np.isfinite(tracks).all(axis=-1)
+        tracks = scale_points(xy, src_hw, (h, w)).astype(np.float32)
+        occ = occluded[:, sl] | ~inside_view(tracks, (h, w))  # outside the frame, or non-finite
         idx, query = sample_training_queries(tracks, occ, self.num_points, rng, self.p_first, pad=True)
         if len(idx) == 0:
             raise ValueError(f"no track visible in frames {start}..{start + self.length - 1}")
-        return LabeledClip(np.stack(video), tracks[idx], occ[idx], query, source=f"{seq_dir}@{start}")
+        return LabeledClip(video, tracks[idx], occ[idx], query, source=f"{seq_dir}@{start}")
 
     def __iter__(self) -> Iterator[LabeledClip]:
         while True:

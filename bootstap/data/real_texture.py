@@ -28,6 +28,7 @@ from typing import Any, Sequence
 import cv2
 import numpy as np
 
+from augment.affine import homogeneous_points
 from bootstap.data.sampling import resize_max_side
 from bootstap.data.synth_scene import Scene, project_points, render, sample_bilinear
 from bootstap.data.synthetic import SyntheticConfig, build_scene, sample_surface_points
@@ -149,7 +150,7 @@ def _background_extent(scene: Scene, cfg: RealTextureConfig) -> tuple[int, int]:
     inv = np.linalg.inv(scene.background.matrices(t))  # frame -> texture
     h, w = cfg.size
     corners = np.array([[0, 0], [w, 0], [0, h], [w, h]], dtype=np.float64)
-    hom = np.einsum("tij,nj->tni", inv[:, :, :2], corners) + inv[:, None, :, 2]
+    hom = homogeneous_points(corners, inv[:, None])  # [T', 4, 3]
     if (hom[..., 2] <= 0.05).any():
         raise ValueError("camera path too projective: the frame sees the plane's horizon")
     rel = np.abs(hom[..., :2] / hom[..., 2:3] - scene.background.anchor)  # from the texture centre

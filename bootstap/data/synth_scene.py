@@ -6,7 +6,7 @@ Geometry (raster convention, method.md §B: pixel i spans [i, i+1), centre i + 0
   coordinates and a path: a 3x3 homography ``M(t)`` from texture raster coordinates to frame
   raster coordinates, a smooth function of continuous time t (in frames).
 * A surface point ``p`` of a plane is at ``M(t) p`` in frame t: that *is* the ground-truth
-  track, so it is exact by construction.
+  track, so it is exact by construction (points go through matrices with `augment.affine`).
 * Rendering uses OpenCV, whose coordinates are pixel indices (pixel centre at the integer):
   index = raster - 0.5, so OpenCV gets ``T(-0.5) M T(+0.5)`` (`to_cv`). tests/test_synthetic.py
   checks that a rendered dot lands on its track within 0.25 px.
@@ -27,6 +27,8 @@ import dataclasses
 
 import cv2
 import numpy as np
+
+from augment.affine import homogeneous_points, inside_view, warp_points
 
 NUM_PARAMS = 8  # tx, ty, rot, log_sx, log_sy, shear, g1, g2
 
@@ -74,12 +76,6 @@ def to_cv(m: np.ndarray) -> np.ndarray:
     shift = np.array([[1.0, 0, -0.5], [0, 1.0, -0.5], [0, 0, 1.0]])
     unshift = np.array([[1.0, 0, 0.5], [0, 1.0, 0.5], [0, 0, 1.0]])
     return shift @ m @ unshift
-
-
-def apply_h(m: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    """Apply [T,3,3] homographies to [N,2] points -> [N,T,2]."""
-    h = np.einsum("tij,nj->nti", m[:, :, :2], xy) + m[None, :, :, 2]
-    return h[..., :2] / h[..., 2:3]
 
 
 @dataclasses.dataclass
@@ -153,7 +149,7 @@ def _composite(img: np.ndarray, rgba: np.ndarray, m: np.ndarray, size: tuple[int
     """Warp a premultiplied RGBA sprite into its frame bounding box and blend it over ``img``."""
     fh, fw = img.shape[:2]
     sh, sw = size
-    corners = apply_h(m[None], np.array([[0, 0], [sw, 0], [0, sh], [sw, sh]], dtype=np.float64))[:, 0]
+    corners = warp_points(np.array([[0, 0], [sw, 0], [0, sh], [sw, sh]], dtype=np.float64), m)
     x0, y0 = np.floor(corners.min(axis=0)).astype(int) - 1
     x1, y1 = np.ceil(corners.max(axis=0)).astype(int) + 1
     x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, fw), min(y1, fh)
@@ -203,16 +199,15 @@ def project_points(
     mats = [p.matrices(times) for p in planes]
     for o in np.unique(owner):
         sel = owner == o
-        tracks[sel] = apply_h(mats[o + 1], src[sel])
-    x, y = tracks[..., 0], tracks[..., 1]
-    occ = (x < 0) | (x >= scene.width) | (y < 0) | (y >= scene.height)
+        tracks[sel] = warp_points(src[sel][:, None], mats[o + 1])  # [n, 1, 2] through [T, 3, 3]
+    occ = ~inside_view(tracks, (scene.height, scene.width))
     for li, layer in enumerate(scene.layers):
         above = owner < li
         if not above.any():
             continue
         inv = np.linalg.inv(mats[li + 1])  # frame -> layer texture
         pts = tracks[above]  # [n', T, 2]
-        hom = np.einsum("tij,ntj->nti", inv[:, :, :2], pts) + inv[None, :, :, 2]
+        hom = homogeneous_points(pts, inv)
         den = hom[..., 2]
         safe = np.where(den > 1e-9, den, 1.0)
         covered = sample_bilinear(layer.alpha, hom[..., 0] / safe, hom[..., 1] / safe) > 0.5

@@ -32,6 +32,7 @@ from typing import Any, Callable, Iterator
 import cv2
 import numpy as np
 
+from augment.affine import warp_points
 from bootstap.data.partition import Reader, reader_for
 from bootstap.data.queries import sample_training_queries
 from bootstap.data.synth_scene import NUM_PARAMS, Path, Plane, Scene, project_points, render, sample_bilinear
@@ -201,9 +202,8 @@ def sample_surface_points(scene: Scene, cfg: SyntheticConfig, n: int, rng: np.ra
     t = np.where(rng.random(n_bg) < 0.7, 0, rng.integers(0, cfg.length, size=n_bg)).astype(np.float64)
     xy = rng.uniform(0, 1, size=(n_bg, 2)) * [scene.width, scene.height]
     inv = np.linalg.inv(scene.background.matrices(t))  # [n_bg, 3, 3]
-    hom = np.einsum("nij,nj->ni", inv[:, :, :2], xy) + inv[:, :, 2]
     owners.append(np.full(n_bg, -1))
-    srcs.append(hom[:, :2] / hom[:, 2:3])
+    srcs.append(warp_points(xy, inv))
     per_layer = np.full(n_layers, (n - n_bg) // max(n_layers, 1))
     per_layer[: (n - n_bg) - per_layer.sum()] += 1
     for li, (layer, k) in enumerate(zip(scene.layers, per_layer)):

@@ -35,6 +35,7 @@ from typing import Any, Iterable, Iterator, Mapping, Sequence
 import numpy as np
 from PIL import Image
 
+from augment.affine import inside_view
 from bootstap.data.partition import reader_for
 from bootstap.data.queries import queries_at, sample_training_queries
 from bootstap.data.types import LabeledClip, SkipLog
@@ -301,8 +302,7 @@ class TapVidSource:
         video = resize_frames(decode_video(entry["video"][sl]), self.size)
         h, w = self.size
         tracks = (np.asarray(entry["points"], dtype=np.float64)[:, sl] * np.array([w, h])).astype(np.float32)
-        occ = np.asarray(entry["occluded"], dtype=bool)[:, sl] | (tracks[..., 0] < 0) | (tracks[..., 0] >= w) \
-            | (tracks[..., 1] < 0) | (tracks[..., 1] >= h)
+        occ = np.asarray(entry["occluded"], dtype=bool)[:, sl] | ~inside_view(tracks, (h, w))
         idx, query = sample_training_queries(tracks, occ, self.num_points, rng, self.p_first, pad=True)
         return LabeledClip(video, tracks[idx], occ[idx], query, source=f"{name}@{t0}")
 

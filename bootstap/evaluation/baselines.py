@@ -22,6 +22,8 @@ from typing import Protocol
 import cv2
 import numpy as np
 
+from augment.affine import inside_view
+
 
 class Predictor(Protocol):
     def __call__(self, video: np.ndarray, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
@@ -104,7 +106,7 @@ class LucasKanadePredictor:
             fwd, ok_f = self._flow(gray[t], gray[t + 1], start)
             back, ok_b = self._flow(gray[t + 1], gray[t], fwd)
             fb_err = np.linalg.norm(back - start, axis=1)
-            inside = (fwd[:, 0] >= -0.5) & (fwd[:, 0] < width - 0.5) & (fwd[:, 1] >= -0.5) & (fwd[:, 1] < height - 0.5)
+            inside = inside_view(fwd + 0.5, (height, width))  # back to raster for the border rule
             pos[active] = np.where(ok_f[:, None], fwd, start)
             tracks[active, t + 1] = pos[active]
             visible[active, t + 1] = ok_f & ok_b & (fb_err < self.fb_threshold) & inside

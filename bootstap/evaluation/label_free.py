@@ -31,6 +31,8 @@ from typing import Any, Callable, Iterable
 import cv2
 import numpy as np
 
+from augment import (AugmentConfig, ViewParams, ViewPipeline, inside_view, sample_quality, sample_similarity_path,
+                     warp_points)
 from bootstap.evaluation.baselines import Predictor, query_frames, run_predictor
 from bootstap.evaluation.metrics import render_table
 
@@ -38,27 +40,14 @@ from bootstap.evaluation.metrics import render_table
 # view raster (x,y), out_size (H', W')).
 ViewFn = Callable[[np.ndarray, np.random.Generator], tuple[np.ndarray, np.ndarray, tuple[int, int]]]
 
-# Raster <-> cv2 pixel-centre coordinates: cv2 index = raster - 0.5.
-_TO_CV = np.array([[1.0, 0.0, -0.5], [0.0, 1.0, -0.5], [0.0, 0.0, 1.0]])
-_FROM_CV = np.array([[1.0, 0.0, 0.5], [0.0, 1.0, 0.5], [0.0, 0.0, 1.0]])
-
-
-def _similarity(scale: float, angle: float, shift: np.ndarray, c_in: np.ndarray, c_out: np.ndarray) -> np.ndarray:
-    """3×3 matrix: rotate by `angle` and scale about `c_in`, put it at `c_out + shift`."""
-    cos, sin = scale * np.cos(angle), scale * np.sin(angle)
-    lin = np.array([[cos, -sin], [sin, cos]])
-    m = np.eye(3)
-    m[:2, :2] = lin
-    m[:2, 2] = c_out + shift - lin @ c_in
-    return m
-
 
 @dataclasses.dataclass
 class AffineJpegView:
-    """Local stand-in for the augmentation pipeline: a smoothly drifting similarity warp + JPEG.
+    """The default view: a similarity warp drifting over the clip + JPEG, drawn and rendered by `augment`.
 
-    The warp's parameters move linearly from a random start to a random end over the clip, so
-    a tracker that does not move is not equivariant (a constant warp would let it pass).
+    The warp's parameters move linearly from a random start to a random end over the clip
+    (`augment.sample_similarity_path`), so a tracker that does not move is not equivariant (a
+    constant warp would let it pass); the frames are rendered by `augment.ViewParams.render`.
     """
 
     max_rotation_deg: float = 10.0
@@ -67,43 +56,18 @@ class AffineJpegView:
     jpeg_quality: tuple[int, int] | None = (40, 90)  # None: no JPEG
     out_size: tuple[int, int] | None = None  # (H, W); None: the clip's size
 
-    def matrices(self, num_frames: int, size: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
-        height, width = size
-        out_h, out_w = self.out_size or size
-        c_in, c_out = np.array([width, height]) / 2.0, np.array([out_w, out_h]) / 2.0
-        ends = []
-        for _ in range(2):
-            ends.append((
-                rng.uniform(*self.scale_range),
-                np.deg2rad(rng.uniform(-self.max_rotation_deg, self.max_rotation_deg)),
-                rng.uniform(-1, 1, size=2) * self.max_shift_frac * np.array([out_w, out_h]),
-            ))
-        alpha = np.linspace(0.0, 1.0, num_frames) if num_frames > 1 else np.zeros(1)
-        (s0, a0, d0), (s1, a1, d1) = ends
-        return np.stack([
-            _similarity(s0 + w * (s1 - s0), a0 + w * (a1 - a0), d0 + w * (d1 - d0), c_in, c_out) for w in alpha
-        ])
+    def params(self, shape: tuple[int, int, int], rng: np.random.Generator) -> ViewParams:
+        """The view of a clip of `shape` (T, H, W): matrices first, then one JPEG quality for the clip."""
+        num_frames, height, width = shape
+        out_size = tuple(self.out_size or (height, width))
+        mats = sample_similarity_path(rng, (height, width), out_size, num_frames, max_rotation_deg=self.max_rotation_deg,
+                                      scale_range=self.scale_range, max_shift_frac=self.max_shift_frac)
+        quality = None if self.jpeg_quality is None else sample_quality(rng, tuple(self.jpeg_quality), num_frames)
+        return ViewParams(mats, (height, width), out_size, jpeg_quality=quality)
 
     def __call__(self, video: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
-        num_frames, height, width = video.shape[:3]
-        out_h, out_w = self.out_size or (height, width)
-        mats = self.matrices(num_frames, (height, width), rng)
-        quality = None
-        if self.jpeg_quality is not None:
-            quality = int(rng.integers(self.jpeg_quality[0], self.jpeg_quality[1] + 1))
-        view = np.empty((num_frames, out_h, out_w, 3), dtype=np.uint8)
-        for t in range(num_frames):
-            m_cv = (_TO_CV @ mats[t] @ _FROM_CV)[:2]
-            frame = cv2.warpAffine(np.ascontiguousarray(video[t]), m_cv, (out_w, out_h), flags=cv2.INTER_LINEAR,
-                                   borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0))
-            if quality is not None:
-                bgr = cv2.cvtColor(frame, cv2.COLOR_RGB2BGR)  # JPEG's YCrCb conversion expects BGR
-                ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, quality])
-                if not ok:
-                    raise RuntimeError("JPEG encoding failed")
-                frame = cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
-            view[t] = frame
-        return view, mats, (out_h, out_w)
+        params = self.params(video.shape[:3], rng)
+        return params.render(video), params.matrices, params.out_size
 
 
 class PipelineView:
@@ -116,23 +80,20 @@ class PipelineView:
     `AffineJpegView`, the default of `evaluate_unlabeled`) to catch it.
     """
 
-    def __init__(self, cfg: Any, out_size: tuple[int, int] | None = None) -> None:
-        from augment import AugmentConfig, ViewPipeline
-
+    def __init__(self, cfg: AugmentConfig, out_size: tuple[int, int] | None = None) -> None:
         if not isinstance(cfg, AugmentConfig):
             raise TypeError(f"expected an augment.AugmentConfig, got {type(cfg).__name__}")
         cfg.validate()
         self.cfg, self.out_size = cfg, None if out_size is None else (int(out_size[0]), int(out_size[1]))
-        self._pipeline_cls = ViewPipeline
-        self._pipes: dict[tuple[int, int], Any] = {}
+        self._pipes: dict[tuple[int, int], ViewPipeline] = {}
 
     def __repr__(self) -> str:
         return f"PipelineView(out_size={self.out_size or 'clip size'}, cfg={self.cfg})"
 
-    def pipeline(self, size: tuple[int, int]) -> Any:
+    def pipeline(self, size: tuple[int, int]) -> ViewPipeline:
         size = self.out_size or (int(size[0]), int(size[1]))
         if size not in self._pipes:
-            self._pipes[size] = self._pipeline_cls(dataclasses.replace(self.cfg, out_size=size))
+            self._pipes[size] = ViewPipeline(dataclasses.replace(self.cfg, out_size=size))
         return self._pipes[size]
 
     def __call__(self, video: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
@@ -140,24 +101,9 @@ class PipelineView:
         return view, np.asarray(params.matrices, dtype=np.float64), tuple(int(s) for s in params.out_size)
 
 
-def pipeline_view_fn(cfg: Any = None, out_size: tuple[int, int] | None = None) -> PipelineView:
+def pipeline_view_fn(cfg: AugmentConfig | None = None, out_size: tuple[int, int] | None = None) -> PipelineView:
     """The real augmentation as a `ViewFn` (default `AugmentConfig()`: crop + JPEG); see `PipelineView`."""
-    if cfg is None:
-        from augment import AugmentConfig
-
-        cfg = AugmentConfig()
-    return PipelineView(cfg, out_size)
-
-
-def apply_matrices(points_xy: np.ndarray, matrices: np.ndarray) -> np.ndarray:
-    """Map (x, y) points [..., 2] with 3×3 matrices [..., 3, 3] (broadcast: tracks [Q,T,2] with [T,3,3])."""
-    lin, shift = matrices[..., :2, :2], matrices[..., :2, 2]
-    return (lin @ points_xy[..., None])[..., 0] + shift
-
-
-def _inside(xy: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    height, width = size
-    return (xy[..., 0] >= 0) & (xy[..., 0] < width) & (xy[..., 1] >= 0) & (xy[..., 1] < height)
+    return PipelineView(AugmentConfig() if cfg is None else cfg, out_size)
 
 
 def sample_queries(
@@ -190,8 +136,8 @@ def equivariance(
     matrices: np.ndarray, out_size: tuple[int, int],
 ) -> dict[str, float]:
     """Equivariance error and visibility agreement of predictions on the clean clip vs a view."""
-    mapped = apply_matrices(tracks.astype(np.float64), matrices)
-    scored = _after_query(t_q, tracks.shape[1]) & _inside(mapped, out_size)
+    mapped = warp_points(tracks.astype(np.float64), matrices)
+    scored = _after_query(t_q, tracks.shape[1]) & inside_view(mapped, out_size)
     both = scored & visible & view_visible
     err = np.linalg.norm(view_tracks - mapped, axis=-1)[both]
     agree = (visible == view_visible)[scored]
@@ -264,8 +210,8 @@ def evaluate_clip(video: np.ndarray, predict: Predictor, queries: np.ndarray, vi
     mats = np.asarray(mats, dtype=np.float64)
     if mats.shape != (num_frames, 3, 3):
         raise ValueError(f"view_fn returned matrices {mats.shape}, expected ({num_frames}, 3, 3)")
-    q_view = apply_matrices(queries[:, 1:].astype(np.float64), mats[t_q])
-    in_view = np.flatnonzero(_inside(q_view, out_size))
+    q_view = warp_points(queries[:, 1:].astype(np.float64), mats[t_q])
+    in_view = np.flatnonzero(inside_view(q_view, out_size))
     v_queries = np.concatenate([queries[in_view, :1], q_view[in_view]], axis=1).astype(np.float32)
     if in_view.size:
         v_tracks, v_visible = run_predictor(predict, view, v_queries)

@@ -71,13 +71,10 @@ def build_syn_source(d: DataConf, image_size: tuple[int, int], seed: int, rank: 
 def prepare_real(frames: np.ndarray, image_size: tuple[int, int], pipeline: ViewPipeline,
                  rng: np.random.Generator, valid: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Teacher view, student view, teacher->student matrices and the real-frame mask of one clip."""
-    h, w = image_size
-    src_h, src_w = frames.shape[1:3]
     teacher = resize_frames(frames, image_size)
     view, params = pipeline(frames, rng)
-    to_teacher = np.diag([w / src_w, h / src_h, 1.0])
-    matrices = params.matrices_from((src_h, src_w)) @ np.linalg.inv(to_teacher)
-    ok = np.isfinite(matrices).all() and view.shape[1:3] == (h, w)
+    matrices = params.matrices_from(image_size)  # the teacher is the full-frame resize of the clip
+    ok = np.isfinite(matrices).all() and view.shape[1:3] == tuple(image_size)
     if not ok:  # weight 0 and finite placeholders: the clip stays in the batch, nothing propagates
         matrices = np.broadcast_to(np.eye(3), matrices.shape).copy()
     frame_valid = np.ones(len(frames), bool) if valid is None else np.asarray(valid, bool)

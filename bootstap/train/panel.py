@@ -11,10 +11,7 @@ from bootstap.train.pseudo_labels import warp_yx
 from bootstap.runtime.sharding import unwrap
 from bootstap.train.step import Batch
 from bootstap.evaluation.viz import contact_sheet, draw_tracks, write_png
-
-
-def _to_uint8(video: torch.Tensor) -> np.ndarray:
-    return ((video.float().clamp(-1, 1) + 1) * 127.5).round().byte().cpu().numpy()
+from model.frames import from_model_range
 
 
 @torch.no_grad()
@@ -45,7 +42,7 @@ def render_panel(teacher, student, batch: Batch, grid: int = 6) -> np.ndarray | 
             return None
         sheets = []
         for video, tracks, vis in rows:
-            frames = _to_uint8(video[0])
+            frames = from_model_range(video[0])
             xy = tracks[0].flip(-1).permute(1, 0, 2).cpu().numpy()  # [Q, T, 2] (x, y)
             visible = (vis[0, ..., 0] > 0).T.cpu().numpy()
             sheets.append(contact_sheet(draw_tracks(frames, xy, visible), n=4, cols=4, width=160))

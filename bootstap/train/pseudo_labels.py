@@ -13,7 +13,9 @@ from typing import Callable
 
 import torch
 
+from augment.affine import inside_view, warp_points
 from bootstap.train.losses import Targets
+from model.frames import from_model_range
 from model.heads import tracker_certainty
 
 TeacherFn = Callable[[torch.Tensor, torch.Tensor], tuple]  # (video, queries) -> (tracks, logits, vis, ...)
@@ -29,7 +31,7 @@ class PseudoLabelConfig:
     ignore_high: float = 0.8
     reverse_teacher: bool = False  # also run the teacher on the reversed clip: labels before the query
     p_same_query: float = 0.5  # student query at the teacher's query frame with this probability
-    margin: float = 1.0  # student-view margin (pixels) for "inside the view"
+    margin: float = 1.0  # student-view margin (pixels): inside is [margin, W - margin) (augment.inside_view)
     cycle_filter: bool = True
     cycle_threshold: float = 4.0  # bins
 
@@ -72,14 +74,13 @@ def sample_queries(b: int, t: int, q: int, size: tuple[int, int], cfg: PseudoLab
 def _feature_points(video: torch.Tensor, times: torch.Tensor, q: int, gen: torch.Generator) -> torch.Tensor:
     """Shi-Tomasi corners of each query's frame (uniform fill when a frame has too few)."""
     import cv2
-    import numpy as np
 
     b, _, h, w, _ = video.shape
     out = torch.rand(b, q, 2, generator=gen) * torch.tensor([h, w], dtype=torch.float32)
     for i in range(b):
         for t in times[i].unique().long().tolist():
             sel = (times[i] == t).nonzero()[:, 0]
-            gray = cv2.cvtColor(((video[i, t].float().cpu().numpy() + 1) * 127.5).astype(np.uint8), cv2.COLOR_RGB2GRAY)
+            gray = cv2.cvtColor(from_model_range(video[i, t]), cv2.COLOR_RGB2GRAY)
             pts = cv2.goodFeaturesToTrack(gray, maxCorners=len(sel), qualityLevel=0.01, minDistance=2)
             if pts is None:
                 continue
@@ -89,13 +90,8 @@ def _feature_points(video: torch.Tensor, times: torch.Tensor, q: int, gen: torch
 
 
 def warp_yx(yx: torch.Tensor, matrices: torch.Tensor) -> torch.Tensor:
-    """(y, x) [B, T, Q, 2] through per-frame (x, y) matrices [B, T, 3, 3] -> (y, x)."""
-    m = matrices.to(yx.dtype)
-    x, y = yx[..., 1], yx[..., 0]
-    xn = m[:, :, None, 0, 0] * x + m[:, :, None, 0, 1] * y + m[:, :, None, 0, 2]
-    yn = m[:, :, None, 1, 0] * x + m[:, :, None, 1, 1] * y + m[:, :, None, 1, 2]
-    zn = m[:, :, None, 2, 0] * x + m[:, :, None, 2, 1] * y + m[:, :, None, 2, 2]
-    return torch.stack([yn / zn, xn / zn], -1)
+    """(y, x) [B, T, Q, 2] through per-frame (x, y) matrices [B, T, 3, 3] -> (y, x) (`augment.warp_points`)."""
+    return warp_points(yx.flip(-1), matrices[:, :, None]).flip(-1)
 
 
 @dataclasses.dataclass
@@ -176,10 +172,7 @@ def make_pseudo_labels(teacher: TeacherFn, teacher_video: torch.Tensor, matrices
     q_teacher = sample_queries(b, t, num_queries, (h, w), cfg, gen, teacher_video).to(dev)
     tv = run_teacher(teacher, teacher_video, q_teacher, cfg, bin_size, bins_y)
     yx_s = warp_yx(tv.tracks, matrices)
-    sh, sw = student_size
-    m = cfg.margin
-    inside = (yx_s[..., 0] >= m) & (yx_s[..., 0] <= sh - m) & (yx_s[..., 1] >= m) & (yx_s[..., 1] <= sw - m)
-    inside &= torch.isfinite(yx_s).all(-1)
+    inside = inside_view(yx_s.flip(-1), student_size, margin=cfg.margin)  # the one border rule; NaN is outside
     valid = torch.ones(b, t, dtype=torch.bool, device=dev) if frame_valid is None else frame_valid.to(dev).bool()
     cand = tv.confident & inside & tv.known & valid[:, :, None]
     tq = q_teacher[..., 0].round().long()

@@ -31,8 +31,15 @@ from typing import Any, Callable, Iterable
 import cv2
 import numpy as np
 
-from augment import (AugmentConfig, ViewParams, ViewPipeline, inside_view, sample_quality, sample_similarity_path,
-                     warp_points)
+from augment import (
+    AugmentConfig,
+    ViewParams,
+    ViewPipeline,
+    inside_view,
+    sample_quality,
+    sample_similarity_path,
+    warp_points,
+)
 from bootstap.evaluation.baselines import Predictor, query_frames, run_predictor
 from bootstap.evaluation.metrics import render_table
 

@@ -90,18 +90,14 @@ def invert_affine(matrix: Any) -> Any:
     if _is_torch(matrix):
         import torch
 
-        lin_inv = torch.linalg.inv(matrix[..., :2, :2])
-        out = torch.zeros_like(matrix)
-        out[..., :2, :2] = lin_inv
-        out[..., :2, 2] = -(lin_inv @ matrix[..., :2, 2:3])[..., 0]
-        out[..., 2, 2] = 1
-        return out
-    m = np.asarray(matrix, dtype=np.float64)
-    lin_inv = np.linalg.inv(m[..., :2, :2])
-    out = np.zeros_like(m)
+        m, inv, zeros = matrix, torch.linalg.inv, torch.zeros_like
+    else:
+        m, inv, zeros = np.asarray(matrix, dtype=np.float64), np.linalg.inv, np.zeros_like
+    lin_inv = inv(m[..., :2, :2])
+    out = zeros(m)
     out[..., :2, :2] = lin_inv
     out[..., :2, 2] = -(lin_inv @ m[..., :2, 2:3])[..., 0]
-    out[..., 2, 2] = 1.0
+    out[..., 2, 2] = 1
     return out
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from model import TAPNext, TAPNextConfig
+from model import TAPNext
 from model.checkpoint import CheckpointError, export_checkpoint, jax_to_torch, load_checkpoint, torch_to_jax
 from model.heads import tracker_certainty
 from model import scan as scan_mod

@@ -16,21 +16,14 @@ import numpy as np
 import torch
 
 from augment import AugmentConfig, ViewPipeline
+from bootstap.train.train_config import DataConf
 from bootstap.data.synthetic import SyntheticConfig, SyntheticRealSource, SyntheticSource, target_domain_config
 from bootstap.data.sources import build_clip_source
-from bootstap.data.tapvid import resize_video
 from bootstap.data.types import ClipSampling, LabeledClip
 from bootstap.train.batch_types import Batch, RealBatch, SynBatch
-from bootstap.train.train_config import DataConf
+from model.frames import queries_to_model, resize_frames, to_model_range, tracks_to_model
 
 log = logging.getLogger(__name__)
-
-
-resize_frames = resize_video
-
-
-def to_model_range(frames: np.ndarray) -> torch.Tensor:
-    return torch.from_numpy(np.ascontiguousarray(frames)).float().div_(127.5).sub_(1.0)
 
 
 def build_real_source(d: DataConf, image_size: tuple[int, int], seed: int, rank: int, world: int,
@@ -78,13 +71,10 @@ def build_syn_source(d: DataConf, image_size: tuple[int, int], seed: int, rank: 
 def prepare_real(frames: np.ndarray, image_size: tuple[int, int], pipeline: ViewPipeline,
                  rng: np.random.Generator, valid: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Teacher view, student view, teacher->student matrices and the real-frame mask of one clip."""
-    h, w = image_size
-    src_h, src_w = frames.shape[1:3]
     teacher = resize_frames(frames, image_size)
     view, params = pipeline(frames, rng)
-    to_teacher = np.diag([w / src_w, h / src_h, 1.0])
-    matrices = params.matrices_from((src_h, src_w)) @ np.linalg.inv(to_teacher)
-    ok = np.isfinite(matrices).all() and view.shape[1:3] == (h, w)
+    matrices = params.matrices_from(image_size)  # the teacher is the full-frame resize of the clip
+    ok = np.isfinite(matrices).all() and view.shape[1:3] == tuple(image_size)
     if not ok:  # weight 0 and finite placeholders: the clip stays in the batch, nothing propagates
         matrices = np.broadcast_to(np.eye(3), matrices.shape).copy()
     frame_valid = np.ones(len(frames), bool) if valid is None else np.asarray(valid, bool)
@@ -93,10 +83,8 @@ def prepare_real(frames: np.ndarray, image_size: tuple[int, int], pipeline: View
 
 
 def prepare_syn(clip: LabeledClip, image_size: tuple[int, int], num_queries: int) -> dict[str, np.ndarray]:
-    """Model-size video and (t, y, x) queries / (y, x) tracks, exactly `num_queries` of them."""
-    h, w = image_size
-    src_h, src_w = clip.video.shape[1:3]
-    sy, sx = h / src_h, w / src_w
+    """Model-size video and (t, y, x) queries / (y, x) tracks (model pixels), exactly `num_queries` of them."""
+    src_size = clip.video.shape[1:3]
     video = resize_frames(clip.video, image_size)
     n = clip.tracks.shape[0]
     idx = np.arange(num_queries) % max(n, 1)
@@ -106,9 +94,8 @@ def prepare_syn(clip: LabeledClip, image_size: tuple[int, int], num_queries: int
         yx = np.zeros((clip.video.shape[0], num_queries, 2), np.float32)
         vis = np.zeros((clip.video.shape[0], num_queries), bool)
     else:
-        q = clip.query_points[idx] * np.array([1.0, sy, sx], np.float32)
-        tracks = clip.tracks[idx]  # [Q, T, 2] (x, y)
-        yx = np.stack([tracks[..., 1] * sy, tracks[..., 0] * sx], -1).transpose(1, 0, 2)
+        q = queries_to_model(clip.query_points[idx], src_size, image_size)
+        yx = tracks_to_model(clip.tracks[idx], src_size, image_size).transpose(1, 0, 2)  # [T, Q, 2]
         vis = ~clip.occluded[idx].T
     bad = ~np.isfinite(yx).all() or ~np.isfinite(q).all()
     if bad:

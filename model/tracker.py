@@ -37,6 +37,8 @@ def iter_video_frames(path: str | Path) -> Iterator[np.ndarray]:
     except Exception as e:
         raise ValueError(f"{path}: cannot open video ({type(e).__name__}: {e})") from None
     with container:
+        if not container.streams.video:
+            raise ValueError(f"{path}: no video stream (streams: {', '.join(st.type for st in container.streams) or 'none'})")
         stream = container.streams.video[0]
         for frame in container.decode(stream):
             # single-threaded swscale: its thread pool deadlocks in processes forked after a conversion

@@ -82,6 +82,8 @@ def probe(src: str | os.PathLike | bytes) -> dict[str, Any]:
 def frame_times(src: str | os.PathLike | bytes) -> np.ndarray:
     """Presentation times (seconds, sorted) of the first video stream's packets, without decoding."""
     with _open(src) as c:
+        if not c.streams.video:
+            raise ValueError("no video stream")
         s = c.streams.video[0]
         tb = s.time_base
         pts = sorted(p.pts for p in c.demux(s) if p.pts is not None and p.size > 0)
@@ -91,6 +93,8 @@ def frame_times(src: str | os.PathLike | bytes) -> np.ndarray:
 def iter_frames(src: str | os.PathLike | bytes) -> Iterator[tuple[float | None, np.ndarray]]:
     """(time in seconds or None, RGB uint8 [H,W,3]) for every decodable frame, in presentation order."""
     with _open(src) as c:
+        if not c.streams.video:
+            raise ValueError("no video stream")
         s = c.streams.video[0]
         for fr in c.decode(s):
             yield (float(fr.time) if fr.time is not None else None), to_rgb(fr)

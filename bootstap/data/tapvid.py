@@ -159,11 +159,15 @@ def sample_queries_strided(
     return queries_at(tracks, group, frames), tracks[group], occluded[group], group
 
 
-def to_labeled_clip(
-    entry: Mapping[str, Any], query_mode: str = "first", size: tuple[int, int] | None = (256, 256),
-    stride: int = 5, name: str = "",
-) -> LabeledClip:
-    """One TAP-Vid video dict -> LabeledClip at ``size`` (None = source resolution)."""
+def check_entry(entry: Any, name: str = "") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(video uint8 [T,H,W,3], points [N,T,2] in [0, 1], occluded [N,T]) of a TAP-Vid video dict, or a
+    one-line ValueError naming the video: missing keys, shapes that disagree, NaN/inf at visible
+    points, coordinates that are pixels rather than the format's [0, 1]."""
+    if not isinstance(entry, Mapping):
+        raise ValueError(f"{name}: a video entry must be a dict with video/points/occluded, got {type(entry).__name__}")
+    missing = [k for k in ("video", "points", "occluded") if k not in entry]
+    if missing:
+        raise ValueError(f"{name}: missing key(s) {', '.join(missing)} (has {', '.join(map(str, entry)) or 'none'})")
     video = decode_video(entry["video"])
     points = np.asarray(entry["points"], dtype=np.float64)
     occluded = np.asarray(entry["occluded"], dtype=bool)
@@ -171,6 +175,26 @@ def to_labeled_clip(
         raise ValueError(f"{name}: points {points.shape} and occluded {occluded.shape} do not match [N,T,2]/[N,T]")
     if points.shape[1] != len(video):
         raise ValueError(f"{name}: {points.shape[1]} track frames for {len(video)} video frames")
+    vis = points[~occluded]
+    bad = ~np.isfinite(vis).all(axis=-1)
+    if bad.any():
+        raise ValueError(f"{name}: {int(bad.sum())} of {len(vis)} visible points are NaN or inf")
+    if vis.size and (vis.max() > 1.5 or vis.min() < -0.5):
+        h, w = video.shape[1:3]
+        raise ValueError(f"{name}: points span x {vis[:, 0].min():.1f}..{vis[:, 0].max():.1f}, y {vis[:, 1].min():.1f}.."
+                         f"{vis[:, 1].max():.1f}: these look like pixels, but TAP-Vid stores [0, 1] (divide x by "
+                         f"{w} and y by {h})")
+    return video, np.where(np.isfinite(points), points, 0.0), occluded
+
+
+def to_labeled_clip(
+    entry: Mapping[str, Any], query_mode: str = "first", size: tuple[int, int] | None = (256, 256),
+    stride: int = 5, name: str = "",
+) -> LabeledClip:
+    """One TAP-Vid video dict -> LabeledClip at ``size`` (None = source resolution).
+
+    The entry is checked first (`check_entry`): a ValueError names the video and what is wrong."""
+    video, points, occluded = check_entry(entry, name)
     if size is not None:
         video = resize_frames(video, size)
     h, w = video.shape[1:3]

@@ -3,8 +3,7 @@
     python bench/data_bench.py            # table
     python bench/data_bench.py --json     # one JSON object per row, then nothing else
 
-Inputs: the real footage in ../shared/data/videos (relative to the repo root) when present,
-else five synthetic mp4s. Image folders (png, jpg), tar shards (via `bootstap ingest`) and an
+Inputs: the .mp4 files of `--videos DIR` when given, else five synthetic mp4s. Image folders (png, jpg), tar shards (via `bootstap ingest`) and an
 MCAP file (ROS 2 sensor_msgs/CompressedImage, JPEG) are made from the same frames in a temp
 folder before timing. Real-video rows cut T=48 clips capped at max_side=256; the generator rows
 render at the stated size. The first clip of each source (probing, indexing) is timed apart
@@ -32,7 +31,7 @@ from bootstap.data.synthetic import SyntheticConfig, SyntheticRealSource, Synthe
 from bootstap.data.types import ClipSampling  # noqa: E402
 from bootstap.data.video import VideoClipSource, read_video  # noqa: E402
 
-REAL = ROOT / ".." / "shared" / "data" / "videos"
+REAL: Path | None = None  # --videos
 T, SIDE = 48, 256
 
 
@@ -48,7 +47,7 @@ def single_thread() -> None:
 
 def make_videos(tmp: Path) -> list[Path]:
     """The real footage, or five 640x480 synthetic mp4s of 120 frames when it is absent."""
-    real = sorted(REAL.glob("*.mp4")) if REAL.is_dir() else []
+    real = sorted(REAL.glob("*.mp4")) if REAL is not None and REAL.is_dir() else []
     if real:
         return real
     import av
@@ -140,10 +139,13 @@ def measure(name: str, build: Callable[[], Any], seconds: float, min_clips: int)
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--videos", type=Path, default=None, help="folder of real .mp4 footage (default: synthetic mp4s)")
     ap.add_argument("--json", action="store_true", help="print JSON lines instead of a table")
     ap.add_argument("--seconds", type=float, default=4.0, help="timing window per source (default 4 s)")
     ap.add_argument("--min-clips", type=int, default=3, help="clips timed at least (default 3)")
     args = ap.parse_args(argv)
+    global REAL
+    REAL = args.videos
     single_thread()
     s48 = ClipSampling(length=T, max_side=SIDE)
     rows = []
@@ -181,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.json:
                 print(json.dumps(row), flush=True)
     if not args.json:
-        print(f"inputs: {'real footage ' + str(REAL.resolve()) if REAL.is_dir() else 'synthetic mp4s'}; one process, 1 thread")
+        print(f"inputs: {'real footage ' + str(REAL.resolve()) if REAL is not None and REAL.is_dir() else 'synthetic mp4s'}; one process, 1 thread")
         print(f"{'source':34s} {'clips/s':>8s} {'frames/s':>9s} {'ms/clip':>8s} {'first s':>8s}  shape")
         for r in rows:
             if "error" in r:

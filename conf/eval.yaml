@@ -5,6 +5,7 @@
 defaults:
   - eval_schema
   - _self_
+  - override hydra/help: eval  # `--help`: conf/hydra/help/eval.yaml
 
 model:
   checkpoint: null  # null: the bundled small model (a random-init one, with a warning, if absent)

@@ -7,6 +7,7 @@ defaults:
   - eval_unlabeled_schema
   - augment: default  # the training augmentation (conf/augment/*.yaml); used when view.kind=augment
   - _self_
+  - override hydra/help: eval_unlabeled  # `--help`: conf/hydra/help/eval_unlabeled.yaml
 
 model:
   checkpoint: null  # null: the bundled small model (a random-init one, with a warning, if absent)

@@ -14,6 +14,7 @@ defaults:
   - eval: default
   - _self_
   - experiment: default  # last, so `experiment=...` presets override this file
+  - override hydra/help: train  # `--help`: conf/hydra/help/train.yaml
 
 mode: finetune
 

@@ -8,7 +8,10 @@ Runs, in order (each step is skipped when its output already exists, so the scri
      `bootstap eval-unlabeled` (held-out videos) for the initial and every finetuned teacher;
   4. docs/results.md tables and PNG curves (matplotlib).
 
-    python scripts/adaptation_experiment.py [--init model/weights/small-synthetic.pt] [--steps 150]
+    python scripts/adaptation_experiment.py --videos /data/videos [--init model/weights/small-synthetic.pt] [--steps 150]
+
+`--videos` is a folder holding the footage: cat.mp4, pillow.mp4 and paragliding-launch.mp4 train,
+backpack.mp4 and apple.mp4 are held out.
 """
 
 from __future__ import annotations
@@ -20,8 +23,8 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-VIDEOS = REPO.parent / "shared" / "data" / "videos"
-HELD_OUT = [VIDEOS / "backpack.mp4", VIDEOS / "apple.mp4"]
+TRAIN_VIDEOS = ["cat.mp4", "pillow.mp4", "paragliding-launch.mp4"]
+HELD_OUT_VIDEOS = ["backpack.mp4", "apple.mp4"]
 RUNS = {
     "recipe": [],
     "no_synthetic": ["data.real_ratio=1.0"],
@@ -38,7 +41,7 @@ def bootstap(*args: str) -> None:
     sh([sys.executable, "-m", "bootstap.cli", *args])
 
 
-def evaluate(name: str, ckpt: Path, out: Path, real_texture: Path, n_gen: int) -> dict:
+def evaluate(name: str, ckpt: Path, out: Path, real_texture: Path, n_gen: int, held_out: list[Path]) -> dict:
     res = {}
     for kind, args in (
         ("real_texture", [f"data.path={real_texture}"]),
@@ -50,7 +53,7 @@ def evaluate(name: str, ckpt: Path, out: Path, real_texture: Path, n_gen: int) -
         res[kind] = json.loads((d / "metrics.json").read_text())
     d = out / name / "unlabeled"
     if not (d / "metrics.json").is_file():
-        held = ",".join(str(p) for p in HELD_OUT)
+        held = ",".join(str(p) for p in held_out)
         bootstap("eval-unlabeled", f"model.checkpoint={ckpt}", f"data.real=[{held}]", "data.max_clips=6",
                  "eval.num_queries=64", "eval.baselines=[static,lk]", f"hydra.run.dir={d}")
     res["unlabeled"] = json.loads((d / "metrics.json").read_text())
@@ -109,6 +112,7 @@ def plot_curves(run_dirs: dict[str, Path], path: Path, keys: list[str]) -> None:
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--videos", type=Path, required=True, help="folder with the five videos named above")
     p.add_argument("--init", type=Path, default=REPO / "model" / "weights" / "small-synthetic.pt")
     p.add_argument("--out", type=Path, default=REPO / "outputs" / "adaptation")
     p.add_argument("--steps", type=int, default=150)
@@ -116,23 +120,28 @@ def main() -> int:
     p.add_argument("--runs", nargs="*", default=list(RUNS))
     p.add_argument("--tag", default="", help="suffix of the docs/img/finetune*_{losses,eval}.png plots")
     args = p.parse_args()
-    if not all(v.is_file() for v in HELD_OUT):
-        print(f"error: held-out videos not found under {VIDEOS}", file=sys.stderr)
+    train_videos = [args.videos / n for n in TRAIN_VIDEOS]
+    held_out = [args.videos / n for n in HELD_OUT_VIDEOS]
+    if not all(v.is_file() for v in train_videos + held_out):
+        print(f"error: {', '.join(TRAIN_VIDEOS + HELD_OUT_VIDEOS)} not all found under {args.videos}", file=sys.stderr)
         return 2
+    data = [f"data.real=[{','.join(map(str, train_videos))}]", f"data.held_out=[{','.join(map(str, held_out))}]"]
     real_texture = args.out / "real_texture.pkl"
     if not real_texture.is_file():
-        sh([sys.executable, "scripts/make_real_texture_set.py", "--out", str(real_texture), "--num", "20"])
+        sh([sys.executable, "scripts/make_real_texture_set.py", "--videos", *map(str, held_out), "--out",
+            str(real_texture), "--num", "20"])
     run_dirs = {}
     for name in args.runs:
         run = args.out / "runs" / name
         if not (run / "export" / "teacher.pt").is_file():
-            bootstap("train", "experiment=finetune_real", f"model.checkpoint={args.init}",
+            bootstap("train", "experiment=finetune_real", *data, f"model.checkpoint={args.init}",
                      f"trainer.steps={args.steps}", *RUNS[name], f"hydra.run.dir={run}")
         run_dirs[name] = run
-    results = {f"before ({args.init.stem})": evaluate("before", args.init, args.out / "eval", real_texture, args.gen_videos)}
+    results = {f"before ({args.init.stem})": evaluate("before", args.init, args.out / "eval", real_texture, args.gen_videos,
+                                                        held_out)}
     for name, run in run_dirs.items():
         results[f"after: {name}"] = evaluate(name, run / "export" / "teacher.pt", args.out / "eval", real_texture,
-                                            args.gen_videos)
+                                            args.gen_videos, held_out)
     (args.out / "results.json").write_text(json.dumps(results, indent=1, default=str))
     plot_curves(run_dirs, REPO / "docs" / "img" / f"finetune{args.tag}_losses.png", ["loss", "real/loss", "keep_rate"])
     plot_curves(run_dirs, REPO / "docs" / "img" / f"finetune{args.tag}_eval.png",

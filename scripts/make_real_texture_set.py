@@ -6,7 +6,7 @@ Real frames of held-out videos are moved by known camera and layer motions
 as the base seed), so the set is reproducible. The footage is read in place and never copied
 into the repository; the pickle goes under outputs/ (git-ignored).
 
-  python scripts/make_real_texture_set.py --num 20
+  python scripts/make_real_texture_set.py --videos /data/videos/backpack.mp4 /data/videos/apple.mp4 --num 20
   python -c "from bootstap.data.tapvid import load_tapvid; print(len(load_tapvid('outputs/real_texture/real_texture.pkl')))"
 """
 
@@ -26,12 +26,9 @@ sys.path.insert(0, str(REPO))
 from bootstap.data.real_texture import RealTextureConfig, clip_stats, load_frame_pool, make_real_texture_clip  # noqa: E402
 from bootstap.data.tapvid import write_tapvid_pickle  # noqa: E402
 
-DEFAULT_VIDEOS = ["../shared/data/videos/backpack.mp4", "../shared/data/videos/apple.mp4"]
-
-
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--videos", nargs="+", default=DEFAULT_VIDEOS,
+    p.add_argument("--videos", nargs="+", required=True,
                    help="held-out videos (relative paths are from the repo root)")
     p.add_argument("--out", default="outputs/real_texture/real_texture.pkl", help="output pickle (repo-relative)")
     p.add_argument("--num", type=int, default=20, help="clips")

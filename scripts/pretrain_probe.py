@@ -44,7 +44,6 @@ from bootstap.train.losses import LossWeights, supervised_targets, tracking_loss
 from bootstap.train.step import build_optimizer  # noqa: E402
 from model.tapnext import TAPNext  # noqa: E402
 
-VIDEOS = REPO.parent / "shared" / "data" / "videos"
 S = 64  # frame size
 
 
@@ -96,11 +95,14 @@ def attention_loss(model: TAPNext, feats: dict, yx: torch.Tensor, mask: torch.Te
 def clip_sources(a):
     """(train clip maker seed -> LabeledClip, validation clips)."""
     if a.data == "realtex":
+        if a.videos is None:
+            raise SystemExit("--data realtex needs --videos DIR (cat, pillow, paragliding-launch, backpack, apple .mp4)")
+        videos = a.videos
         from bootstap.data.real_texture import RealTextureConfig, load_frame_pool, make_real_texture_clip
 
-        tpool, tgroups = load_frame_pool([VIDEOS / n for n in ("cat.mp4", "pillow.mp4", "paragliding-launch.mp4")],
+        tpool, tgroups = load_frame_pool([videos / n for n in ("cat.mp4", "pillow.mp4", "paragliding-launch.mp4")],
                                          24, max_side=256)
-        vpool, vgroups = load_frame_pool([VIDEOS / n for n in ("backpack.mp4", "apple.mp4")], 12, max_side=256)
+        vpool, vgroups = load_frame_pool([videos / n for n in ("backpack.mp4", "apple.mp4")], 12, max_side=256)
         rcfg = RealTextureConfig(size=(S, S), length=a.T, num_points=a.Q, motion_scale=a.motion, min_texture=3.0)
         val = [make_real_texture_clip(vpool, rcfg, 10_000 + i, vgroups) for i in range(48)]
         return (lambda seed: make_real_texture_clip(tpool, rcfg, seed, tgroups)), val
@@ -147,6 +149,7 @@ def main(argv=None) -> int:
     p.add_argument("--Q", type=int, default=64)
     p.add_argument("--layers", type=int, default=4, help="generator sprites per clip")
     p.add_argument("--data", choices=("gen", "realtex"), default="gen")
+    p.add_argument("--videos", type=Path, default=None, help="--data realtex: folder of the real videos")
     p.add_argument("--mimetic", type=float, default=0.0)
     p.add_argument("--pos", choices=("normal", "sincos"), default="normal")
     p.add_argument("--broadcast", action="store_true")

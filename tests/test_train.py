@@ -45,9 +45,14 @@ def group_options():
             yield group, f.stem
 
 
+# presets that take their data paths as arguments (no default paths outside the repository)
+NEEDS = {("data", "real_videos"): ["data.real=[video.mp4]"], ("experiment", "finetune_real"): ["data.real=[video.mp4]"],
+         ("model", "tapnext_b"): ["model.checkpoint=tapnext_ckpt.npz"]}
+
+
 @pytest.mark.parametrize("group,option", list(group_options()))
 def test_every_group_option_composes(group, option):
-    cfg = typed([f"{group}={option}"])
+    cfg = typed([f"{group}={option}", *NEEDS.get((group, option), [])])
     assert cfg.mode == "finetune"
 
 

@@ -43,11 +43,27 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bootstap: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
         return 2
     module_name, func_name, _ = COMMANDS[name]
+    if _bad_overrides(name, rest):
+        return 2
     module = importlib.import_module(module_name)
     # Hydra and argparse both read sys.argv; present them the command's own view.
     sys.argv = [f"bootstap {name}", *rest]
     result = getattr(module, func_name)(rest)
     return int(result or 0)
+
+
+def _bad_overrides(name: str, rest: list[str]) -> bool:
+    """Hydra apps: unknown keys (with or without +/++) and group options fail here, before any output."""
+    from bootstap.cli.overrides import HYDRA_APPS, OverrideError, check_overrides
+
+    if name not in HYDRA_APPS:
+        return False
+    try:
+        check_overrides(name, rest)
+    except OverrideError as e:
+        print(f"bootstap {name}: error: {e}", file=sys.stderr)
+        return True
+    return False
 
 
 if __name__ == "__main__":

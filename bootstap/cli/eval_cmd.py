@@ -24,6 +24,7 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
+from bootstap.cli import help_text
 from bootstap.data.types import LabeledClip
 from bootstap.evaluation.eval_config import Baseline, DataFormat, EvalAppConfig, register_configs
 
@@ -56,18 +57,25 @@ def run_task(cfg: Any, schema: type, body: Callable[[Any, Path], Any], prog: str
     from omegaconf import OmegaConf
     from omegaconf.errors import MissingMandatoryValue, OmegaConfBaseException
 
+    from bootstap.cli.overrides import missing_key_message, unknown_keys
+    from bootstap.cli.run_folder import discard_if_fresh
+
+    out_dir = Path(HydraConfig.get().runtime.output_dir)
     try:
+        problems = unknown_keys(cfg)  # keys that reached the config past the command-line check
+        if problems:
+            raise UserError(problems[0])
         try:
             obj = OmegaConf.to_object(cfg)
         except MissingMandatoryValue as e:
-            key = getattr(e, "full_key", None) or "a required key"
-            raise UserError(f"{key} is required (add {key}=... to the command line)") from None
+            raise UserError(missing_key_message(cfg, getattr(e, "full_key", None) or "?")) from None
         except OmegaConfBaseException as e:
             raise UserError(str(e).splitlines()[0]) from None
         assert isinstance(obj, schema)
-        state["result"] = body(obj, Path(HydraConfig.get().runtime.output_dir))
+        state["result"] = body(obj, out_dir)
         state["rc"] = 0
     except (UserError, ValueError, FileNotFoundError) as e:
+        discard_if_fresh(out_dir)  # nothing was written: leave no run folder behind
         if os.environ.get("HYDRA_FULL_ERROR") == "1":
             raise
         msg = str(e).splitlines()[0] if str(e) else type(e).__name__
@@ -264,6 +272,7 @@ def _summary(metrics: dict[str, float], rows: list[dict[str, Any]]) -> dict[str,
 
 # ----------------------------------------------------------------------------- entry point
 register_configs()
+help_text.register()
 _STATE: dict[str, Any] = {}
 
 

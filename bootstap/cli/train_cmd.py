@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 import sys
 from pathlib import Path
 
@@ -10,21 +11,49 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from bootstap.train.train_config import ConfigError, register
+from bootstap.cli import help_text
+from bootstap.cli.run_folder import discard_if_fresh
+from bootstap.train.train_config import ConfigError, register, validate
 
 log = logging.getLogger("bootstap")
 CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
 register()
+help_text.register()
+
+
+def _checked(dcfg: DictConfig, run_dir: Path, prog: str):
+    """The typed config after every check, or SystemExit with one line (and no run folder left behind)."""
+    from omegaconf.errors import MissingMandatoryValue, OmegaConfBaseException
+
+    from bootstap.cli.overrides import missing_key_message, unknown_keys
+    from bootstap.train.warmup_fit import KEY, fit_warmup, set_on_command_line
+
+    try:
+        problems = unknown_keys(dcfg)  # keys that reached the config past the command-line check
+        if problems:
+            raise ConfigError(problems[0])
+        cfg = OmegaConf.to_object(dcfg)  # dataclass schemas: runs every __post_init__ check
+        note = fit_warmup(cfg, explicit=set_on_command_line(HydraConfig.get().overrides.task))
+        validate(cfg, int(os.environ.get("WORLD_SIZE", "1")))  # again in train(), with the real world size
+    except MissingMandatoryValue as e:
+        discard_if_fresh(run_dir)
+        raise SystemExit(f"{prog}: error: {missing_key_message(dcfg, getattr(e, 'full_key', '') or '?')}") from None
+    except (ValueError, TypeError, OmegaConfBaseException) as e:
+        discard_if_fresh(run_dir)
+        raise SystemExit(f"{prog}: error: invalid configuration: {str(e).splitlines()[0]}") from None
+    if note:
+        if os.environ.get("RANK", "0") == "0":
+            log.warning(note)
+        OmegaConf.update(dcfg, KEY, cfg.optim.warmup_steps)  # config.yaml records the warm-up that ran
+    return cfg
 
 
 def run(dcfg: DictConfig) -> None:
     from bootstap.train.loop import train
 
-    try:
-        cfg = OmegaConf.to_object(dcfg)  # dataclass schemas: runs every __post_init__ check
-    except (ValueError, TypeError) as e:
-        raise SystemExit(f"bootstap: invalid configuration: {e}") from None
+    prog = sys.argv[0] if sys.argv and sys.argv[0].startswith("bootstap") else "bootstap"
     run_dir = Path(HydraConfig.get().runtime.output_dir)
+    cfg = _checked(dcfg, run_dir, prog)
     run_dir.mkdir(parents=True, exist_ok=True)
     text = OmegaConf.to_yaml(dcfg, resolve=True)
     (run_dir / "config.yaml").write_text(text)  # the resolved config, saved with the run
@@ -33,7 +62,7 @@ def run(dcfg: DictConfig) -> None:
     try:
         train(cfg, run_dir, text)
     except (ConfigError, CheckpointError) as e:
-        raise SystemExit(f"bootstap: {e}") from None
+        raise SystemExit(f"{prog}: {e}") from None
 
 
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="train")

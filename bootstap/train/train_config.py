@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional
 
 from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
 
 from augment.config import AugmentConfig
 from bootstap.train.losses import LossWeights
@@ -24,7 +25,9 @@ from bootstap.train.pseudo_labels import PseudoLabelConfig
 
 @dataclass
 class ModelConf:
-    checkpoint: Optional[str] = None  # any file model.load_checkpoint reads; null = bundled small model
+    # any file model.load_checkpoint reads; null = bundled small model (conf/model/small.yaml); required (???)
+    # so that a preset for weights you download yourself (conf/model/tapnext_b.yaml) asks for the path
+    checkpoint: Optional[str] = MISSING
     random_init: bool = False  # ignore checkpoints: a new model of the size below (smoke tests, scratch runs)
     # size of a randomly initialised model (random_init, or no checkpoint given and none bundled)
     image_size: List[int] = field(default_factory=lambda: [64, 64])
@@ -40,7 +43,9 @@ class ModelConf:
 
 @dataclass
 class DataConf:
-    real: List[str] = field(default_factory=list)  # video files/folders, shard globs (*.tar), MCAP files
+    # video files/folders, shard globs (*.tar), MCAP files; required (???) so that a preset without paths
+    # (conf/data/real_videos.yaml) asks for them; conf/data/default.yaml sets [] (the built-in stand-in)
+    real: List[str] = MISSING
     topics: Optional[List[str]] = None  # MCAP topics (names or globs); null = every camera topic
     held_out: List[str] = field(default_factory=list)  # real videos kept out of training, for label-free eval
     synthetic: str = "generator"  # generator | realtex | kubric:<root> | tapvid:<pickle>

@@ -1,9 +1,11 @@
+# Your own footage: `bootstap train data=real_videos 'data.real=[/data/my_videos]'`
+# (video files, folders of videos or images; add 'data.held_out=[...]' to keep videos out of
+# training for the label-free evaluation). There is no default: the preset needs your paths.
 defaults:
   - data_schema
   - _self_
-# the shared real footage: three videos for training, two held out for label-free evaluation
-real: [../shared/data/videos/cat.mp4, ../shared/data/videos/pillow.mp4, ../shared/data/videos/paragliding-launch.mp4]
-held_out: [../shared/data/videos/backpack.mp4, ../shared/data/videos/apple.mp4]
+real: ???
+held_out: []
 synthetic: generator
 real_ratio: 0.5
 batch_size: 4

@@ -1,8 +1,10 @@
 # @package _global_
-# BootsTAP finetune of the small model on the shared real footage (issue 7 adaptation evidence):
-#   bootstap train experiment=finetune_real model.checkpoint=model/weights/small-synthetic.pt
-# Three videos train, two (backpack, apple) stay held out for the label-free metrics and the
-# real-texture labeled set (scripts/make_real_texture_set.py).
+# BootsTAP finetune of the small model on your own footage (the issue 7 adaptation evidence used five
+# real videos, see scripts/adaptation_experiment.py):
+#   bootstap train experiment=finetune_real model.checkpoint=model/weights/small-synthetic.pt \
+#     'data.real=[/data/videos/cat.mp4,/data/videos/pillow.mp4]' 'data.held_out=[/data/videos/apple.mp4]'
+# data.real is required (the data=real_videos preset has no default paths); data.held_out videos stay out of
+# training, for the label-free metrics and the real-texture labeled set (scripts/make_real_texture_set.py).
 experiment:
   name: finetune_real
 defaults:

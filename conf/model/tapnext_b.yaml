@@ -1,6 +1,7 @@
+# The official Kubric-only TAPNext-B export; download it yourself (no network at run time) and name it:
+#   bootstap train model=tapnext_b model.checkpoint=/data/tapnext_ckpt.npz
 defaults:
   - model_schema
   - _self_
-# the official Kubric-only TAPNext-B export; download it yourself (no network at run time)
-checkpoint: tapnext_ckpt.npz
+checkpoint: ???
 use_checkpointing: true

@@ -128,7 +128,7 @@ class TAPNext(nn.Module):
         b, t, hh, ww, _ = video.shape
         ph, pw = self.patch_size
         if hh % ph or ww % pw:
-            raise ValueError(f"frame size {hh}x{ww} is not divisible by the patch size {ph}x{pw}")
+            raise ValueError(f"frame size {ww}x{hh} (WxH) is not divisible by the patch size {pw}x{ph}")
         h, w = hh // ph, ww // pw
         patches = video.reshape(b, t, h, ph, w, pw, 3).permute(0, 1, 2, 4, 6, 3, 5).reshape(b, t, h * w, 3 * ph * pw)
         weight = self.lin_proj.weight.reshape(self.width, -1)

@@ -38,7 +38,7 @@ def run(d, out, *extra):
     return main([str(d), "--out", str(out), "--clip-len", "8", "--clips-per-shard", "2", *extra])
 
 
-def test_ingest_manifest_shards_and_rerun(inputs, tmp_path):
+def test_ingest_manifest_shards_and_rerun(inputs, tmp_path, capsys):
     out = tmp_path / "out"
     assert run(inputs, out, "--workers", "2") == 0
     m = json.loads((out / "manifest.json").read_text())
@@ -78,6 +78,8 @@ def test_ingest_manifest_shards_and_rerun(inputs, tmp_path):
         {k: v for k, v in before.items() if k != "manifest.json"}
 
     assert run(inputs, out, "--clip-len", "9") == 2  # other settings refuse to mix into the same folder
+    err = capsys.readouterr().err
+    assert "(--clip-len 8 there, 9 now)" in err and "max_side" not in err and "--fps" not in err, err
 
 
 def test_crash_leftovers_never_become_shards(inputs, tmp_path):

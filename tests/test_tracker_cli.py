@@ -111,3 +111,32 @@ def test_export_from_a_training_checkpoint_directory(tmp_path):
     for name, ref in (("t.pt", teacher), ("s.pt", student)):
         got = load_checkpoint(tmp_path / name)
         assert all(torch.equal(a, b) for a, b in zip(ref.state_dict().values(), got.state_dict().values()))
+
+
+def test_track_checks_queries_before_decoding_and_never_overwrites_silently(tmp_path, monkeypatch, capsys):
+    from bootstap.cli import track_cmd
+    from bootstap.evaluation.viz import write_video
+
+    clip = tmp_path / "clip.mp4"
+    write_video(clip, video(t=5, h=48, w=64), fps=10)
+    ckpt = export_checkpoint(tiny(4), tmp_path / "m.pt")
+    real_decode = track_cmd.iter_video_frames
+
+    def no_decode(path):
+        raise AssertionError("decoded before the queries were checked")
+
+    monkeypatch.setattr(track_cmd, "iter_video_frames", no_decode)
+    for query in ("0,70,10", "0,10,-1", "9,10,10"):
+        assert cli(["track", str(clip), query, "--checkpoint", str(ckpt)]) == 2
+        err = capsys.readouterr().err
+        assert "is outside the video (5 frames, 64x48 px)" in err, err
+    monkeypatch.setattr(track_cmd, "iter_video_frames", real_decode)
+    monkeypatch.chdir(tmp_path)
+    assert cli(["track", str(clip), "0,10,10", "--checkpoint", str(ckpt)]) == 0
+    assert (tmp_path / "outputs/track/clip/tracks.npz").is_file()
+    capsys.readouterr()
+    assert cli(["track", str(clip), "0,10,10", "--checkpoint", str(ckpt)]) == 0
+    assert "outputs/track/clip holds an earlier run: writing outputs/track/clip-2" in capsys.readouterr().out
+    assert (tmp_path / "outputs/track/clip-2/tracks.npz").is_file()
+    assert cli(["track", str(clip), "0,10,10", "--checkpoint", str(ckpt), "--out", "outputs/track/clip"]) == 0
+    assert "overwriting the earlier tracks in outputs/track/clip" in capsys.readouterr().out

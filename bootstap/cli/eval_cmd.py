@@ -25,6 +25,7 @@ from typing import Any, Callable, Iterator
 import numpy as np
 
 from bootstap.cli import help_text
+from bootstap.runtime.progress import bar, logs_above_bar
 from bootstap.data.types import LabeledClip
 from bootstap.evaluation.eval_config import Baseline, DataFormat, EvalAppConfig, register_configs
 
@@ -118,7 +119,7 @@ def load_eval_model(checkpoint: str | None, seed: int) -> tuple[Any, str]:
     if not checkpoint:
         print(f"model.checkpoint is null: using {description}")
     h, w = model.image_size
-    print(f"model: {description} ({h}x{w}, width {model.width}, depth {len(model.blocks)})")
+    print(f"model: {description} ({w}x{h}, width {model.width}, depth {len(model.blocks)})")
     return model, description
 
 
@@ -194,7 +195,6 @@ def baseline_predictor(name: Baseline) -> Any:
 def evaluate(cfg: EvalAppConfig, out_dir: Path) -> dict[str, Any]:
     """Run the evaluation described by `cfg`, write metrics.json (+ predictions.npz) to out_dir."""
     from bootstap.evaluation.hook import EvalSettings, tracker_for
-    from bootstap.evaluation.labeled import evaluate_labeled
     from bootstap.evaluation.metrics import aggregate, format_table
     from bootstap.evaluation.predictor import parse_dtype, resolve_device
 
@@ -214,25 +214,9 @@ def evaluate(cfg: EvalAppConfig, out_dir: Path) -> dict[str, Any]:
     per_video: dict[str, list[dict[str, Any]]] = {name: [] for name in methods}
     predictions: dict[str, np.ndarray] = {}
     sources: list[str] = []
-    for index, clip in enumerate(clips):
-        if len(clip.query_points) == 0:
-            log.warning("%s: no query (no visible track), skipped", clip.source or f"video {index}")
-            continue
-        for name, predict in methods.items():
-            res = evaluate_labeled([clip], predict, query_mode=settings.query_mode, causal=True,
-                                   metric_size=METRIC_SIZE)
-            row = dict(res["per_video"][0], source=clip.source or f"video_{len(sources):04d}")
-            row["num_queries"], row["num_frames"] = len(clip.query_points), len(clip.video)
-            per_video[name].append(row)
-            if name == "tapnext":
-                k = len(sources)
-                predictions[f"tracks_{k:04d}"] = res["predictions"][0]["tracks"]
-                predictions[f"occluded_{k:04d}"] = res["predictions"][0]["occluded"]
-                predictions[f"query_points_{k:04d}"] = clip.query_points.astype(np.float32)
-        sources.append(per_video["tapnext"][-1]["source"])
-        scores = "  ".join(f"{name} AJ {100 * rows[-1]['average_jaccard']:.1f}" for name, rows in per_video.items())
-        log.info("video %d %s (%d queries, %d frames): %s", len(sources), sources[-1], len(clip.query_points),
-                 len(clip.video), scores)
+    with logs_above_bar():
+        _score_videos(bar(clips, "eval", _expected_videos(cfg, fmt), "video"), methods, settings, per_video,
+                      predictions, sources)
     if not sources:
         raise UserError(f"data.path={cfg.data.path}: no video with a query to evaluate")
 
@@ -256,6 +240,40 @@ def evaluate(cfg: EvalAppConfig, out_dir: Path) -> dict[str, Any]:
     print(format_table(table))
     print(f"wrote {out_dir / 'metrics.json'}")
     return result
+
+
+def _expected_videos(cfg: EvalAppConfig, fmt: str) -> int | None:
+    """The number of videos the progress bar counts to, where it is known before reading."""
+    n = cfg.data.num_videos if fmt == "generator" else None
+    if cfg.eval.max_videos is not None:
+        n = min(n, cfg.eval.max_videos) if n is not None else cfg.eval.max_videos
+    return n
+
+
+def _score_videos(clips: Any, methods: dict[str, Any], settings: Any, per_video: dict[str, list[dict[str, Any]]],
+                  predictions: dict[str, np.ndarray], sources: list[str]) -> None:
+    """Score every method on every clip (one at a time), filling per_video, predictions and sources."""
+    from bootstap.evaluation.labeled import evaluate_labeled
+
+    for index, clip in enumerate(clips):
+        if len(clip.query_points) == 0:
+            log.warning("%s: no query (no visible track), skipped", clip.source or f"video {index}")
+            continue
+        for name, predict in methods.items():
+            res = evaluate_labeled([clip], predict, query_mode=settings.query_mode, causal=True,
+                                   metric_size=METRIC_SIZE)
+            row = dict(res["per_video"][0], source=clip.source or f"video_{len(sources):04d}")
+            row["num_queries"], row["num_frames"] = len(clip.query_points), len(clip.video)
+            per_video[name].append(row)
+            if name == "tapnext":
+                k = len(sources)
+                predictions[f"tracks_{k:04d}"] = res["predictions"][0]["tracks"]
+                predictions[f"occluded_{k:04d}"] = res["predictions"][0]["occluded"]
+                predictions[f"query_points_{k:04d}"] = clip.query_points.astype(np.float32)
+        sources.append(per_video["tapnext"][-1]["source"])
+        scores = "  ".join(f"{name} AJ {100 * rows[-1]['average_jaccard']:.1f}" for name, rows in per_video.items())
+        log.info("video %d %s (%d queries, %d frames): %s", len(sources), sources[-1], len(clip.query_points),
+                 len(clip.video), scores)
 
 
 def _summary(metrics: dict[str, float], rows: list[dict[str, Any]]) -> dict[str, Any]:

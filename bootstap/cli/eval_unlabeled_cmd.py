@@ -124,12 +124,15 @@ def evaluate(cfg: EvalUnlabeledAppConfig, out_dir: Path) -> dict[str, Any]:
     from bootstap.evaluation.label_free import evaluate_unlabeled, format_label_free
     from bootstap.evaluation.predictor import parse_dtype, resolve_device
 
+    from bootstap.runtime.progress import bar, logs_above_bar
+
     ev = cfg.eval
     device = resolve_device(cfg.device)
+    print(f"reading up to {cfg.data.max_clips or 'all'} clips of {cfg.data.clip_len} frames ...", flush=True)
     clips = collect_clips(cfg)
     model, description = load_eval_model(cfg.model.checkpoint, ev.seed)
     h, w = clips[0].frames.shape[1:3]
-    print(f"{len(clips)} clips of {cfg.data.clip_len} frames (first: {clips[0].source}, {h}x{w})")
+    print(f"{len(clips)} clips of {cfg.data.clip_len} frames (first: {clips[0].source}, {w}x{h})")  # W×H, as inspect
     settings = EvalSettings(use_certainty=ev.use_certainty, autocast_dtype=parse_dtype(ev.autocast),
                             batch_queries=ev.batch_queries)
     methods = {"tapnext": tracker_for(model, settings, device)}
@@ -138,8 +141,9 @@ def evaluate(cfg: EvalUnlabeledAppConfig, out_dir: Path) -> dict[str, Any]:
     view_fn = make_view_fn(cfg)
     results = {}
     for name, predict in methods.items():
-        res = evaluate_unlabeled(clips, predict, num_queries=ev.num_queries, seed=ev.seed, view_fn=view_fn,
-                                 first_frame_fraction=ev.first_frame_fraction)
+        with logs_above_bar():
+            res = evaluate_unlabeled(bar(clips, name, len(clips), "clip"), predict, num_queries=ev.num_queries,
+                                     seed=ev.seed, view_fn=view_fn, first_frame_fraction=ev.first_frame_fraction)
         results[name] = res
         s = res["summary"]
         log.info("%s: equivariance %.2f px, cycle %.2f px, jitter %.2f (medians)", name,

@@ -54,5 +54,5 @@ def main(argv: list[str]) -> int:
     c = model.config
     n = sum(p.numel() for p in model.parameters())
     print(f"wrote {out} ({fmt}): depth {c.depth}, width {c.width}, heads {c.num_heads}, lru {c.lru_width}, "
-          f"image {c.image_size[0]}x{c.image_size[1]}, {n:,} parameters")
+          f"image {c.image_size[1]}x{c.image_size[0]}, {n:,} parameters")  # W×H
     return 0

@@ -33,6 +33,44 @@ def video_fps(path: Path) -> float:
     return float(rate) if rate else 20.0
 
 
+def probe(path: Path) -> tuple[int | None, int, int]:
+    """(frame count or None where the container does not say, width, height), without decoding."""
+    import av
+
+    try:
+        with av.open(str(path)) as c:
+            s = c.streams.video[0]
+            return (int(s.frames) or None), int(s.codec_context.width), int(s.codec_context.height)
+    except Exception as e:  # not a video, no video stream
+        raise ValueError(f"{path}: cannot open video ({type(e).__name__}: {e})") from None
+
+
+def bad_query(queries: np.ndarray, frames: int | None, width: int, height: int) -> str | None:
+    """A message for the first query outside the video (frames None: frame index not checked)."""
+    t, x, y = queries[:, 0], queries[:, 1], queries[:, 2]
+    bad = (t < 0) | (x < 0) | (x > width) | (y < 0) | (y > height)
+    if frames is not None:
+        bad |= t >= frames
+    if not bad.any():
+        return None
+    count = f"{frames} frames, " if frames is not None else ""
+    return f"query {queries[bad][0].tolist()} is outside the video ({count}{width}x{height} px)"
+
+
+def output_dir(out: Path | None, video: Path) -> tuple[Path, str | None]:
+    """The folder to write, and a note when it is not the obvious one or holds an earlier run."""
+    if out is not None:
+        return out, (f"overwriting the earlier tracks in {out}" if (out / "tracks.npz").exists() else None)
+    base = Path("outputs/track") / video.stem
+    if not base.exists() or not any(base.iterdir()):
+        return base, None
+    n = 2
+    while (base.parent / f"{base.name}-{n}").exists():
+        n += 1
+    new = base.parent / f"{base.name}-{n}"
+    return new, f"{base} holds an earlier run: writing {new} (--out DIR to choose)"
+
+
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="bootstap track", description=(
         "Track points through a video. Queries are 't,x,y': frame index, then x and y in input pixels "
@@ -51,8 +89,22 @@ def main(argv: list[str]) -> int:
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
 
+    from bootstap.runtime.progress import bar
+
     if not args.video.is_file():
         print(f"bootstap track: {args.video}: no such video file", file=sys.stderr)
+        return 2
+    try:  # the queries are checked against the container's size and length before anything is decoded
+        n_frames, width, height = probe(args.video)
+    except ValueError as e:
+        print(f"bootstap track: {e}", file=sys.stderr)
+        return 2
+    if args.max_frames is not None and n_frames is not None:
+        n_frames = min(n_frames, args.max_frames)
+    queries = np.array(args.queries, np.float32) if args.queries else grid_points((height, width), args.grid)
+    problem = bad_query(queries, n_frames, width, height)
+    if problem:
+        print(f"bootstap track: {problem}", file=sys.stderr)
         return 2
     try:
         model, source = load_model(args.checkpoint)
@@ -61,7 +113,7 @@ def main(argv: list[str]) -> int:
         return 2
     try:
         frames = []
-        for i, f in enumerate(iter_video_frames(args.video)):
+        for i, f in enumerate(bar(iter_video_frames(args.video), "decode", n_frames, "frame")):
             if args.max_frames is not None and i >= args.max_frames:
                 break
             frames.append(f)
@@ -73,19 +125,20 @@ def main(argv: list[str]) -> int:
         return 2
     video = np.stack(frames)
     size = video.shape[1:3]
-    queries = np.array(args.queries, np.float32) if args.queries else grid_points(size, args.grid)
-    bad = (queries[:, 0] >= len(video)) | (queries[:, 1] < 0) | (queries[:, 1] > size[1]) | (queries[:, 2] < 0) | (queries[:, 2] > size[0])
-    if bad.any():
-        print(f"bootstap track: query {queries[bad][0].tolist()} is outside the video "
-              f"({len(video)} frames, {size[1]}x{size[0]} px)", file=sys.stderr)
+    problem = bad_query(queries, len(video), size[1], size[0])  # the container's frame count can be missing
+    if problem:
+        print(f"bootstap track: {problem}", file=sys.stderr)
         return 2
     tracker = Tracker(model, device=args.device, use_certainty=args.certainty, support_grid=args.support_grid,
                       compile=args.compile)
     t0 = time.perf_counter()
-    result = tracker.track(video, queries, online=not args.offline)
+    result = tracker.track(video if args.offline else bar(video, "track", len(video), "frame"), queries,
+                           online=not args.offline)
     elapsed = time.perf_counter() - t0
 
-    out = args.out or Path("outputs/track") / args.video.stem
+    out, note = output_dir(args.out, args.video)
+    if note:
+        print(f"bootstap track: {note}")
     out.mkdir(parents=True, exist_ok=True)
     np.savez(out / "tracks.npz", tracks=result.tracks, visible=result.visible, visible_prob=result.visible_prob,
              queries=queries)

@@ -238,6 +238,15 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def settings_diff(old: dict[str, Any], new: dict[str, Any]) -> str:
+    """Only the settings that differ, as `--flag THERE -> NOW` (keys without a flag by name)."""
+    flag = {"clip_len": "--clip-len", "fps": "--fps", "max_side": "--max-side", "topics": "--topics",
+            "clips_per_shard": "--clips-per-shard"}
+    parts = [f"{flag.get(k, k)} {json.dumps(old.get(k))} there, {json.dumps(new.get(k))} now"
+             for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)]
+    return "; ".join(parts)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if not logging.getLogger().handlers:
@@ -260,8 +269,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"bootstap ingest: {mpath}: unreadable manifest ({e})", file=sys.stderr)
             return 2
         if prev.get("settings") != settings:
-            print(f"bootstap ingest: {out} was made with settings {prev.get('settings')}, not {settings}; "
-                  "use another --out", file=sys.stderr)
+            print(f"bootstap ingest: {out} was made with other settings ({settings_diff(prev.get('settings') or {}, settings)}); "
+                  "use another --out, or the same settings", file=sys.stderr)
             return 2
         inputs = prev.get("inputs", {})
     for tmp in out.glob("*.tmp"):  # an interrupted shard or manifest write

@@ -60,7 +60,7 @@ class ModelPredictor:
 
     def __repr__(self) -> str:
         h, w = self.net.image_size
-        return (f"ModelPredictor(TAPNext {h}x{w}, device={self.device}, use_certainty={self.use_certainty}, "
+        return (f"ModelPredictor(TAPNext {w}x{h}, device={self.device}, use_certainty={self.use_certainty}, "
                 f"autocast={self.autocast_dtype}, batch_queries={self.batch_queries})")
 
     def model_inputs(self, video: np.ndarray, queries: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:

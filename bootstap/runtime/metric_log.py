@@ -8,6 +8,8 @@ import math
 import time
 from pathlib import Path
 
+from bootstap.evaluation.eval_line import format_eval_line
+
 log = logging.getLogger("bootstap")
 
 _SHOWN = ("loss", "syn/loss", "real/loss", "lr", "momentum", "keep_rate", "grad_norm")
@@ -57,7 +59,7 @@ class MetricLogger:
             for k, v in metrics.items():
                 if isinstance(v, (int, float)) and math.isfinite(v):
                     self.tb.add_scalar(k, v, step)
-        log.info("eval step %d: %s", step, " ".join(f"{k}={v:.4g}" for k, v in metrics.items()))
+        log.info("%s", format_eval_line(step, metrics))  # AJ/δavg/OA ×100 beside the baselines
 
     def add_image(self, tag: str, image, step: int) -> None:
         if self.tb is not None:

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from bootstap.train import checkpointing as ckpt
-from bootstap.runtime import dist, sharding
+from bootstap.runtime import dist, sharding, threads
 from bootstap.train.batches import BatchMaker, Feed
 from bootstap.train.train_config import ConfigError, TrainConf, validate
 from bootstap.train.losses import LossWeights
@@ -125,8 +125,7 @@ def train(cfg: TrainConf, run_dir: Path, config_yaml: str) -> dict:
     device = pick_device(cfg.trainer.device)
     info = dist.init(cfg.dist.backend, device.type, cfg.dist.timeout_min)
     validate(cfg, info.world_size)
-    if cfg.trainer.threads:
-        torch.set_num_threads(cfg.trainer.threads)
+    threads.apply(cfg.trainer.threads, cfg.data.prefetch)  # logs the choice (bootstap/runtime/threads.py)
     run_dir = Path(run_dir)
     ckpt_root = run_dir / "checkpoints"
     torch.manual_seed(cfg.trainer.seed)
@@ -275,7 +274,7 @@ def build_eval_sets(cfg: TrainConf, image_size):
     labeled = unlabeled = None
     e = cfg.eval
     if e.labeled == "generator":
-        gcfg = generator_config(cfg.data, image_size, max(cfg.data.num_queries, 64))
+        gcfg = dataclasses.replace(generator_config(cfg.data, image_size, max(cfg.data.num_queries, 64)), length=e.clip_len)
         labeled = [with_benchmark_queries(c, e.query_mode) for c in validation_set(gcfg, e.num_videos)]
     elif e.labeled:
         import itertools
@@ -284,7 +283,7 @@ def build_eval_sets(cfg: TrainConf, image_size):
 
         labeled = list(itertools.islice(iter_tapvid(e.labeled, query_mode=e.query_mode), e.num_videos))
     if cfg.data.held_out and e.unlabeled_clips:
-        source = build_real_source(cfg.data, image_size, seed=cfg.trainer.seed, rank=0, world=1,
+        source = build_real_source(dataclasses.replace(cfg.data, clip_len=e.clip_len), image_size, seed=cfg.trainer.seed, rank=0, world=1,
                                    specs=cfg.data.held_out)
         it = iter(source)
         unlabeled = [next(it) for _ in range(e.unlabeled_clips)]  # Clips: padded frames are dropped

@@ -117,7 +117,7 @@ class TrainerConf:
     max_nonfinite: int = 5
     seed: int = 0
     compile: bool = False
-    threads: int = 0  # torch intra-op threads (0 = torch default)
+    threads: int = 0  # torch intra-op threads; 0 = the free cores (bootstap/runtime/threads.py), or OMP_NUM_THREADS
     init_checkpoint_required: bool = False  # fail instead of falling back to a random model
     stop_after: Optional[int] = None  # save and exit after this many steps in this process (time-sliced runs)
 
@@ -127,6 +127,9 @@ class EvalConf:
     every: int = 0  # steps between evaluations (0 = only at the end when sets are configured)
     labeled: Optional[str] = "generator"  # generator | TAP-Vid pickle | null
     num_videos: int = 4
+    # frames per evaluation clip (generator validation clips, held-out real clips); independent of data.clip_len,
+    # so that runs with different training clips are scored on the same clips (bootstap eval's generator uses 24)
+    clip_len: int = 24
     query_mode: str = "first"
     unlabeled_clips: int = 2  # held-out real clips for the label-free metrics (data.held_out)
     num_queries: int = 32
@@ -247,6 +250,8 @@ def validate(cfg: TrainConf, world_size: int = 1) -> None:
         raise ConfigError("trainer.precision must be auto|fp32|bf16 and trainer.device auto|cpu|cuda")
     if cfg.eval.labeled not in (None, "generator") and not _expand(cfg.eval.labeled):
         raise ConfigError(f"eval.labeled={cfg.eval.labeled!r} does not exist (a TAP-Vid pickle, 'generator' or null)")
+    if cfg.eval.clip_len < 2:
+        raise ConfigError(f"eval.clip_len must be >= 2 frames, got {cfg.eval.clip_len}")
     if cfg.eval.query_mode not in ("first", "strided") or cfg.eval.best_mode not in ("max", "min"):
         raise ConfigError("eval.query_mode must be first|strided and eval.best_mode max|min")
     if cfg.mode == "finetune" and d.real_ratio == 0.0:

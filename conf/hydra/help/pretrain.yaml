@@ -26,6 +26,6 @@ template: |
   ${bootstap_key:data.batch_size,'clips per step, all ranks together'}
   ${bootstap_key:model.random_init,'start from a new model of the size in model.*'}
   ${bootstap_key:eval.every,'steps between evaluations on the generator validation clips'}
-  ${bootstap_key:trainer.threads,'torch intra-op threads (0 = one per available core, one left for prefetch)'}
+  ${bootstap_key:trainer.threads,'torch intra-op threads; 0 = one per free core (start-up log says how many)'}
 
   ${hydra.help.footer}

@@ -27,6 +27,6 @@ template: |
   ${bootstap_key:data.batch_size,'clips per step, all ranks together (real + synthetic)'}
   ${bootstap_key:data.num_queries,'query points per clip'}
   ${bootstap_key:eval.every,'steps between evaluations (0 = at the end only)'}
-  ${bootstap_key:trainer.threads,'torch intra-op threads (0 = one per available core, one left for prefetch)'}
+  ${bootstap_key:trainer.threads,'torch intra-op threads; 0 = one per free core (start-up log says how many)'}
 
   ${hydra.help.footer}

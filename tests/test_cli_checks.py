@@ -181,3 +181,36 @@ def test_help_names_groups_choices_keys_and_examples(command, keys, capsys):
     if command in ("train", "pretrain"):
         assert "  data          default*, real_videos\n" in out
         assert "debug, default*, finetune_real" in out
+
+
+def _readme_hydra_lines():
+    import shlex
+
+    text = (REPO / "README.md").read_text()
+    lines = []
+    for block in re.findall(r"```bash\n(.*?)```", text, re.S):
+        for line in block.replace("\\\n", " ").splitlines():
+            line = line.split("  #")[0].strip().replace("torchrun --nproc_per_node=8 -m bootstap.cli ", "bootstap ")
+            words = shlex.split(line)
+            if len(words) > 1 and words[0] == "bootstap" and words[1] in ("train", "pretrain", "eval", "eval-unlabeled"):
+                lines.append(words[1:])
+    return lines
+
+
+@pytest.mark.parametrize("words", _readme_hydra_lines(), ids=lambda w: " ".join(w)[:60])
+def test_readme_hydra_examples_compose_as_printed(words, capsys):
+    """Every Hydra command line in the README passes the override checks and composes (`--cfg job`)."""
+    args = [w for w in words if w != "-m" and not w.startswith("hydra/launcher=")]  # the SLURM line: no plugin here
+    try:
+        rc = cli([*args, "--cfg", "job"])
+    except SystemExit as e:
+        rc = e.code
+    assert rc in (0, None), capsys.readouterr().err
+
+
+def test_readme_set_up_is_two_commands_with_the_cpu_install_as_a_note():
+    text = (REPO / "README.md").read_text()
+    setup = text.split("## Set-up on a fresh machine")[1].split("\n## ")[0]
+    assert re.findall(r"```bash\n(.*?)```", setup, re.S) == ["pip install -e . && bootstap train\n",
+                                                             "pip install -e '.[test]' && python -m pytest\n"]
+    assert "--index-url https://download.pytorch.org/whl/cpu" in setup and "minutes" in setup

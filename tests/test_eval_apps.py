@@ -154,6 +154,7 @@ def test_eval_unlabeled_augment_view_and_errors(tiny_mp4, tiny_ckpt, tmp_path, c
     rc = _unlabeled(tiny_mp4, tiny_ckpt, tmp_path / "aug", "view.kind=augment", "augment=strong",
                     "view.out_size=[32,48]")
     assert rc == 0
+    assert "64x48)" in capsys.readouterr().out  # sizes are W×H, as `bootstap inspect` prints them
     m = _metrics(tmp_path / "aug")
     assert "PipelineView" in m["view"] and m["config"]["augment"]["time_varying"] is True
     rc = _unlabeled(tiny_mp4, tiny_ckpt, tmp_path / "x", "view.kindd=drift")

@@ -1,7 +1,7 @@
 """`bootstap eval-unlabeled`: label-free metrics of a TAPNext on real video (Hydra app).
 
     bootstap eval-unlabeled 'data.real=[/data/videos]' model.checkpoint=run/final.pt
-    bootstap eval-unlabeled 'data.real=[/data/shards/real-{000..015}.tar]' data.max_clips=32
+    bootstap eval-unlabeled 'data.real=["/data/shards/real-{000..015}.tar"]' data.max_clips=32
     bootstap eval-unlabeled 'data.real=[/logs/run.mcap]' 'data.topics=[/camera/front/*]'
     bootstap eval-unlabeled 'data.real=[clip.mp4]' view.kind=augment augment=strong eval.baselines=[static]
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import os
 import sys
 from pathlib import Path
 
@@ -26,6 +25,7 @@ def _checked(dcfg: DictConfig, run_dir: Path, prog: str):
     from omegaconf.errors import MissingMandatoryValue, OmegaConfBaseException
 
     from bootstap.cli.overrides import missing_key_message, unknown_keys
+    from bootstap.runtime.dist import env_info
     from bootstap.train.warmup_fit import KEY, fit_warmup, set_on_command_line
 
     try:
@@ -34,7 +34,8 @@ def _checked(dcfg: DictConfig, run_dir: Path, prog: str):
             raise ConfigError(problems[0])
         cfg = OmegaConf.to_object(dcfg)  # dataclass schemas: runs every __post_init__ check
         note = fit_warmup(cfg, explicit=set_on_command_line(HydraConfig.get().overrides.task))
-        validate(cfg, int(os.environ.get("WORLD_SIZE", "1")))  # again in train(), with the real world size
+        info = env_info()  # torchrun / SLURM variables: no process group needed yet
+        validate(cfg, info.world_size)  # before anything is written; train() checks again
     except MissingMandatoryValue as e:
         discard_if_fresh(run_dir)
         raise SystemExit(f"{prog}: error: {missing_key_message(dcfg, getattr(e, 'full_key', '') or '?')}") from None
@@ -42,7 +43,7 @@ def _checked(dcfg: DictConfig, run_dir: Path, prog: str):
         discard_if_fresh(run_dir)
         raise SystemExit(f"{prog}: error: invalid configuration: {str(e).splitlines()[0]}") from None
     if note:
-        if os.environ.get("RANK", "0") == "0":
+        if info.is_main:
             log.warning(note)
         OmegaConf.update(dcfg, KEY, cfg.optim.warmup_steps)  # config.yaml records the warm-up that ran
     return cfg

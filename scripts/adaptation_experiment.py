@@ -14,6 +14,9 @@ Runs, in order (each step is skipped when its output already exists, so the scri
     python scripts/adaptation_experiment.py --videos DIR [--init model/weights/small-synthetic.pt] [--steps 150]
     python scripts/adaptation_experiment.py --videos DIR --experiment finetune_ego --camera-only --mcap \
         --init model/weights/ego-small.pt --seeds 0 1 --runs recipe no_ema no_augment no_synthetic no_cycle
+
+`--videos` is a folder holding the footage: cat.mp4, pillow.mp4 and paragliding-launch.mp4 train,
+backpack.mp4 and apple.mp4 are held out.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """`bootstap eval-unlabeled`: label-free metrics of a TAPNext on real video (Hydra app).
 
     bootstap eval-unlabeled 'data.real=[/data/videos]' model.checkpoint=run/final.pt
-    bootstap eval-unlabeled "data.real=['/data/shards/real-{000..015}.tar']" data.max_clips=32
+    bootstap eval-unlabeled 'data.real=["/data/shards/real-{000..015}.tar"]' data.max_clips=32
     bootstap eval-unlabeled 'data.real=[/logs/run.mcap]' 'data.topics=[/camera/front/*]'
     bootstap eval-unlabeled 'data.real=[clip.mp4]' view.kind=augment augment=strong eval.baselines=[static]
 
@@ -65,12 +65,15 @@ def evaluate(cfg: EvalUnlabeledAppConfig, out_dir: Path) -> dict[str, Any]:
     from bootstap.evaluation.label_free import evaluate_unlabeled, format_label_free
     from bootstap.evaluation.predictor import parse_dtype, resolve_device
 
+    from bootstap.runtime.progress import bar, logs_above_bar
+
     ev = cfg.eval
     device = resolve_device(cfg.device)
+    print(f"reading up to {cfg.data.max_clips or 'all'} clips of {cfg.data.clip_len} frames ...", flush=True)
     clips = collect_clips(cfg)
     model, description = load_eval_model(cfg.model.checkpoint, ev.seed)
     h, w = clips[0].frames.shape[1:3]
-    print(f"{len(clips)} clips of {cfg.data.clip_len} frames (first: {clips[0].source}, {h}x{w})")
+    print(f"{len(clips)} clips of {cfg.data.clip_len} frames (first: {clips[0].source}, {w}x{h})")  # W×H, as inspect
     settings = EvalSettings(use_certainty=ev.use_certainty, autocast_dtype=parse_dtype(ev.autocast),
                             batch_queries=ev.batch_queries)
     methods = {"tapnext": tracker_for(model, settings, device)}
@@ -79,8 +82,9 @@ def evaluate(cfg: EvalUnlabeledAppConfig, out_dir: Path) -> dict[str, Any]:
     view_fn = make_view_fn(cfg)
     results = {}
     for name, predict in methods.items():
-        res = evaluate_unlabeled(clips, predict, num_queries=ev.num_queries, seed=ev.seed, view_fn=view_fn,
-                                 first_frame_fraction=ev.first_frame_fraction)
+        with logs_above_bar():
+            res = evaluate_unlabeled(bar(clips, name, len(clips), "clip"), predict, num_queries=ev.num_queries,
+                                     seed=ev.seed, view_fn=view_fn, first_frame_fraction=ev.first_frame_fraction)
         results[name] = res
         s = res["summary"]
         log.info("%s: equivariance %.2f px, cycle %.2f px, jitter %.2f (medians)", name,

@@ -50,7 +50,7 @@ class ModelPredictor:
     def __repr__(self) -> str:
         h, w = self.net.image_size
         t = self.tracker
-        return (f"ModelPredictor(TAPNext {h}x{w}, device={t.device}, use_certainty={t.use_certainty}, "
+        return (f"ModelPredictor(TAPNext {w}x{h}, device={t.device}, use_certainty={t.use_certainty}, "
                 f"autocast={t.autocast_dtype}, batch_queries={t.batch_queries})")
 
     def __call__(self, video: np.ndarray, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -6,6 +6,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import itertools
 from pathlib import Path
 
@@ -23,15 +25,16 @@ def build_eval_sets(cfg: TrainConf, image_size) -> EvalSets:
     labeled = unlabeled = None
     e = cfg.eval
     if e.labeled == "generator":
-        gcfg = generator_config(cfg.data, image_size, max(cfg.data.num_queries, 64))
+        gcfg = dataclasses.replace(generator_config(cfg.data, image_size, max(cfg.data.num_queries, 64)),
+                                   length=e.clip_len)  # a fixed length: numbers compare across runs
         labeled = [with_benchmark_queries(c, e.query_mode) for c in validation_set(gcfg, e.num_videos)]
     elif e.labeled:
         from bootstap.data.tapvid import iter_tapvid
 
         labeled = list(itertools.islice(iter_tapvid(e.labeled, query_mode=e.query_mode), e.num_videos))
     if cfg.data.held_out and e.unlabeled_clips:
-        source = build_real_source(cfg.data, image_size, seed=cfg.trainer.seed, rank=0, world=1,
-                                   specs=cfg.data.held_out)
+        source = build_real_source(dataclasses.replace(cfg.data, clip_len=e.clip_len), image_size,
+                                   seed=cfg.trainer.seed, rank=0, world=1, specs=cfg.data.held_out)
         it = iter(source)
         unlabeled = [next(it) for _ in range(e.unlabeled_clips)]  # Clips: padded frames are dropped
     return EvalSets(labeled=labeled, unlabeled=unlabeled)

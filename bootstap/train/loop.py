@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from bootstap.evaluation.trainer_eval import TrainingEvaluator, has_eval_sets
-from bootstap.runtime import dist, sharding
+from bootstap.runtime import dist, sharding, threads
 from bootstap.runtime.faults import kill_point
 from bootstap.runtime.metric_log import MetricLogger
 from bootstap.train import checkpointing as ckpt
@@ -83,8 +83,7 @@ def train(cfg: TrainConf, run_dir: Path, config_yaml: str) -> dict:
 def _train(cfg: TrainConf, run_dir: Path, config_yaml: str, device: torch.device, info: dist.DistInfo) -> dict:
     validate(cfg, info.world_size)
     t = cfg.trainer
-    if t.threads:
-        torch.set_num_threads(t.threads)
+    threads.apply(t.threads, cfg.data.prefetch)  # logs the choice (bootstap/runtime/threads.py)
     ckpt_root = run_dir / "checkpoints"
     seed_everything(t.seed)
     state, source = build_state(cfg, info, device)

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional
 
 from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
 
 from augment.config import AugmentConfig
 from bootstap.data.inputs import KINDS, InputError, classify, expand
@@ -23,7 +24,9 @@ from bootstap.train.pseudo_labels import PseudoLabelConfig
 
 @dataclass
 class ModelConf:
-    checkpoint: Optional[str] = None  # any file model.load_checkpoint reads; null = bundled small model
+    # any file model.load_checkpoint reads; null = bundled small model (conf/model/small.yaml); required (???)
+    # so that a preset for weights you download yourself (conf/model/tapnext_b.yaml) asks for the path
+    checkpoint: Optional[str] = MISSING
     random_init: bool = False  # ignore checkpoints: a new model of the size below (smoke tests, scratch runs)
     # size of a randomly initialised model (random_init, or no checkpoint given and none bundled)
     image_size: List[int] = field(default_factory=lambda: [64, 64])
@@ -39,7 +42,9 @@ class ModelConf:
 
 @dataclass
 class DataConf:
-    real: List[str] = field(default_factory=list)  # video files/folders, shard globs (*.tar), MCAP files
+    # video files/folders, shard globs (*.tar), MCAP files; required (???) so that a preset without paths
+    # (conf/data/real_videos.yaml) asks for them; conf/data/default.yaml sets [] (the built-in stand-in)
+    real: List[str] = MISSING
     topics: Optional[List[str]] = None  # MCAP topics (names or globs); null = every camera topic
     held_out: List[str] = field(default_factory=list)  # real videos kept out of training, for label-free eval
     synthetic: str = "generator"  # generator | realtex | kubric:<root> | tapvid:<pickle>
@@ -111,7 +116,7 @@ class TrainerConf:
     max_nonfinite: int = 5
     seed: int = 0
     compile: bool = False
-    threads: int = 0  # torch intra-op threads (0 = torch default)
+    threads: int = 0  # torch intra-op threads; 0 = the free cores (bootstap/runtime/threads.py), or OMP_NUM_THREADS
     init_checkpoint_required: bool = False  # fail instead of falling back to a random model
     stop_after: Optional[int] = None  # save and exit after this many steps in this process (time-sliced runs)
 
@@ -121,6 +126,9 @@ class EvalConf:
     every: int = 0  # steps between evaluations (0 = only at the end when sets are configured)
     labeled: Optional[str] = "generator"  # generator | TAP-Vid pickle | null
     num_videos: int = 4
+    # frames per evaluation clip (generator validation clips, held-out real clips); independent of data.clip_len,
+    # so that runs with different training clips are scored on the same clips (bootstap eval's generator uses 24)
+    clip_len: int = 24
     query_mode: str = "first"
     unlabeled_clips: int = 2  # held-out real clips for the label-free metrics (data.held_out)
     num_queries: int = 32
@@ -238,6 +246,8 @@ def validate(cfg: TrainConf, world_size: int = 1) -> None:
     bad = sorted(set(cfg.eval.baselines) - {"static", "lk"})
     if bad:
         raise ConfigError(f"eval.baselines: unknown {', '.join(bad)} (known: static, lk)")
+    if cfg.eval.clip_len < 2:
+        raise ConfigError(f"eval.clip_len must be >= 2 frames, got {cfg.eval.clip_len}")
     if cfg.eval.query_mode not in ("first", "strided") or cfg.eval.best_mode not in ("max", "min"):
         raise ConfigError("eval.query_mode must be first|strided and eval.best_mode max|min")
     if cfg.mode == "finetune" and d.real_ratio == 0.0:

@@ -180,7 +180,7 @@ def test_help_names_groups_choices_keys_and_examples(command, keys, capsys):
     assert len([line for line in key_lines if line.strip()]) == 10
     if command in ("train", "pretrain"):
         assert "  data          default*, real_videos\n" in out
-        assert "debug, default*, finetune_real" in out
+        assert "debug, default*, finetune_ego, finetune_real" in out
 
 
 def _readme_hydra_lines():

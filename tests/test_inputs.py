@@ -109,6 +109,7 @@ def test_train_validation_accepts_brace_shards_and_names_missing(tree):
     from bootstap.train.train_config import ConfigError, TrainConf, validate
 
     cfg = TrainConf()
+    cfg.model.checkpoint = None  # the schema's '???' is filled by conf/model/small.yaml in a composed config
     cfg.optim.warmup_steps = 0
     cfg.data.real = [str(tree / "shards" / "real-{000..001}.tar")]
     validate(cfg)

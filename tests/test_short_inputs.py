@@ -22,7 +22,7 @@ def test_short_mcap_alone_is_one_line_with_the_fix(tmp_path):
     res = train(f"data.real=[{log}]", run=tmp_path / "run")
     assert res.returncode == 2
     assert "Traceback" not in res.stderr
-    lines = [x for x in res.stderr.splitlines() if x.startswith("bootstap:")]
+    lines = [x for x in res.stderr.splitlines() if x.startswith("bootstap train:")]
     assert len(lines) == 1, res.stderr
     line = lines[0]
     for part in (str(log), "/cam/a (too short: 4 frames", "/cam/b (too short: 3 frames", "data.clip_len", "pad_short"):

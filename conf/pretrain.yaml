@@ -1,17 +1,6 @@
 # bootstap pretrain: supervised TAPNext training on the built-in generator (or Kubric / TAP-Vid).
 defaults:
-  - train_schema
-  - model: small
-  - data: default
-  - augment: default
-  - optim: adamw
-  - ema: default
-  - loss: default
-  - pseudo_label: default
-  - dist: single
-  - logging: default
-  - trainer: default
-  - eval: default
+  - train_groups  # the shared groups: conf/train_groups.yaml
   - _self_
   - experiment: default  # last, so `experiment=...` presets override this file
   - override hydra/help: pretrain  # `--help`: conf/hydra/help/pretrain.yaml

@@ -38,10 +38,10 @@ def test_an_inherited_warmup_is_shortened_with_one_warning(tmp_path, captured_tr
     assert yaml.safe_load((run / "config.yaml").read_text())["optim"]["warmup_steps"] == 1  # what ran
 
 
-def test_an_explicit_impossible_warmup_still_fails(tmp_path, captured_train):
+def test_an_explicit_impossible_warmup_still_fails(tmp_path, captured_train, capsys):
     run = tmp_path / "run"
-    with pytest.raises(SystemExit, match="optim.warmup_steps=5 must be below trainer.steps=5"):
-        cli(["train", "trainer.steps=5", "optim.warmup_steps=5", f"hydra.run.dir={run}"])
+    assert cli(["train", "trainer.steps=5", "optim.warmup_steps=5", f"hydra.run.dir={run}"]) == 2
+    assert "bootstap train: error: optim.warmup_steps=5 must be below trainer.steps=5" in capsys.readouterr().err
     assert not run.exists() and "cfg" not in captured_train
 
 
@@ -104,29 +104,27 @@ def test_unknown_keys_in_a_composed_config_are_found():
     assert unknown_keys(cfg) == ["optim.lrr is not a config key; did you mean optim.lr?"]
 
 
-def test_a_config_that_fails_validation_leaves_no_run_folder(tmp_path, monkeypatch, captured_train):
+def test_a_config_that_fails_validation_leaves_no_run_folder(tmp_path, monkeypatch, captured_train, capsys):
     monkeypatch.chdir(tmp_path)  # the default run folder: outputs/train/<time>/
-    with pytest.raises(SystemExit, match="nope.mp4.*does not exist"):
-        cli(["train", f"data.real=[{tmp_path / 'nope.mp4'}]"])
+    assert cli(["train", f"data.real=[{tmp_path / 'nope.mp4'}]"]) == 2
+    assert re.search("nope.mp4.*does not exist", capsys.readouterr().err)
     monkeypatch.setenv("WORLD_SIZE", "2")  # as torchrun sets it: checked before any process group exists
-    with pytest.raises(SystemExit, match="data.batch_size=3 is not divisible by the world size 2"):
-        cli(["train", "data.batch_size=3"])
+    assert cli(["train", "data.batch_size=3"]) == 2
+    assert "data.batch_size=3 is not divisible by the world size 2" in capsys.readouterr().err
     monkeypatch.delenv("WORLD_SIZE")
     assert not (tmp_path / "outputs").exists()
     resumed = tmp_path / "resume"  # a run folder with a run in it is never removed
     (resumed / "checkpoints").mkdir(parents=True)
-    with pytest.raises(SystemExit):
-        cli(["train", "data.real_ratio=2", f"hydra.run.dir={resumed}"])
+    assert cli(["train", "data.real_ratio=2", f"hydra.run.dir={resumed}"]) == 2
     assert (resumed / "checkpoints").is_dir()
 
 
 # ----------------------------------------------------------------------------- 3. paths
-def test_a_preset_without_paths_names_the_key_to_set(captured_train, tmp_path):
+def test_a_preset_without_paths_names_the_key_to_set(captured_train, tmp_path, capsys):
     for overrides, key in ((["data=real_videos"], "data.real"), (["experiment=finetune_real"], "data.real"),
                            (["model=tapnext_b"], "model.checkpoint")):
-        with pytest.raises(SystemExit) as e:
-            cli(["train", *overrides, f"hydra.run.dir={tmp_path / 'run'}"])
-        msg = str(e.value.code)
+        assert cli(["train", *overrides, f"hydra.run.dir={tmp_path / 'run'}"]) == 2
+        msg = capsys.readouterr().err.strip()
         assert msg.startswith(f"bootstap train: error: {key} is required") and "\n" not in msg, msg
     assert not (tmp_path / "run").exists()
 

@@ -16,71 +16,21 @@ import glob
 import itertools
 import logging
 import math
-import os
 import sys
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Iterator
 
 import numpy as np
 
 from bootstap.cli import help_text
+from bootstap.cli.app import UserError, run_app, typed
 from bootstap.runtime.progress import bar, logs_above_bar
 from bootstap.data.types import LabeledClip
 from bootstap.evaluation.eval_config import Baseline, DataFormat, EvalAppConfig, register_configs
 
 log = logging.getLogger(__name__)
-CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 METRIC_SIZE = (256, 256)  # the benchmark's metric frame (method.md §F.1)
 TAPVID_FORMATS = ("davis", "kinetics", "rgb_stacking", "robotap")
-
-
-class UserError(ValueError):
-    """A problem with the user's input, reported as one line without a traceback."""
-
-
-# ----------------------------------------------------------------------------- app plumbing
-def run_app(hydra_entry: Callable[[], Any], prog: str, argv: list[str] | None, state: dict[str, Any]) -> int:
-    """Call a @hydra.main function with argv as overrides; the exit code (Hydra exits on bad overrides)."""
-    if argv is not None:
-        sys.argv = [prog, *argv]
-    state.clear()
-    try:
-        hydra_entry()
-    except SystemExit as e:
-        return e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
-    return int(state.get("rc", 0))
-
-
-def run_task(cfg: Any, schema: type, body: Callable[[Any, Path], Any], prog: str, state: dict[str, Any]) -> None:
-    """Inside Hydra: DictConfig -> dataclass -> body(config, output dir); user errors become one line."""
-    from hydra.core.hydra_config import HydraConfig
-    from omegaconf import OmegaConf
-    from omegaconf.errors import MissingMandatoryValue, OmegaConfBaseException
-
-    from bootstap.cli.overrides import missing_key_message, unknown_keys
-    from bootstap.cli.run_folder import discard_if_fresh
-
-    out_dir = Path(HydraConfig.get().runtime.output_dir)
-    try:
-        problems = unknown_keys(cfg)  # keys that reached the config past the command-line check
-        if problems:
-            raise UserError(problems[0])
-        try:
-            obj = OmegaConf.to_object(cfg)
-        except MissingMandatoryValue as e:
-            raise UserError(missing_key_message(cfg, getattr(e, "full_key", None) or "?")) from None
-        except OmegaConfBaseException as e:
-            raise UserError(str(e).splitlines()[0]) from None
-        assert isinstance(obj, schema)
-        state["result"] = body(obj, out_dir)
-        state["rc"] = 0
-    except (UserError, ValueError, FileNotFoundError) as e:
-        discard_if_fresh(out_dir)  # nothing was written: leave no run folder behind
-        if os.environ.get("HYDRA_FULL_ERROR") == "1":
-            raise
-        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
-        print(f"{prog}: error: {msg}", file=sys.stderr)
-        state["rc"] = 2
 
 
 def jsonable(obj: Any) -> Any:
@@ -289,22 +239,11 @@ def _summary(metrics: dict[str, float], rows: list[dict[str, Any]]) -> dict[str,
 # ----------------------------------------------------------------------------- entry point
 register_configs()
 help_text.register()
-_STATE: dict[str, Any] = {}
-
-
-def _hydra_entry() -> None:
-    import hydra
-
-    @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="eval")
-    def _app(cfg: Any) -> None:
-        run_task(cfg, EvalAppConfig, evaluate, "bootstap eval", _STATE)
-
-    _app()
 
 
 def main(argv: list[str] | None = None) -> int:
     """`bootstap eval [overrides...]`; returns the exit code."""
-    return run_app(_hydra_entry, "bootstap eval", argv, _STATE)
+    return run_app("eval", "bootstap eval", argv, lambda dcfg, out_dir: evaluate(typed(dcfg, EvalAppConfig), out_dir))
 
 
 if __name__ == "__main__":

@@ -23,7 +23,8 @@ from typing import Any
 from bootstap.data.inputs import InputError
 from bootstap.data.sources import build_clip_source
 from bootstap.data.types import Clip, ClipSampling
-from bootstap.cli.eval_cmd import CONF_DIR, UserError, config_dict, load_eval_model, run_app, run_task, write_json
+from bootstap.cli.app import UserError, run_app, typed
+from bootstap.cli.eval_cmd import config_dict, load_eval_model, write_json
 from bootstap.evaluation.eval_config import Baseline, EvalUnlabeledAppConfig, ViewKind, register_configs
 
 log = logging.getLogger(__name__)
@@ -108,22 +109,12 @@ def evaluate(cfg: EvalUnlabeledAppConfig, out_dir: Path) -> dict[str, Any]:
 
 
 register_configs()
-_STATE: dict[str, Any] = {}
-
-
-def _hydra_entry() -> None:
-    import hydra
-
-    @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="eval_unlabeled")
-    def _app(cfg: Any) -> None:
-        run_task(cfg, EvalUnlabeledAppConfig, evaluate, "bootstap eval-unlabeled", _STATE)
-
-    _app()
 
 
 def main(argv: list[str] | None = None) -> int:
     """`bootstap eval-unlabeled [overrides...]`; returns the exit code."""
-    return run_app(_hydra_entry, "bootstap eval-unlabeled", argv, _STATE)
+    return run_app("eval_unlabeled", "bootstap eval-unlabeled", argv,
+                   lambda dcfg, out_dir: evaluate(typed(dcfg, EvalUnlabeledAppConfig), out_dir))
 
 
 __all__ = ["Baseline", "collect_clips", "evaluate", "main", "make_view_fn"]

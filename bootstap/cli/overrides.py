@@ -15,10 +15,10 @@ import dataclasses
 import difflib
 import importlib
 import typing
-from pathlib import Path
+
+from bootstap.cli.app import CONF_DIR
 from typing import Any, Iterable
 
-CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
 
 # command -> (primary config in conf/, "module:Schema" of its root)
 HYDRA_APPS: dict[str, tuple[str, str]] = {
@@ -34,7 +34,8 @@ class OverrideError(ValueError):
 
 
 def app_groups(config_name: str) -> list[str]:
-    """The config groups named in the defaults list of conf/<config_name>.yaml (Hydra's own excluded)."""
+    """The config groups named in the defaults list of conf/<config_name>.yaml and the configs it includes
+    (Hydra's own excluded)."""
     from omegaconf import OmegaConf
 
     groups = []
@@ -44,6 +45,8 @@ def app_groups(config_name: str) -> list[str]:
                 name = key.split("@")[0].removeprefix("override ").strip().lstrip("/")
                 if not name.startswith("hydra"):
                     groups.append(name)
+        elif isinstance(entry, str) and (CONF_DIR / f"{entry}.yaml").is_file():  # a shared list (train_groups)
+            groups += app_groups(entry)
     return groups
 
 

@@ -2,21 +2,9 @@
 
 from __future__ import annotations
 
-import sys
-
-import hydra
-from omegaconf import DictConfig
-
-from bootstap.cli.train_cmd import CONF_DIR, run
-
-
-@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="pretrain")
-def _pretrain(dcfg: DictConfig) -> None:
-    run(dcfg)
+from bootstap.cli.app import run_app
+from bootstap.cli.train_cmd import run
 
 
 def main(argv: list[str] | None = None) -> int:
-    if argv is not None:
-        sys.argv = ["bootstap pretrain", *argv]
-    _pretrain()
-    return 0
+    return run_app("pretrain", "bootstap pretrain", argv, run)

@@ -1,0 +1,15 @@
+# The config groups `bootstap train` and `bootstap pretrain` share, with their defaults. Each primary
+# config (train.yaml, pretrain.yaml) includes this list, then its own keys, then `experiment`.
+defaults:
+  - train_schema
+  - model: small
+  - data: default
+  - augment: default
+  - optim: adamw
+  - ema: default
+  - loss: default
+  - pseudo_label: default
+  - dist: single
+  - logging: default
+  - trainer: default
+  - eval: default

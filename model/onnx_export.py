@@ -55,6 +55,8 @@ What the wrapper changes for export, all forward-identical (tests/test_onnx.py c
 
 from __future__ import annotations
 
+import contextlib
+import copy
 import os
 import warnings
 from pathlib import Path
@@ -116,9 +118,7 @@ class OnlineStep(nn.Module):
 
     def __init__(self, model: TAPNext):
         super().__init__()
-        if model.config.use_checkpointing:
-            model.use_checkpointing = False  # irrelevant at inference; keeps export free of checkpoint ops
-        self.model = model.eval()
+        self.model = model  # activation checkpointing never applies: TAPNext.forward is not called
 
     def forward(self, frame: torch.Tensor, query_points: torch.Tensor, step: torch.Tensor, *state: torch.Tensor):
         m = self.model
@@ -199,11 +199,29 @@ def metadata(model: TAPNext, exporter: str, opset: int) -> dict[str, str]:
 
 def export_online(model: TAPNext, path: str | os.PathLike, opset: int = DEFAULT_OPSET, dynamo: bool = True,
                   num_queries: int = 8) -> Path:
-    """Write the online-step graph to `path` (B and Q dynamic; `num_queries` only traces)."""
-    import onnx
+    """Write the online-step graph to `path` (B and Q dynamic; `num_queries` only traces).
 
+    The graph is float32: a model in another dtype is exported from a float32 copy. With the dynamo
+    exporter, weights over 2 GB (the protobuf limit) go to an external data file beside `path`."""
     path = Path(path)
-    model = model.float().eval()
+    with _eval_fp32(model) as model:
+        _export(model, path, opset, dynamo, num_queries, metadata(model, "dynamo" if dynamo else "torchscript", opset))
+    return path
+
+
+@contextlib.contextmanager
+def _eval_fp32(model: TAPNext):
+    """The model in eval mode and float32 (a float32 copy if it is not), its mode restored after."""
+    if any(p.dtype != torch.float32 for p in model.parameters()):
+        model = copy.deepcopy(model).float()
+    was_training = model.training
+    try:
+        yield model.eval()
+    finally:
+        model.train(was_training)
+
+
+def _export(model: TAPNext, path: Path, opset: int, dynamo: bool, num_queries: int, meta: dict[str, str]) -> None:
     step_mod = OnlineStep(model).eval()
     depth = len(model.blocks)
     args = example_inputs(model, batch=2, num_queries=num_queries)
@@ -219,7 +237,8 @@ def export_online(model: TAPNext, path: str | os.PathLike, opset: int = DEFAULT_
             warnings.filterwarnings("ignore", message=".*axis name.*will not be used")
             prog = torch.onnx.export(step_mod, args, dynamo=True, opset_version=opset, input_names=names_in,
                                      output_names=names_out, dynamic_shapes=dyn, optimize=True, verbose=False)
-        prog.save(str(path))
+        prog.model.metadata_props.update(meta)
+        prog.save(str(path))  # weights over 2 GB go to an external data file beside it
     else:
         axes = {"frame": {0: "batch"}, "query_points": {0: "batch", 1: "queries"}}
         axes.update({k: {0: "batch", 1: "tubes"} for k in names_in[3:] + names_out[3:]})
@@ -227,11 +246,12 @@ def export_online(model: TAPNext, path: str | os.PathLike, opset: int = DEFAULT_
         with torch.no_grad():
             torch.onnx.export(step_mod, args, str(path), dynamo=False, opset_version=opset, input_names=names_in,
                               output_names=names_out, dynamic_axes=axes)
-    proto = onnx.load(str(path))
-    for k, v in metadata(model, "dynamo" if dynamo else "torchscript", opset).items():
-        proto.metadata_props.add(key=k, value=v)
-    onnx.save(proto, str(path))
-    return path
+        import onnx
+
+        proto = onnx.load(str(path))
+        for k, v in meta.items():
+            proto.metadata_props.add(key=k, value=v)
+        onnx.save(proto, str(path))
 
 
 class OnnxOnlineTracker:
@@ -293,8 +313,7 @@ def verify_online(model: TAPNext, path: str | os.PathLike, num_frames: int = 4, 
     runner.start(qp[None].numpy())
     err = dict(tracks_px=0.0, visible_logits=0.0, certainty=0.0)
     state = None
-    model = model.float().eval()
-    with torch.no_grad():
+    with torch.no_grad(), _eval_fp32(model) as model:
         for t in range(num_frames):
             video = frames[t, :, None].float() / 127.5 - 1.0
             tracks, logits, vis, state = model(video, qp[None][..., [0, 2, 1]] if state is None else None, state)

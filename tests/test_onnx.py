@@ -13,7 +13,7 @@ from model import TAPNext  # noqa: E402
 from model.checkpoint import export_checkpoint  # noqa: E402
 from model.heads import tracker_certainty  # noqa: E402
 from model.onnx_export import (OnlineStep, OnnxOnlineTracker, initial_state, input_names, output_names,  # noqa: E402
-                               state_from_torch)
+                               state_from_torch, state_to_torch)
 from model.tracker import Tracker  # noqa: E402
 
 SIZE, DEPTH, LRU = 32, 2, 32
@@ -130,7 +130,7 @@ def test_dynamic_batch_and_queries(exported):
 
 
 def test_wrapper_is_the_model_in_pytorch():
-    """The export wrapper (flat state, step-selected reset) equals TAPNext.forward bit for bit-ish."""
+    """The export wrapper (flat state, step-selected reset) equals TAPNext.forward in PyTorch."""
     model = tiny()
     step_fn = OnlineStep(model)
     video = frames(t=4, seed=2)
@@ -144,6 +144,13 @@ def test_wrapper_is_the_model_in_pytorch():
             assert torch.allclose(vis[0], torch.from_numpy(r_vis[t]), atol=1e-6)
     for a, b in zip(flat, state_from_torch(state, 1)):
         assert torch.allclose(a, b, atol=1e-6)
+    # the flat state converts back: PyTorch continues from the graph's state as from its own
+    nxt = torch.from_numpy(frames(t=1, seed=3)).float()[None] / 127.5 - 1
+    qp = torch.from_numpy(QUERIES[:, [0, 2, 1]])[None]
+    with torch.no_grad():
+        a = model(nxt, None, state)
+        b = model(nxt, None, state_to_torch(flat, len(video), qp))
+    assert torch.equal(a[0], b[0]) and torch.equal(a[2], b[2]) and b[3].step == len(video) + 1
 
 
 def test_cli_online_argument_errors(tmp_path, capsys):

@@ -19,7 +19,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "track": ("bootstap.cli.track_cmd", "main", "track points in a video; writes npz/json, overlay video, contact sheet"),
     "ingest": ("bootstap.data.ingest", "main", "videos / MCAP logs -> tar shards of fixed-length clips"),
     "inspect": ("bootstap.data.inspect", "main", "describe the camera topics of an MCAP file or a video's streams"),
-    "export": ("bootstap.cli.export_cmd", "main", "convert a checkpoint between the project, official npz and torch formats"),
+    "export": ("bootstap.cli.export_cmd", "main", "convert a checkpoint between the project, official npz and torch formats; --online: ONNX"),
 }
 
 

@@ -152,7 +152,8 @@ def bench_config(name: str, args, log=print) -> dict:
                 per_rep[k].append(statistics.median(times[1:]))
     ms = {k: 1e3 * statistics.median(v) for k, v in per_rep.items()}
     row = dict(config=name, weights=weights, clock=args.clock, opsets=args.opsets, image=list(model.image_size),
-               width=model.width, depth=len(model.blocks), heads=CONFIGS[name]["num_heads"], lru=model.config.lru_width, Q=q,
+               width=model.width, depth=len(model.blocks), heads=CONFIGS[name]["num_heads"],
+               lru=model.config.lru_width, Q=q,
                T=args.frames, ms_per_frame=ms, raw_s=per_rep, checks=checks, export_s=export_s, warmup_s=warm_s,
                ratios={f"{a}/{b}": ms[a] / ms[b] for a, b in [("eager", "onnx"), ("compiled", "onnx"),
                                                                  ("eager", "compiled")] + [("onnx", k) for k in ms

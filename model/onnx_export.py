@@ -60,7 +60,7 @@ import copy
 import os
 import warnings
 from pathlib import Path
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -204,8 +204,8 @@ def export_online(model: TAPNext, path: str | os.PathLike, opset: int = DEFAULT_
     The graph is float32: a model in another dtype is exported from a float32 copy. With the dynamo
     exporter, weights over 2 GB (the protobuf limit) go to an external data file beside `path`."""
     path = Path(path)
-    with _eval_fp32(model) as model:
-        _export(model, path, opset, dynamo, num_queries, metadata(model, "dynamo" if dynamo else "torchscript", opset))
+    with _eval_fp32(model) as m:
+        _export(m, path, opset, dynamo, num_queries, metadata(m, "dynamo" if dynamo else "torchscript", opset))
     return path
 
 
@@ -313,12 +313,12 @@ def verify_online(model: TAPNext, path: str | os.PathLike, num_frames: int = 4, 
     runner.start(qp[None].numpy())
     err = dict(tracks_px=0.0, visible_logits=0.0, certainty=0.0)
     state = None
-    with torch.no_grad(), _eval_fp32(model) as model:
+    with torch.no_grad(), _eval_fp32(model) as m:
         for t in range(num_frames):
             video = frames[t, :, None].float() / 127.5 - 1.0
-            tracks, logits, vis, state = model(video, qp[None][..., [0, 2, 1]] if state is None else None, state)
-            cert = tracker_certainty(tracks / tracks.new_tensor(model.bin_size), logits, CERTAINTY_RADIUS,
-                                     model.num_bins[0])
+            tracks, logits, vis, state = m(video, qp[None][..., [0, 2, 1]] if state is None else None, state)
+            cert = tracker_certainty(tracks / tracks.new_tensor(m.bin_size), logits, CERTAINTY_RADIUS,
+                                     m.num_bins[0])
             o_tracks, o_vis, o_cert = runner(frames[t].numpy())
             for k, a, b in (("tracks_px", o_tracks, tracks[:, 0].flip(-1)), ("visible_logits", o_vis, vis[:, 0, :, 0]),
                             ("certainty", o_cert, cert[:, 0, :, 0])):

@@ -118,7 +118,7 @@ def test_onnxruntime_matches_the_pytorch_online_tracker(exported):
 
 
 def test_dynamic_batch_and_queries(exported):
-    model, out, _, _ = exported
+    _, out, _, _ = exported
     video = frames(t=3, seed=1)
     q1 = QUERIES[[0, 2]]
     (tracks, vis, _), _ = onnx_online(out, video, q1)  # Q = 2, B = 1

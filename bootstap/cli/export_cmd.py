@@ -32,8 +32,9 @@ def load_training_checkpoint(path: Path, which: str = "teacher"):
 
 def export_onnx(model, args) -> int:
     try:
-        from model import onnx_export
         import onnx  # noqa: F401
+
+        from model import onnx_export
         if args.exporter == "dynamo":
             import onnxscript  # noqa: F401
     except ImportError as e:
@@ -64,8 +65,9 @@ def export_onnx(model, args) -> int:
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="bootstap export", description=(
         "Read any checkpoint (official tapnext_ckpt.npz / bootstapnext_ckpt.npz, official torch .pt/.ckpt, or a "
-        "bootstap checkpoint, or a training run / checkpoint directory) and write it as the project format, the official torch state dict, or the official "
-        "JAX npz layout."))
+        "bootstap checkpoint, or a training run / checkpoint directory) and write it as the project format, the "
+        "official torch state dict, or the official JAX npz layout; with --online, as an ONNX graph of the "
+        "per-frame online step."))
     p.add_argument("input")
     p.add_argument("output")
     p.add_argument("--student", action="store_true",

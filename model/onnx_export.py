@@ -32,12 +32,16 @@ stateless first call of `TAPNext.forward`.
 
 Queries at later frames are exact. Online, TAPNext shifts each query time by the step: a track
 whose query frame is still ahead gets the learned unknown token [U], the query token at its frame,
-the mask token after it (§A.4). Its tube's state runs from frame 0 on those [U] tokens (the
-reset is per sequence, not per track), and image tokens attend to it from frame 0, so a late query
-changes nothing but its own token sequence. The graph takes absolute query times plus `step`
-and does the same shift, so every query of the clip must be in `query_points` from step 0, as in
-the PyTorch online tracker (adding a track mid-stream is issue 17 §2). Query times must be
-integers: the query token is chosen by an exact comparison (a non-integer time never gets it).
+the mask token after it (§A.4). Its tube runs from frame 0 on those [U] tokens (the RG-LRU reset is
+per sequence, not per track) and takes part in every frame's attention like any other tube, so the
+online run equals the offline run with the same query set (§A.9). The graph takes absolute query
+times plus `step` and does the same shift, so every query of the clip must be in `query_points`
+from step 0, as in the PyTorch online tracker (adding a track mid-stream is issue 17 §2). Query
+times must be integers: the query token is chosen by an exact comparison (a non-integer time never
+gets it), and the shift is done in float32 (exact up to 2^24 frames).
+
+Both state tensors keep tubes on axis 1 ([B, N, ...], image tubes then one per query, in order),
+the official per-tube layout with the batch axis split off.
 
 Exporter: `torch.onnx.export(..., dynamo=True)` (torch.export + onnxscript), opset 18 by
 default; `dynamo=False` selects the TorchScript exporter (same graph contract) as a fallback.
@@ -49,8 +53,8 @@ What the wrapper changes for export, all forward-identical (tests/test_onnx.py c
   the one-frame scan is `x + a * h` instead of the in-place `out=` loop and the autograd
   `SqrtBoundDerivative` (whose forward is a plain sqrt);
 - the query positional embedding is the model's 4-neighbour gather (`TAPNext.query_embedding`),
-  so the official 5-D `grid_sample` over a table copied per batch element (which the exporters
-  reject, google-deepmind/tapnet issues 79/84/143) does not occur.
+  so the official 5-D `grid_sample` over a table copied per batch element (reported to break the
+  exporters in google-deepmind/tapnet issues 79/84/143; not re-tested here) does not occur.
 """
 
 from __future__ import annotations

@@ -9,7 +9,6 @@ from bootstap.cli import main as cli_main
 from bootstap.data.inspect import main
 
 from media_files import NS, T0, mono16_raw, pattern, ros2_rgb_stream, truncate, write_foxglove_pb, write_mp4, write_ros2
-                                         write_mp4, write_ros2)
 
 
 def test_mcap_json_and_table(tmp_path, capsys):

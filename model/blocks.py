@@ -226,12 +226,15 @@ class SelfAttention(nn.Module):
         nn.init.xavier_uniform_(self.out_proj.weight)
         nn.init.zeros_(self.out_proj.bias)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, attn_mask: torch.Tensor | None = None) -> torch.Tensor:
+        """x [*lead, N, C]; attn_mask bool broadcastable to [*lead, 1, N, N] (True: query row may attend key column)."""
         *lead, n, c = x.shape
         h = self.num_heads
         qkv = F.linear(x, self.in_proj_weight, self.in_proj_bias).view(-1, n, 3, h, c // h)
         q, k, v = qkv.permute(2, 0, 3, 1, 4).unbind(0)  # each [M, H, N, d]
-        out = F.scaled_dot_product_attention(q, k, v)
+        if attn_mask is not None:
+            attn_mask = attn_mask.expand(*lead, 1, n, n).reshape(-1, 1, n, n)
+        out = F.scaled_dot_product_attention(q, k, v, attn_mask=attn_mask)
         return self.out_proj(out.transpose(1, 2).reshape(*lead, n, c))
 
 
@@ -255,8 +258,8 @@ class ViTBlock(nn.Module):
         self.ln_2 = nn.LayerNorm(width, eps=1e-6)
         self.mlp = ViTMLP(width, 4 * width)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        x = x + self.self_attention(self.ln_1(x))
+    def forward(self, x: torch.Tensor, attn_mask: torch.Tensor | None = None) -> torch.Tensor:
+        x = x + self.self_attention(self.ln_1(x), attn_mask)
         return x + self.mlp(self.ln_2(x))
 
 
@@ -267,7 +270,9 @@ class TRecViTBlock(nn.Module):
         self.ssm_block = ResidualBlock(width, num_heads, lru_width, 2.0 / depth, forget_gate_clip)
         self.vit_block = ViTBlock(width, num_heads)
 
-    def forward(self, x: torch.Tensor, cache: RecurrentBlockCache | None = None):
-        """x [B, T, N, C] -> ([B, T, N, C], cache). SSM over T per token, attention over N per frame."""
+    def forward(self, x: torch.Tensor, cache: RecurrentBlockCache | None = None,
+                attn_mask: torch.Tensor | None = None):
+        """x [B, T, N, C] -> ([B, T, N, C], cache). SSM over T per token, attention over N per frame
+        (restricted by attn_mask, see `SelfAttention`)."""
         x, cache = self.ssm_block(x, cache)
-        return self.vit_block(x), cache
+        return self.vit_block(x, attn_mask), cache

@@ -177,6 +177,14 @@ class TAPNext(nn.Module):
         tokens = torch.where(at_query[..., None], query_tok, mask_tok)
         return torch.where(unknown[..., None], self.unknown_token[:, :, None], tokens)
 
+    @staticmethod
+    def attention_mask(hw: int, hidden_points: torch.Tensor) -> torch.Tensor:
+        """[B, Q] hidden flags -> bool [B, 1, 1, N, N] (N = hw + Q): key j is seen by query i unless j is
+        hidden and i is not (hidden tokens see everything; image tokens are never hidden)."""
+        b = hidden_points.shape[0]
+        hidden = torch.cat([hidden_points.new_zeros(b, hw, dtype=torch.bool), hidden_points.bool()], 1)
+        return (~hidden[:, None, :] | hidden[:, :, None])[:, None, None]
+
     # ------------------------------------------------------------------ heads
     def prediction_heads(self, x: torch.Tensor) -> HeadOutputs:
         with torch.autocast(x.device.type, enabled=False):
@@ -188,11 +196,14 @@ class TAPNext(nn.Module):
             return HeadOutputs(tracks, track_logits, self.visible_head(x))
 
     # ------------------------------------------------------------------ forward
-    def forward(self, video, query_points=None, state=None, return_intermediates=False):
+    def forward(self, video, query_points=None, state=None, return_intermediates=False, hidden_points=None):
         """video [B, T, H, W, 3] in [-1, 1]; query_points [B, Q, 3] (t, y, x) model pixels.
 
         Returns (tracks [B,T,Q,2] (y,x), track_logits, visible_logits [B,T,Q,1], state), plus a
         list of HeadOutputs for every block (before the final norm) when return_intermediates.
+        hidden_points [B, Q] bool: point tokens no other token attends to (they still attend to
+        every token, themselves included), so they change nothing else; None: all are seen.
+        The online session (`model.online`) uses them for its unknown-token template tube.
         """
         b, t = video.shape[:2]
         img, h, w = self._patchify(video)
@@ -210,13 +221,14 @@ class TAPNext(nn.Module):
         caches = state.hidden_state if state is not None and state.hidden_state is not None else [None] * len(self.blocks)
         if len(caches) != len(self.blocks):
             raise ValueError(f"state has {len(caches)} layers, the model has {len(self.blocks)}")
+        mask = None if hidden_points is None else self.attention_mask(hw, hidden_points.to(x.device))
         new_caches, intermediates = [], []
         remat = self.use_checkpointing and torch.is_grad_enabled()
         for blk, cache in zip(self.blocks, caches):
             if remat:
-                x, c = checkpoint(blk, x, cache, use_reentrant=False)
+                x, c = checkpoint(blk, x, cache, mask, use_reentrant=False)
             else:
-                x, c = blk(x, cache)
+                x, c = blk(x, cache, mask)
             new_caches.append(c)
             if return_intermediates:
                 intermediates.append(self.prediction_heads(x[:, :, hw:]))

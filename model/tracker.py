@@ -3,6 +3,10 @@
 Queries are (t, x, y) in input pixels and tracks [Q, T, 2] come back as (x, y) input pixels,
 with visibility [Q, T]: the public convention of `model.frames`, which also does every
 conversion to and from the model (resize, [-1, 1], raster scaling, axis order).
+
+`Tracker.track` tracks a whole video (online frame by frame, or offline); queries at later
+frames are fine either way. `Tracker.session` (`model.online.OnlineSession`) tracks a live
+stream one frame at a time and takes new queries, and drops old ones, between frames.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import torch
 
 from model.frames import model_frames, queries_to_model, tracks_from_model
 from model.heads import tracker_certainty
+from model.online import OnlineSession, check_queries
 from model.tapnext import TAPNext
 
 
@@ -84,11 +89,7 @@ class Tracker:
 
     # ------------------------------------------------------------------ helpers
     def _model_queries(self, queries_txy: np.ndarray, size: tuple[int, int]) -> torch.Tensor:
-        q = np.asarray(queries_txy, np.float32).reshape(-1, 3)
-        if not np.all(np.isfinite(q)):
-            raise ValueError("queries contain non-finite values")
-        if np.any(q[:, 0] != np.round(q[:, 0])) or np.any(q[:, 0] < 0):
-            raise ValueError("query times must be non-negative integers (frame indices)")
+        q = check_queries(queries_txy)
         if self.support_grid:
             q = np.concatenate([q, grid_points(size, self.support_grid)], 0)
         return torch.from_numpy(queries_to_model(q, size, self.model.image_size))[None].to(self.device)
@@ -102,12 +103,14 @@ class Tracker:
         finally:
             self.model.train(was_training)
 
-    def _step(self, frames: torch.Tensor, queries: torch.Tensor | None, state, online: bool = False):
+    def _step(self, frames: torch.Tensor, queries: torch.Tensor | None, state, online: bool = False,
+              hidden: torch.Tensor | None = None):
         """(tracks [T, Q, 2] (y, x) model px, visible prob [T, Q], visible [T, Q], state)."""
         model = self._frame_model if online else self.model
+        kw = {} if hidden is None else {"hidden_points": hidden}
         with torch.inference_mode(), torch.autocast(self.device.type, dtype=self.autocast_dtype or torch.bfloat16,
                                                     enabled=self.autocast_dtype is not None):
-            tracks, logits, vis, state = model(frames[None], queries, state)
+            tracks, logits, vis, state = model(frames[None], queries, state, **kw)
         tracks, prob = tracks.float(), torch.sigmoid(vis.float())[..., 0]
         if self.use_certainty:  # the certainty window lives in coordinate-head bins
             bins = tracks / tracks.new_tensor(self.model.bin_size)
@@ -143,6 +146,30 @@ class Tracker:
         return self._finish(*(torch.cat(p, 1) for p in zip(*parts)), size)
 
     # ------------------------------------------------------------------ API
+    def session(self, queries=None, reserve: int = 0, template: bool = True) -> OnlineSession:
+        """An online session: `step(frame)` one frame at a time, with queries added and removed mid-stream.
+
+            s = tracker.session([[0, 120, 80]])       # (t, x, y) input pixels; id 0
+            for frame in camera:
+                out = s.step(frame)                   # out.ids, out.tracks [Q, 2] (x, y), out.visible
+                if saw_something:
+                    s.add_queries([[s.next_frame, x, y]])   # starts at the next frame: no replay
+                s.remove_queries([0])                 # frees the track's state
+
+        `Tracker.track(online=True)` is this session with `template=False` (nothing is added).
+        A track added after the first frame starts from the state of a tube that has carried the
+        learned unknown token all along (method.md §A.4): with template=True (default) a hidden
+        one that no other token attends to, so that a session without additions gives exactly
+        `track()`'s numbers and frames before an addition are unchanged by it; the new track and
+        the others after the addition are close to, not equal to, a run given that query at the
+        start (point tokens attend to each other). reserve=k keeps k visible unknown tubes for the
+        first k additions, which are then exactly that run. `add_queries(..., passive=True)` adds
+        a track the others never attend to (they are unchanged by it, exactly). Removing tracks
+        frees their state; the rest stay close to a run that never had them. `model.online` has
+        the details, bench/RESULTS.md "Queries added mid-stream" the measured differences.
+        """
+        return OnlineSession(self, queries, reserve=reserve, template=template)
+
     def track(self, video: np.ndarray | str | Path | Iterable[np.ndarray], queries: np.ndarray,
               online: bool = True) -> TrackResult:
         """Track `queries` (t, x, y input pixels) through `video` (frames, array or file path)."""
@@ -153,17 +180,14 @@ class Tracker:
         with self._eval_mode():
             if not online:
                 return self._offline(np.asarray(list(video) if not isinstance(video, np.ndarray) else video), queries)
-            state, size, q = None, None, None
-            out = []
-            for frame in video:
-                if state is None:
-                    size = tuple(frame.shape[:2])
-                    q = self._model_queries(queries, size)
-                elif frame.shape[:2] != size:
-                    raise ValueError(f"frame size changed from {size} to {frame.shape[:2]}")
-                x = model_frames(np.asarray(frame)[None], self.model.image_size, self.device)
-                tracks, prob, visible, state = self._step(x, q if state is None else None, state, online=True)
-                out.append((tracks[:, :n], prob[:, :n], visible[:, :n]))
-            if state is None:
+            session = self.session(queries, template=False)
+            steps = [session.step(frame) for frame in video]
+            if not steps:
                 raise ValueError("video has no frames")
-            return self._finish(*(torch.cat(p, 0) for p in zip(*out)), size)
+            t = len(steps)
+
+            def per_frame(key: str, *tail: int) -> np.ndarray:  # [Q, ...] per frame -> [Q, T, ...]
+                return np.ascontiguousarray(np.stack([getattr(s, key) for s in steps], 1).reshape(n, t, *tail))
+
+            return TrackResult(tracks=per_frame("tracks", 2), visible=per_frame("visible"),
+                               visible_prob=per_frame("visible_prob"), size=session.size)

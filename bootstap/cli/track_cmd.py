@@ -1,4 +1,10 @@
-"""`bootstap track VIDEO [t,x,y ...]`: predictions (npz + JSON), an overlay video and a contact sheet."""
+"""`bootstap track VIDEO [t,x,y ...]`: predictions (npz + JSON), an overlay video and a contact sheet.
+
+VIDEO can be an MCAP robot log: `bootstap track LOG.mcap --topic /camera/image_raw [t,x,y ...]`
+tracks that camera topic (`bootstap.data.mcap_topic`; without --topic, the log's only camera
+topic) and adds each frame's log_time, publish_time and header stamp (int64 ns) to the npz and
+JSON, so the tracks can be joined with the robot's other topics.
+"""
 
 from __future__ import annotations
 
@@ -12,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from augment.affine import inside_view
+from bootstap.data.inputs import sniff
 from bootstap.evaluation.viz import contact_sheet, draw_tracks, write_png, write_video
 from model.checkpoint import CheckpointError
 from model.tracker import Tracker, grid_points, iter_video_frames
@@ -58,11 +65,11 @@ def bad_query(queries: np.ndarray, frames: int | None, width: int, height: int) 
     return f"query {queries[bad][0].tolist()} is outside the video ({count}{width}x{height} px)"
 
 
-def output_dir(out: Path | None, video: Path) -> tuple[Path, str | None]:
+def output_dir(out: Path | None, name: str) -> tuple[Path, str | None]:
     """The folder to write, and a note when it is not the obvious one or holds an earlier run."""
     if out is not None:
         return out, (f"overwriting the earlier tracks in {out}" if (out / "tracks.npz").exists() else None)
-    base = Path("outputs/track") / video.stem
+    base = Path("outputs/track") / name
     if not base.exists() or not any(base.iterdir()):
         return base, None
     n = 2
@@ -72,15 +79,32 @@ def output_dir(out: Path | None, video: Path) -> tuple[Path, str | None]:
     return new, f"{base} holds an earlier run: writing {new} (--out DIR to choose)"
 
 
+def read_video(path: Path, max_frames: int | None, n_frames: int | None) -> np.ndarray:
+    from bootstap.runtime.progress import bar
+
+    frames = []
+    for i, f in enumerate(bar(iter_video_frames(path), "decode", n_frames, "frame")):
+        if max_frames is not None and i >= max_frames:
+            break
+        frames.append(f)
+    if not frames:
+        raise ValueError(f"{path}: no decodable frames")
+    return np.stack(frames)
+
+
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="bootstap track", description=(
-        "Track points through a video. Queries are 't,x,y': frame index, then x and y in input pixels "
-        "(raster convention: the top-left pixel's centre is 0.5,0.5). Without queries, a grid at frame 0."))
-    p.add_argument("video", type=Path)
+        "Track points through a video, or through one camera topic of an MCAP robot log. Queries are 't,x,y': "
+        "frame index, then x and y in input pixels (raster convention: the top-left pixel's centre is 0.5,0.5). "
+        "Without queries, a grid at frame 0."))
+    p.add_argument("video", type=Path, help="a video file or an MCAP log")
     p.add_argument("queries", nargs="*", type=parse_query)
+    p.add_argument("--topic", default=None,
+                   help="MCAP: the camera topic to track (default: the log's only camera topic)")
     p.add_argument("--checkpoint", default=None, help="any checkpoint `bootstap export` reads (default: bundled)")
     p.add_argument("--grid", type=int, default=8, help="n x n query grid at frame 0 when no queries are given")
-    p.add_argument("--out", type=Path, default=None, help="output folder (default outputs/track/<video name>)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="output folder (default outputs/track/<video name>, MCAP: <log name>-<topic>)")
     p.add_argument("--offline", action="store_true", help="whole clip at once instead of frame by frame")
     p.add_argument("--certainty", action="store_true", help="occlusion by visibility x certainty (method §A.8)")
     p.add_argument("--support-grid", type=int, default=0, help="n x n support points tracked jointly, not output")
@@ -90,46 +114,64 @@ def main(argv: list[str]) -> int:
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
 
+    if not args.video.is_file():
+        return fail(f"{args.video}: no such video file")
+    log = None
+    if sniff(str(args.video)) == "mcap":
+        from bootstap.data.mcap_topic import McapTopic
+
+        try:  # topic chosen and indexed (timestamps, frame count) before any image is decoded
+            log = McapTopic(args.video, args.topic)
+        except ValueError as e:
+            return fail(str(e))
+        n_frames, width, height = log.frames, log.width, log.height
+    elif args.topic is not None:
+        return fail(f"--topic is for MCAP logs; {args.video} is a video file")
+    else:
+        try:  # the queries are checked against the container's size and length before anything is decoded
+            n_frames, width, height = probe(args.video)
+        except ValueError as e:
+            return fail(str(e))
+    try:
+        return _track(args, log, n_frames, width, height)
+    finally:
+        if log is not None:
+            log.close()
+
+
+def fail(msg: str) -> int:
+    print(f"bootstap track: {msg}", file=sys.stderr)
+    return 2
+
+
+def _track(args: argparse.Namespace, log, n_frames: int | None, width: int, height: int) -> int:
+    """Everything after the input is open: check queries, load, decode, track, write."""
     from bootstap.runtime.progress import bar
 
-    if not args.video.is_file():
-        print(f"bootstap track: {args.video}: no such video file", file=sys.stderr)
-        return 2
-    try:  # the queries are checked against the container's size and length before anything is decoded
-        n_frames, width, height = probe(args.video)
-    except ValueError as e:
-        print(f"bootstap track: {e}", file=sys.stderr)
-        return 2
     if args.max_frames is not None and n_frames is not None:
         n_frames = min(n_frames, args.max_frames)
     queries = np.array(args.queries, np.float32) if args.queries else grid_points((height, width), args.grid)
     problem = bad_query(queries, n_frames, width, height)
     if problem:
-        print(f"bootstap track: {problem}", file=sys.stderr)
-        return 2
+        return fail(problem)
     try:
         model, source = load_model(args.checkpoint)
     except CheckpointError as e:
-        print(f"bootstap track: {e}", file=sys.stderr)
-        return 2
+        return fail(str(e))
+    times: dict[str, np.ndarray] = {}
     try:
-        frames = []
-        for i, f in enumerate(bar(iter_video_frames(args.video), "decode", n_frames, "frame")):
-            if args.max_frames is not None and i >= args.max_frames:
-                break
-            frames.append(f)
+        if log is not None:
+            if log.damage:
+                print(f"bootstap track: {args.video}: {log.damage}; tracking the frames before the damage")
+            video, times = log.read(args.max_frames)
+        else:
+            video = read_video(args.video, args.max_frames, n_frames)
     except ValueError as e:
-        print(f"bootstap track: {e}", file=sys.stderr)
-        return 2
-    if not frames:
-        print(f"bootstap track: {args.video}: no decodable frames", file=sys.stderr)
-        return 2
-    video = np.stack(frames)
+        return fail(str(e))
     size = video.shape[1:3]
     problem = bad_query(queries, len(video), size[1], size[0])  # the container's frame count can be missing
     if problem:
-        print(f"bootstap track: {problem}", file=sys.stderr)
-        return 2
+        return fail(problem)
     tracker = Tracker(model, device=args.device, use_certainty=args.certainty, support_grid=args.support_grid,
                       compile=args.compile)
     t0 = time.perf_counter()
@@ -137,19 +179,24 @@ def main(argv: list[str]) -> int:
                            online=not args.offline)
     elapsed = time.perf_counter() - t0
 
-    out, note = output_dir(args.out, args.video)
+    name = args.video.stem if log is None else f"{args.video.stem}-{log.topic.strip('/').replace('/', '_')}"
+    out, note = output_dir(args.out, name)
     if note:
         print(f"bootstap track: {note}")
     out.mkdir(parents=True, exist_ok=True)
     np.savez(out / "tracks.npz", tracks=result.tracks, visible=result.visible, visible_prob=result.visible_prob,
-             queries=queries)
-    (out / "tracks.json").write_text(json.dumps({
-        "video": str(args.video), "checkpoint": source, "frames": len(video), "size_hw": list(size),
-        "convention": "queries (t, x, y); tracks (x, y) input raster pixels; visible per frame",
-        "queries": queries.tolist(), "tracks": np.round(result.tracks, 3).tolist(),
-        "visible": result.visible.tolist()}))
+             queries=queries, **times)
+    meta = {"video": str(args.video), "checkpoint": source, "frames": len(video), "size_hw": list(size),
+            "convention": "queries (t, x, y); tracks (x, y) input raster pixels; visible per frame"}
+    if log is not None:
+        meta.update(log.describe(), timestamps="per frame, int64 ns; stamp_ns null where a message has no stamp",
+                    log_time_ns=times["log_time_ns"].tolist(), publish_time_ns=times["publish_time_ns"].tolist(),
+                    stamp_ns=[int(v) if v else None for v in times["stamp_ns"]])
+    meta.update(queries=queries.tolist(), tracks=np.round(result.tracks, 3).tolist(), visible=result.visible.tolist())
+    (out / "tracks.json").write_text(json.dumps(meta))
     overlay = draw_tracks(video, result.tracks, result.visible, query_times=queries[:, 0].astype(int))
-    write_video(out / "overlay.mp4", overlay, fps=video_fps(args.video))
+    fps = (log.fps or 20.0) if log is not None else video_fps(args.video)
+    write_video(out / "overlay.mp4", overlay, fps=fps)
     write_png(out / "contact_sheet.png", contact_sheet(overlay))
     print(f"tracked {len(queries)} points over {len(video)} frames in {elapsed:.1f} s "
           f"({len(video) / elapsed:.1f} frames/s, {source}); wrote {out}/tracks.npz, tracks.json, overlay.mp4, "

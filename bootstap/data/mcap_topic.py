@@ -1,0 +1,109 @@
+"""One camera topic of one MCAP recording as a video: `bootstap track LOG.mcap --topic T` reads it here.
+
+    with McapTopic("run1.mcap", "/camera/image_raw") as cam:   # topic None: the file's only camera topic
+        cam.frames, cam.width, cam.height, cam.fps                # known before any image is decoded
+        video, times = cam.read(max_frames=None)                  # uint8 [T, H, W, 3], per-frame timestamps
+
+Frames come in the stream's time order (`mcap_reader`: the capture stamp when it is sane, else
+publish or log time; duplicate stamps dropped), so frame index t of a query is the t-th frame of
+that order. `times` holds, per frame, `log_time_ns` (when the recorder logged it: the clock every
+topic of the file shares, for joining tracks with the robot's other topics), `publish_time_ns`, and
+`stamp_ns` (header.stamp / foxglove timestamp; 0 where a message has none), all int64 ns.
+Every failure is a ValueError with one line naming the file (no such topic, several camera
+topics and none chosen, depth or undecodable topic, frame size changing within the topic).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bootstap.data.mcap_reader import McapFile, StreamIndex, build_indexes, discover, match_topics, read_frames
+from bootstap.data.sampling import estimate_fps
+
+
+class McapTopic:
+    def __init__(self, path: str | Path, topic: str | None = None) -> None:
+        self.path = str(path)
+        try:
+            self._mf = McapFile(self.path)
+        except (OSError, ValueError) as e:
+            raise ValueError(f"{self.path}: {e}") from None
+        try:
+            self.index = self._select(topic)
+            self.topic = self.index.info.topic
+            self.width, self.height = self.index.info.width, self.index.info.height
+            if not self.width:  # compressed images and video packets: the size is in the pixels
+                first = read_frames(self._mf, self.index, [int(self.index.order[0])])
+                self.height, self.width = next(iter(first.values())).shape[:2]
+        except Exception:
+            self.close()
+            raise
+
+    def _select(self, topic: str | None) -> StreamIndex:
+        streams, skipped, built = discover(self._mf)
+        names = ", ".join(s.topic for s in streams) or "none"
+        if topic is None:
+            if len(streams) != 1:
+                if not streams:
+                    why = "; ".join(f"{t}: {r}" for t, r in skipped)
+                    raise ValueError(f"{self.path}: no usable camera topic" + (f" ({why})" if why else ""))
+                raise ValueError(f"{self.path} has {len(streams)} camera topics: {names}; choose one with --topic")
+            chosen = streams[0]
+        else:
+            hits = [s for s in streams if match_topics(s.topic, [topic])]
+            if len(hits) != 1:
+                why = dict(skipped).get(topic)
+                if why:
+                    raise ValueError(f"{self.path}: topic {topic} cannot be tracked: {why}")
+                what = "matches several" if hits else "is not one of the"
+                raise ValueError(f"{self.path}: --topic {topic} {what} camera topics ({names})")
+            chosen = hits[0]
+        idx = built.get(chosen.topic) or build_indexes(self._mf, [chosen.topic]).get(chosen.topic)
+        if idx is None or len(idx) == 0:
+            raise ValueError(f"{self.path}: topic {chosen.topic} has no readable frames"
+                             + (f" ({self._mf.damage})" if self._mf.damage else ""))
+        return idx
+
+    @property
+    def frames(self) -> int:
+        return len(self.index)
+
+    @property
+    def fps(self) -> float | None:
+        return estimate_fps(self.index.timestamps)
+
+    @property
+    def damage(self) -> str | None:
+        return self._mf.damage
+
+    def read(self, max_frames: int | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """(RGB uint8 [T, H, W, 3] in time order, {'log_time_ns', 'publish_time_ns', 'stamp_ns': int64 [T]})."""
+        order = self.index.order[:max_frames] if max_frames is not None else self.index.order
+        try:
+            got = read_frames(self._mf, self.index, order)
+        except ValueError as e:
+            raise ValueError(f"{self.path}: topic {self.topic}: {e}") from None
+        frames = [got[int(o)] for o in order]
+        sizes = {f.shape[:2] for f in frames}
+        if len(sizes) > 1:
+            raise ValueError(f"{self.path}: topic {self.topic}: the frame size changes within the topic "
+                             f"({', '.join(f'{w}x{h}' for h, w in sorted(sizes))})")
+        times = {"log_time_ns": self.index.log_ns[order], "publish_time_ns": self.index.publish_ns[order],
+                 "stamp_ns": self.index.stamp_ns[order]}
+        return np.stack(frames), {k: np.asarray(v, np.int64) for k, v in times.items()}
+
+    def describe(self) -> dict[str, Any]:
+        """JSON fields for the outputs: the log, the topic and the clock that orders its frames."""
+        return {"log": self.path, "topic": self.topic, "frame_order_clock": self.index.clock}
+
+    def close(self) -> None:
+        self._mf.close()
+
+    def __enter__(self) -> "McapTopic":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()

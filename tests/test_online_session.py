@@ -23,6 +23,15 @@ N = np.array([[4, 60, 20], [6, 25, 40]], np.float32)  # added at frame 4 (one of
 T_ADD = 4
 
 
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    """One intra-op thread: these many tiny per-frame steps ran ~80x slower with conftest's 2 on a busy 2-core box."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 @pytest.fixture(scope="module")
 def runs():
     """(tracker, track(A), track(A + N) with N's query frames given at frame 0)."""
@@ -154,3 +163,27 @@ def test_session_errors_and_support_grid():
     lone.step(FRAMES[0])
     with pytest.raises(ValueError, match="no unknown-token tube"):
         lone.add_queries([[1, 5, 5]])
+
+
+def test_bundled_model_on_real_footage(shared_videos):
+    from model.tracker import grid_points, iter_video_frames
+    from model.weights import SMALL_SYNTHETIC, load_model
+
+    if not SMALL_SYNTHETIC.is_file():
+        pytest.skip("bundled model absent")
+    frames = np.stack([f for _, f in zip(range(16), iter_video_frames(shared_videos / "cat.mp4"))])
+    tr = Tracker(load_model()[0])
+    a = grid_points(frames.shape[1:3], 3, margin=40)
+    n = np.array([[8, 100, 200], [8, 250, 300], [11, 180, 120]], np.float32)
+    base, ref = tr.track(frames, a), tr.track(frames, np.concatenate([a, n]))
+    s = tr.session(a)
+    out = [s.step(f) for f in frames[:8]]
+    s.add_queries(n)
+    out += [s.step(f) for f in frames[8:]]
+    got = np.stack([o.tracks for o in out[8:]], 1)
+    assert np.array_equal(np.stack([o.tracks for o in out[:8]], 1), base.tracks[:, :8])
+    d_new = np.linalg.norm(got[9:] - ref.tracks[9:, 8:], axis=-1)
+    d_old = np.linalg.norm(got[:9] - ref.tracks[:9, 8:], axis=-1)
+    # measured here: median 0.0026 px (new, max 0.005) and 0.027 px (originals, max 5.3) against the
+    # reference; over whole clips bench/midstream_bench.py gives medians 0.04-0.07 px and 0.12-0.5 px
+    assert np.median(d_new) < 0.03 and np.median(d_old) < 0.3

@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 import torch
 from media_files import NS, T0, jpeg, pattern, ros2_rgb_stream, write_mp4, write_ros2
 
@@ -12,6 +13,15 @@ from model.checkpoint import export_checkpoint
 from model.tracker import Tracker
 
 DT = NS // 10
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    """One intra-op thread for the tiny model's per-frame steps (conftest's 2 are far slower on a busy box)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
 
 
 def tiny():

@@ -135,9 +135,9 @@ class OnlineSession:
         self._sync()
         return ids
 
-    def remove_queries(self, ids: Iterable[int]) -> None:
+    def remove_queries(self, ids: Iterable[int] | int) -> None:
         """Stop tracking these ids and free their state (the other tracks keep theirs)."""
-        ids = {int(i) for i in np.atleast_1d(np.asarray(list(ids) if not np.isscalar(ids) else [ids]))}
+        ids = {int(i) for i in np.atleast_1d(np.asarray(ids if np.isscalar(ids) else list(ids), dtype=np.int64))}
         unknown = ids - set(self.ids.tolist())
         if unknown:
             raise ValueError(f"no track with id {min(unknown)} (current ids: {self.ids.tolist()})")

@@ -10,8 +10,11 @@ from model.tapnext import TAPNext, TAPNextConfig
 log = logging.getLogger(__name__)
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
-SMALL_SYNTHETIC = WEIGHTS_DIR / "small-synthetic.pt"
-SMALL_FINETUNED = WEIGHTS_DIR / "small-finetuned-real.pt"
+SMALL_SYNTHETIC = WEIGHTS_DIR / "small-synthetic.pt"  # generator pretraining: static-level (README model card)
+SMALL_FINETUNED = WEIGHTS_DIR / "small-finetuned-real.pt"  # its BootsTAP finetune: no better
+EGO_SMALL = WEIGHTS_DIR / "ego-small.pt"  # camera-motion pretraining (experiment=pretrain_ego)
+EGO_FINETUNED = WEIGHTS_DIR / "ego-small-finetuned.pt"  # its BootsTAP finetune on real footage
+DEFAULT = EGO_SMALL  # what runs when no checkpoint is given (the best of the bundled files, docs/results.md §3)
 
 # The size of the bundled small model (and of the random fallback when it is absent).
 SMALL_CONFIG = TAPNextConfig(image_size=(64, 64), width=128, patch_size=(8, 8), num_heads=4, lru_width=256,
@@ -25,10 +28,10 @@ def load_model(checkpoint: str | Path | None = None, **overrides) -> tuple[TAPNe
 
     if checkpoint:
         return load_checkpoint(checkpoint, **overrides), str(checkpoint)
-    if SMALL_SYNTHETIC.is_file():
-        log.info("no checkpoint given: using the bundled small model %s", SMALL_SYNTHETIC)
-        return load_checkpoint(SMALL_SYNTHETIC, **overrides), str(SMALL_SYNTHETIC)
+    if DEFAULT.is_file():
+        log.info("no checkpoint given: using the bundled small model %s", DEFAULT)
+        return load_checkpoint(DEFAULT, **overrides), str(DEFAULT)
     log.warning("no checkpoint given and the bundled model %s is absent: using a RANDOMLY INITIALISED small "
-                "TAPNext; its tracks are meaningless until it is trained", SMALL_SYNTHETIC)
+                "TAPNext; its tracks are meaningless until it is trained", DEFAULT)
     cfg = TAPNextConfig(**{**SMALL_CONFIG.__dict__, **overrides})
     return cfg.build(), "random-init small model"

@@ -4,10 +4,10 @@ import pytest
 import torch
 
 from model.checkpoint import load_checkpoint
-from model.weights import SMALL_CONFIG, SMALL_FINETUNED, SMALL_SYNTHETIC, load_model
+from model.weights import DEFAULT, EGO_FINETUNED, EGO_SMALL, SMALL_CONFIG, SMALL_FINETUNED, SMALL_SYNTHETIC, load_model
 
 
-@pytest.mark.parametrize("path", [SMALL_SYNTHETIC, SMALL_FINETUNED], ids=lambda p: p.name)
+@pytest.mark.parametrize("path", [SMALL_SYNTHETIC, SMALL_FINETUNED, EGO_SMALL, EGO_FINETUNED], ids=lambda p: p.name)
 def test_bundled_checkpoint_loads_with_the_documented_size(path):
     if not path.is_file():
         pytest.skip(f"{path} is not in this checkout")
@@ -29,5 +29,21 @@ def test_finetuned_checkpoint_is_a_finetune_of_the_default():
     assert a.keys() == b.keys()
     rel = [float((a[k] - b[k]).norm() / a[k].norm().clamp_min(1e-12)) for k in a if a[k].is_floating_point()]
     assert 0 < max(rel) < 0.5  # moved, but close to its initialisation (100 steps at lr 2e-4)
-    model, source = load_model()
-    assert source == str(SMALL_SYNTHETIC)  # the default stays the pretrained model
+
+
+@pytest.mark.parametrize("init, tuned", [(SMALL_SYNTHETIC, SMALL_FINETUNED), (EGO_SMALL, EGO_FINETUNED)],
+                         ids=["small", "ego"])
+def test_each_finetune_is_close_to_its_start(init, tuned):
+    if not (init.is_file() and tuned.is_file()):
+        pytest.skip("bundled checkpoints are not in this checkout")
+    a, b = load_checkpoint(init).state_dict(), load_checkpoint(tuned).state_dict()
+    rel = [float((a[k] - b[k]).norm() / a[k].norm().clamp_min(1e-12)) for k in a if a[k].is_floating_point()]
+    assert 0 < max(rel) < 0.5
+
+
+def test_the_default_is_the_ego_model():
+    if not DEFAULT.is_file():
+        pytest.skip(f"{DEFAULT} is not in this checkout")
+    assert DEFAULT in (EGO_SMALL, EGO_FINETUNED)
+    _, source = load_model()
+    assert source == str(DEFAULT)

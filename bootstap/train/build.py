@@ -16,7 +16,7 @@ from bootstap.runtime.dist import DistInfo
 from bootstap.train.state import TrainState
 from bootstap.train.teacher import EmaTeacher
 from bootstap.train.train_config import TrainConf
-from model.weights import SMALL_SYNTHETIC, load_model
+from model.weights import DEFAULT, load_model
 
 log = logging.getLogger("bootstap")
 
@@ -46,9 +46,9 @@ def build_model(cfg: TrainConf):
         from model.tapnext import TAPNextConfig
 
         return TAPNextConfig(**size, **overrides).build(), "random init (model.random_init)"
-    if m.checkpoint is None and not SMALL_SYNTHETIC.is_file():
+    if m.checkpoint is None and not DEFAULT.is_file():
         if cfg.trainer.init_checkpoint_required:
-            raise ValueError(f"no model.checkpoint given and the bundled model {SMALL_SYNTHETIC} is absent")
+            raise ValueError(f"no model.checkpoint given and the bundled model {DEFAULT} is absent")
         overrides.update(size)
     return load_model(m.checkpoint, **overrides)
 

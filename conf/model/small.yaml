@@ -1,5 +1,5 @@
 defaults:
   - model_schema
   - _self_
-# null: the bundled small model (model/weights/small-synthetic.pt), or a random small model
+# null: the bundled default (model.weights.DEFAULT: model/weights/ego-small*.pt), or a random small model
 checkpoint: null

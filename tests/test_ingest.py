@@ -45,7 +45,7 @@ def test_ingest_manifest_shards_and_rerun(inputs, tmp_path, capsys):
     assert [s["clips"] for s in m["shards"]] == [2, 2]
     assert {s["input"] for s in m["shards"]} == {mcap, mp4}
     assert m["inputs"][mcap]["topics"]["/cam/a"] == {"schema": "sensor_msgs/msg/Image", "encoding": "rgb8", "frames": 20,
-                                                    "clips": 2, "duration_s": 1.6, "clock": "stamp"}
+                                                    "clips": 2, "duration_s": 1.6, "clock": "stamp", "bad_frames": []}
     assert m["inputs"][mp4]["topics"]["video"]["clips"] == 2
     skipped = {s["item"].replace(f"{inputs}/", ""): s["reason"] for s in m["skipped"]}
     assert skipped["broken.mcap"] == "not an MCAP file (InvalidMagic)"

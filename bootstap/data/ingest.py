@@ -99,13 +99,21 @@ def _ingest_mcap(path: str, s: dict[str, Any], writer: ShardWriter, res: dict[st
             if not sels:
                 res["skipped"].append({"item": st.name, "reason": f"too short for a {sampling.length}-frame clip "
                                                                   f"({len(idx) if idx else 0} frames)"})
+            bad: dict[int, str] = {}  # message ordinal -> why it did not decode (one bad frame costs its clips)
             for batch in _batches(sels):
                 try:
-                    frames = read_frames(mf, idx, np.concatenate([idx.order[x.indices] for x in batch]))
+                    frames = read_frames(mf, idx, np.concatenate([idx.order[x.indices] for x in batch]),
+                                         on_error=lambda o, e: bad.setdefault(int(o), av_io.describe_error(e, 120)))
                 except Exception as e:
                     res["skipped"].append({"item": f"{st.name}@{batch[0].timestamps[0]:.3f}s", "reason": f"{type(e).__name__}: {e}"[:200]})
                     continue
                 for x in batch:
+                    lost = [int(idx.order[j]) for j in x.indices if int(idx.order[j]) not in frames]
+                    if lost:
+                        why = bad.get(lost[0], "not in the log")
+                        res["skipped"].append({"item": f"{st.name}@{x.timestamps[0]:.3f}s",
+                                               "reason": f"{len(lost)} undecodable frame(s) (first: message {lost[0]}: {why})"})
+                        continue
                     try:
                         clip = cut_clip(lambda j: frames[int(idx.order[j])], idx.timestamps, sampling,
                                         start_index=x.start, source=st.name)
@@ -115,7 +123,11 @@ def _ingest_mcap(path: str, s: dict[str, Any], writer: ShardWriter, res: dict[st
                     except Exception as e:  # e.g. the resolution changes inside the clip
                         res["skipped"].append({"item": f"{st.name}@{x.timestamps[0]:.3f}s", "reason": av_io.describe_error(e, 200)})
             res["topics"][st.topic] = {"schema": st.schema, "encoding": st.encoding, "frames": len(idx) if idx else 0,
-                                       "clips": n_clips, "duration_s": round(dur, 6), "clock": idx.clock if idx else None}
+                                       "clips": n_clips, "duration_s": round(dur, 6), "clock": idx.clock if idx else None,
+                                       "bad_frames": sorted(bad)}
+            if bad:
+                res["skipped"].append({"item": st.name, "reason": f"{len(bad)} undecodable frame(s) dropped "
+                                                                  f"(messages {', '.join(map(str, sorted(bad)[:8]))})"})
             res["clips"] += n_clips
             res["duration_s"] += dur
 

@@ -23,7 +23,7 @@ import dataclasses
 import fnmatch
 import logging
 from pathlib import Path
-from typing import Any, Iterable, Iterator
+from typing import Any, Callable, Iterable, Iterator
 
 import numpy as np
 from mcap.reader import NonSeekingReader, make_reader
@@ -225,6 +225,32 @@ def _probe_reason(first: CameraMessage, topic: str) -> str | None:
     return None
 
 
+PROBE_MESSAGES = 8  # a topic is refused only when none of its first few frames decodes
+
+
+def _probe(mf: McapFile, messages: Iterable[tuple[Any, Any, Any]], topic: str) -> tuple[CameraMessage | None, str | None]:
+    """(a decodable early message, None) or (None, why the topic cannot be read): one corrupt first
+    frame does not refuse a topic; a structural problem (depth, unsupported codec) does at once."""
+    first, why = None, "no messages"
+    for k, (sc, ch, msg) in enumerate(messages):
+        if k >= PROBE_MESSAGES:
+            break
+        try:
+            cm = mf.decode(sc, ch, msg.data)
+        except Exception as e:
+            why = f"undecodable message ({type(e).__name__}: {e})"[:200]
+            continue
+        first = first or cm
+        why = _probe_reason(cm, topic)
+        if why is None:
+            return cm, None
+        if not why.startswith("undecodable first frame"):
+            break
+    if why and why.startswith("undecodable first frame") and first is not None:
+        why = why.replace("undecodable first frame", f"no decodable frame among the first {PROBE_MESSAGES}", 1)
+    return None, why
+
+
 def _accumulate(mf: McapFile, topics: set[str] | None) -> tuple[dict[str, dict], list[tuple[str, str]]]:
     """One pass over the file collecting per-topic times (and the first message) of camera topics."""
     acc: dict[str, dict] = {}
@@ -284,10 +310,7 @@ def discover(mf: McapFile, topics: Iterable[str] | None = None) -> tuple[list[St
             first = None
             if why is None:
                 try:
-                    for sc, ch, msg in mf.messages([channel.topic]):
-                        first = mf.decode(sc, ch, msg.data)
-                        break
-                    why = "no messages" if first is None else _probe_reason(first, channel.topic)
+                    first, why = _probe(mf, mf.messages([channel.topic]), channel.topic)
                 except Exception as e:
                     why = f"unreadable first message ({type(e).__name__}: {e})"[:200]
             if why:
@@ -320,10 +343,13 @@ def build_indexes(mf: McapFile, topics: Iterable[str]) -> dict[str, StreamIndex]
     return {t: _index_from(mf, a) for t, a in acc.items()}
 
 
-def read_frames(mf: McapFile, index: StreamIndex, ordinals: Iterable[int]) -> dict[int, np.ndarray]:
+def read_frames(mf: McapFile, index: StreamIndex, ordinals: Iterable[int],
+                on_error: Callable[[int, Exception], None] | None = None) -> dict[int, np.ndarray]:
     """RGB frames for the given message ordinals of one stream ({ordinal: uint8 [H,W,3]}).
 
-    Raises when a wanted frame cannot be read or decoded.
+    Raises when a wanted frame cannot be read or decoded; with ``on_error(ordinal, error)``, an image
+    message that does not decode is reported there and left out of the result instead (one bad frame
+    costs that frame), and frames that never arrive are simply absent.
     """
     need = sorted({int(o) for o in ordinals})
     if not need:
@@ -354,13 +380,18 @@ def read_frames(mf: McapFile, index: StreamIndex, ordinals: Iterable[int]) -> di
             dec = dec or PacketDecoder(cm.fmt)
             out.update((t, f) for t, f in dec.decode(cm.data, o) if t in wanted)
         elif o in wanted:
-            out[o] = mf.decode(schema, channel, msg.data).to_rgb()
+            try:
+                out[o] = mf.decode(schema, channel, msg.data).to_rgb()
+            except Exception as e:  # a corrupt JPEG / PNG, a size that does not match the data
+                if on_error is None:
+                    raise
+                on_error(o, e)
         if o >= last:
             break
     if dec is not None:
         out.update((t, f) for t, f in dec.flush() if t in wanted)
     missing = wanted - out.keys()
-    if missing:
+    if missing and on_error is None:
         raise ValueError(f"{len(missing)} of {len(wanted)} frames unreadable (first: message {min(missing)})"
                          + (f"; {mf.damage}" if mf.damage else ""))
     return out

@@ -23,13 +23,7 @@ N = np.array([[4, 60, 20], [6, 25, 40]], np.float32)  # added at frame 4 (one of
 T_ADD = 4
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """One intra-op thread: these many tiny per-frame steps ran ~80x slower with conftest's 2 on a busy 2-core box."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")

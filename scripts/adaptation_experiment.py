@@ -164,7 +164,12 @@ def main() -> int:
               gen_args=gen_args)
     results = {f"before ({args.init.stem})": evaluate("before", args.init, **ev)}
     for name, run in run_dirs.items():
-        results[f"after: {name}"] = evaluate(name, run / "export" / "teacher.pt", **ev)
+        ckpt = run / "export" / "teacher.pt"
+        if name == "no_ema":  # its EMA teacher is the frozen start: score the student trained against it
+            ckpt = run / "export" / "student.pt"
+            if not ckpt.is_file():
+                bootstap("export", str(run), str(ckpt), "--student")
+        results[f"after: {name}"] = evaluate(name, ckpt, **ev)
     (args.out / "results.json").write_text(json.dumps(results, indent=1, default=str))
     plot_curves(run_dirs, REPO / "docs" / "img" / f"finetune{args.tag}_losses.png", ["loss", "real/loss", "keep_rate"])
     plot_curves(run_dirs, REPO / "docs" / "img" / f"finetune{args.tag}_eval.png",

@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 
 import numpy as np
@@ -96,7 +95,7 @@ def test_batchmaker_draws_realtex_with_curriculum(videos):
     assert maker.syn.cfg.length == 2 and maker.syn.cfg.motion_scale == 3.0
     maker.set_step(5)
     assert maker.syn.cfg.length == 4 and maker.syn.cfg.motion_scale == 1.0
-    assert dataclasses.replace(maker.syn.cfg).num_layers == 0
+    assert maker.syn.cfg.num_layers == 0
 
 
 def test_static_baseline_scores_a_still_scene_perfectly():
@@ -126,3 +125,17 @@ def test_pretrain_ego_preset_composes_and_validates():
     validate(conf)
     assert [s["length"] for s in conf.data.curriculum] == [2, 4, 8, 16, 24]
     assert conf.data.generator["num_layers"] == 0 and conf.eval.baselines == ["static", "lk"]
+
+
+def test_realtex_stops_with_one_line_when_no_clip_can_be_made(videos, monkeypatch):
+    import bootstap.data.real_texture_source as rts
+    from bootstap.data.types import NoUsableData
+
+    def flat(*a, **k):
+        raise ValueError("no trackable point: the pool frames are too flat (lower min_texture)")
+
+    monkeypatch.setattr(rts, "make_real_texture_clip", flat)
+    src = RealTextureSource(videos, realtex_config((48, 48), 4, 8, {}), frames_per_video=2)
+    with pytest.raises(NoUsableData, match="50 clips in a row could not be made .*too flat"):
+        next(iter(src))
+    assert src.skips.total == 50

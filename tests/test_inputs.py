@@ -120,7 +120,8 @@ def test_train_validation_accepts_brace_shards_and_names_missing(tree):
 
 @pytest.mark.parametrize("spec", ["videos/a.mp4", "frames", "shards/real-{000..001}.tar", "shards", "logs/run.mcap"])
 def test_every_spec_through_train_and_eval_unlabeled(tree, tmp_path, spec):
-    """`bootstap train` takes two steps on each kind and `eval-unlabeled` scores it (Hydra quoting as printed)."""
+    """`bootstap train` takes two steps with real clips of each kind, and `eval-unlabeled` scores the same
+    spec with the exported teacher (Hydra quoting as printed in the README)."""
     from bootstap.cli import main as cli
 
     path = str(tree / spec)
@@ -131,7 +132,12 @@ def test_every_spec_through_train_and_eval_unlabeled(tree, tmp_path, spec):
                 "eval=none", "logging.tensorboard=false", f"hydra.run.dir={run}", "trainer.checkpoint_every=2"]) == 0
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in rows if "loss" in r][-1] == 2
-    assert all(r.get("real/weight", 1.0) > 0 for r in rows if "loss" in r)
+    assert all("real/loss" in r and "keep_rate" in r for r in rows if "loss" in r)  # the real stream was drawn
+    out = tmp_path / "unlabeled"
+    assert cli(["eval-unlabeled", f"data.real=['{path}']", f"data.clip_len={T}", "data.max_clips=1",
+                "eval.num_queries=8", f"model.checkpoint={run / 'export' / 'teacher.pt'}", f"hydra.run.dir={out}",
+                "device=cpu"]) == 0
+    assert json.loads((out / "metrics.json").read_text())["num_clips"] == 1
 
 
 def test_ingest_reports_what_it_does_not_take(tree, tmp_path, capsys):

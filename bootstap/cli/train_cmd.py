@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import sys
 from pathlib import Path
 
 from hydra.core.hydra_config import HydraConfig
@@ -18,7 +17,7 @@ register()
 help_text.register()
 
 
-def _checked(dcfg: DictConfig, prog: str):
+def _checked(dcfg: DictConfig):
     """The typed config after every check (`app.typed`, the warm-up fit, `validate`), before anything is written."""
     from bootstap.runtime.dist import env_info
     from bootstap.train.train_config import TrainConf
@@ -45,7 +44,7 @@ def run(dcfg: DictConfig, run_dir: Path) -> None:
     from bootstap.train.loop import train
     from model.checkpoint import CheckpointError
 
-    cfg = _checked(dcfg, sys.argv[0])
+    cfg = _checked(dcfg)
     run_dir.mkdir(parents=True, exist_ok=True)
     text = OmegaConf.to_yaml(dcfg, resolve=True)
     (run_dir / "config.yaml").write_text(text)  # the resolved config, saved with the run

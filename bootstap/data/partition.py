@@ -18,6 +18,8 @@ from __future__ import annotations
 import dataclasses
 import sys
 
+from bootstap.data.types import SkipLog
+
 
 @dataclasses.dataclass(frozen=True)
 class Reader:
@@ -60,8 +62,6 @@ class SlotSource:
     """
 
     def __init__(self, name: str, rank: int = 0, world_size: int = 1, worker: int = 0, num_workers: int = 1) -> None:
-        from bootstap.data.types import SkipLog
-
         reader_for(rank, world_size, worker, num_workers)  # validate the slot now
         self._slot = (rank, world_size, worker, num_workers)
         self._reader: Reader | None = None

@@ -17,9 +17,10 @@ from typing import Any, Sequence
 
 from bootstap.data.real_texture import RealTextureConfig, load_frame_pool, make_real_texture_clip
 from bootstap.data.synthetic import SPLITS, SyntheticSource
-from bootstap.data.types import SkipLog
+from bootstap.data.types import NoUsableData, SkipLog
 
 _FIELDS = {f.name for f in dataclasses.fields(RealTextureConfig)}
+MAX_FAILURES_IN_A_ROW = 50  # then the frames cannot give clips at all (too flat, too small)
 
 
 def realtex_config(size: tuple[int, int], length: int, num_points: int, overrides: dict[str, Any]) -> RealTextureConfig:
@@ -56,13 +57,21 @@ class RealTextureSource(SyntheticSource):
         return self._pool
 
     def __iter__(self):
+        failed = 0
         while True:
             g = self.global_index(self.index)
             self.index += 1
             try:
-                yield self.make(g)
+                clip = self.make(g)
             except ValueError as e:  # e.g. a flat crop with no trackable point: skip that seed
                 self.skips.skip(f"realtex:{g}", str(e))
+                failed += 1
+                if failed >= MAX_FAILURES_IN_A_ROW:
+                    raise NoUsableData(f"data.texture_videos: {failed} clips in a row could not be made from "
+                                       f"{', '.join(self.videos)} (last: {e})") from None
+                continue
+            failed = 0
+            yield clip
 
     def make(self, global_index: int) -> Any:
         frames, groups = self.pool

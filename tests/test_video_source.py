@@ -182,7 +182,7 @@ def test_corrupt_files_skipped_once_and_all_bad_raises(tmp_path, caplog):
         next(iter(VideoClipSource(tmp_path / "empty_dir_does_not_exist", ClipSampling(length=8))))
 
 
-def test_decode_error_mid_stream_skips_file_once(tmp_path, caplog):
+def test_decode_error_mid_stream_costs_its_frames_once(tmp_path, caplog):
     good = write_video(tmp_path / "good.mp4", 12)
     data = bytearray(write_video(tmp_path / "tmp.mkv", 30, codec="ffv1").read_bytes())
     n = len(data)
@@ -194,10 +194,11 @@ def test_decode_error_mid_stream_skips_file_once(tmp_path, caplog):
     assert src.info(str(tmp_path / "broken.mkv")).num_frames == 9
     clips = take(src, 20)
     broken = [c for c in clips if c.source.endswith("broken.mkv")]
-    assert len(broken) <= 2 and all(indices(c) in ([0, 1, 2], [3, 4, 5]) for c in broken)
-    assert src.skips.total == 1 and src.skips.items[0]["reason"].startswith("decode error")
+    # issue 16: the stream is not dropped; its clips of good frames go on (frame 8 does not decode)
+    assert len(broken) >= 4 and all(indices(c) in ([0, 1, 2], [3, 4, 5]) for c in broken), [indices(c) for c in broken]
+    assert src.skips.total == 1 and src.skips.items[0]["reason"].startswith("damaged: 1 of 9 frames undecodable")
     assert sum("broken.mkv" in r.getMessage() for r in caplog.records) == 1
-    assert src.state_dict()["bad"] == [str(tmp_path / "broken.mkv")]
+    assert src.state_dict()["bad"] == [] and src.state_dict()["damaged"] == {str(tmp_path / "broken.mkv"): 0}
 
 
 def test_resume_next_clips_identical(tmp_path):

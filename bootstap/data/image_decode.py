@@ -4,10 +4,13 @@ Raw buffers follow the ROS `sensor_msgs/Image` conventions (also used by `foxglo
 rows are `step` bytes apart (padding after `width * bytes_per_pixel` is dropped), and
 multi-byte encodings honour `is_bigendian`. Depth encodings raise `DepthImage` and encodings
 that are not camera pictures raise `UnsupportedImage`; both are ValueErrors whose message is the
-reason a reader logs when it skips the stream. See docs/mcap.md §2.1 for the Bayer code map.
+reason a reader logs when it skips the stream. JPEG/PNG/WebP headers are checked against a size cap
+(`check_size`) before any pixel is decoded. See docs/mcap.md §2.1 for the Bayer code map.
 """
 
 from __future__ import annotations
+
+import io
 
 import cv2
 import numpy as np
@@ -20,6 +23,15 @@ class UnsupportedImage(ValueError):
 class DepthImage(UnsupportedImage):
     """The payload is a depth map, not a colour/grey camera picture."""
 
+
+class ImageTooLarge(UnsupportedImage):
+    """The header claims more pixels than `MAX_IMAGE_PIXELS` / `MAX_IMAGE_SIDE` (checked before decoding)."""
+
+
+# A header is checked against these before any pixel is decoded: a damaged or hostile file that claims
+# 60000x60000 would otherwise be a 10 GB allocation (or an OpenCV assertion, above its own 2^30-pixel cap).
+MAX_IMAGE_SIDE = 16384
+MAX_IMAGE_PIXELS = 1 << 26  # 67 Mpx, 8192 x 8192
 
 DEPTH_ENCODINGS = {"16uc1", "32fc1", "16sc1", "32sc1", "64fc1"}
 
@@ -73,6 +85,8 @@ def decode_raw(width: int, height: int, encoding: str, step: int, data: bytes, i
         raise UnsupportedImage(f"unsupported image encoding {encoding!r}")
     if width <= 0 or height <= 0:
         raise UnsupportedImage(f"empty image {width}x{height}")
+    if width > MAX_IMAGE_SIDE or height > MAX_IMAGE_SIDE or width * height > MAX_IMAGE_PIXELS:
+        raise ImageTooLarge(f"raw image of {width}x{height} px, over the cap of {MAX_IMAGE_SIDE} px a side")
     ch, bpc = _LAYOUT[enc]
     row = width * ch * bpc
     step = step or row
@@ -119,6 +133,33 @@ def sniff_format(data: bytes) -> str | None:
     return None
 
 
+def header_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) that a JPEG/PNG/WebP header claims, parsed without decoding any pixel (PIL reads
+    the header lazily; its plugin classes skip PIL's own size warning); None when the header is unreadable."""
+    from PIL import JpegImagePlugin, PngImagePlugin, WebPImagePlugin
+
+    plugin = {"jpeg": JpegImagePlugin.JpegImageFile, "png": PngImagePlugin.PngImageFile,
+              "webp": WebPImagePlugin.WebPImageFile}.get(sniff_format(data) or "")
+    if plugin is None:
+        return None
+    try:
+        with plugin(io.BytesIO(bytes(data))) as im:
+            return int(im.size[0]), int(im.size[1])
+    except Exception:  # a garbled header: the decoder below says what it makes of it
+        return None
+
+
+def check_size(data: bytes) -> None:
+    """Raise `ImageTooLarge` when the header claims more than the caps allow."""
+    size = header_size(data)
+    if size is None:
+        return
+    w, h = size
+    if w > MAX_IMAGE_SIDE or h > MAX_IMAGE_SIDE or w * h > MAX_IMAGE_PIXELS:
+        raise ImageTooLarge(f"{sniff_format(data)} header claims {w}x{h} px, over the cap of "
+                            f"{MAX_IMAGE_SIDE} px a side and {MAX_IMAGE_PIXELS} px in all; not decoded")
+
+
 def decode_compressed(data: bytes, fmt: str = "") -> np.ndarray:
     """Decode a JPEG/PNG (or WebP) file payload to RGB uint8; the `fmt` string only flags depth.
 
@@ -132,7 +173,11 @@ def decode_compressed(data: bytes, fmt: str = "") -> np.ndarray:
         raise DepthImage(f"compressed depth encoding ({fmt!r})")
     if sniff_format(data) is None:
         raise UnsupportedImage(f"not a JPEG/PNG/WebP payload (format {fmt!r})")
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    check_size(data)
+    try:
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    except cv2.error as e:  # OpenCV's own checks (size, corrupt streams) raise instead of returning None
+        raise UnsupportedImage(f"undecodable {sniff_format(data)} payload ({str(e).strip().splitlines()[-1][:120]})") from None
     if img is None:
         raise UnsupportedImage(f"undecodable {sniff_format(data)} payload")
     if img.dtype == np.uint16:

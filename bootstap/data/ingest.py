@@ -2,10 +2,13 @@
 
 Each input (file, or every .mcap/video file under a folder) is one task in a process pool. A
 task cuts consecutive, non-overlapping clips of ``--clip-len`` frames from every camera stream
-(MCAP: each camera topic; video: the first video stream), optionally resampled to ``--fps`` and
+(MCAP: each camera topic; video: the first video stream; an image folder: its frames in natural
+order at 30 fps), optionally resampled to ``--fps`` and
 capped to ``--max-side``, encodes each as an H.264 mp4 and writes it with a JSON record
 (source, topic, start time, fps, size, frame count, per-frame timestamps) into shards named
 ``<input>-<hash>-NNNNNN.tar`` (`shards.ShardWriter`: a shard appears only once complete).
+Frames that do not decode are dropped and clips are cut from the runs of good frames around them
+(`video_scan`); the manifest lists them per stream and the summary line counts them.
 
 ``DIR/manifest.json`` (written atomically after every finished input) lists the shards, clip
 counts, total duration, per-input topics and every skipped input or stream with its reason. An
@@ -31,7 +34,7 @@ import numpy as np
 
 from bootstap.data import av_io
 from bootstap.data.inputs import InputError, classify_one
-from bootstap.data.sampling import clip_starts, cut_clip, estimate_fps, nearest_indices, select_indices
+from bootstap.data.sampling import clip_starts, cut_clip, estimate_fps, select_indices
 from bootstap.data.shards import ShardWriter
 from model.files import atomic_write_json
 from bootstap.data.types import Clip, ClipSampling
@@ -133,53 +136,68 @@ def _ingest_mcap(path: str, s: dict[str, Any], writer: ShardWriter, res: dict[st
 
 
 def _ingest_video(path: str, s: dict[str, Any], writer: ShardWriter, res: dict[str, Any]) -> None:
+    """One video file or image folder: clips from its runs of good consecutive frames (`video_scan`); the
+    frames that do not decode are dropped and listed, a truncated file is named as such."""
+    from bootstap.data.video_scan import RunCutter
+
     sampling = _sampling(s)
-    times = av_io.frame_times(path)
+    state = {"n": 0, "dur": 0.0}
+    times: list[np.ndarray] = []
+
+    def emit(sel: Any, frames: dict[int, np.ndarray]) -> None:
+        try:
+            clip = cut_clip(frames, times[0], sampling, start_index=sel.start, source=path)
+            state["dur"] += _emit(writer, f"video_{state['n']:06d}", clip, {"source": path, "topic": None}, s["fps"])
+            state["n"] += 1
+        except Exception as e:  # e.g. the frame size changes inside the clip
+            res["skipped"].append({"item": f"{path}@{sel.timestamps[0]:.3f}s", "reason": av_io.describe_error(e, 200)})
+
+    def consumer(ts: np.ndarray) -> Any:
+        times.append(ts)
+        return RunCutter(ts, sampling, emit).feed
+
+    sc = _decode_stream(path, sampling, consumer)
+    n, dur = state["n"], state["dur"]
+    note = sc.note()
+    res["topics"]["video"] = {"frames": sc.num_frames, "clips": n, "duration_s": round(dur, 6),
+                              "claimed_frames": sc.claimed, "dropped_frames": sc.dropped}
+    if note:
+        res["skipped"].append({"item": path, "reason": note})
+    if n == 0:
+        raise ValueError(f"no clip could be decoded ({note or f'{sc.num_frames} frames'})")
+    res["clips"], res["duration_s"] = n, dur
+
+
+def _decode_stream(path: str, sampling: ClipSampling, feed_for: Any) -> Any:
+    """Decode every frame of a video or image folder once; ``feed_for(timestamps)`` returns the consumer of
+    its good frames. Raises ValueError for a stream too short for one clip."""
+    from bootstap.data import video_scan
+
+    if Path(path).is_dir():
+        from bootstap.data.video import StreamError, _read_image, probe
+
+        info = probe(path)
+        times = info.timestamps
+    else:
+        index = video_scan.packets(path)
+        times = index.times
     if len(times) == 0:
         raise ValueError("no video frames")
-    sels = [select_indices(times, sampling, start_index=k) for k in clip_starts(times, sampling)]
-    if not sels:
+    if not clip_starts(times, sampling):
         raise ValueError(f"too short: {len(times)} frames for a {sampling.length}-frame clip")
-    need: dict[int, list[int]] = {}
-    for c, sel in enumerate(sels):
-        for i in set(sel.indices.tolist()):
-            need.setdefault(i, []).append(c)
-    last = [int(sel.indices.max()) for sel in sels]
-    frames: dict[int, np.ndarray] = {}
-    state = {"done": 0, "n": 0, "dur": 0.0}
-
-    def emit_ready(upto: int) -> None:
-        while state["done"] < len(sels) and upto >= last[state["done"]]:
-            sel = sels[state["done"]]
-            missing = sorted(set(sel.indices.tolist()) - frames.keys())
-            if missing:
-                res["skipped"].append({"item": f"{path}@{sel.timestamps[0]:.3f}s",
-                                       "reason": f"{len(missing)} frames undecodable (first: {missing[0]})"})
-            else:
-                try:
-                    clip = cut_clip(frames, times, sampling, start_index=sel.start, source=path)
-                    state["dur"] += _emit(writer, f"video_{state['n']:06d}", clip, {"source": path, "topic": None}, s["fps"])
-                    state["n"] += 1
-                except Exception as e:
-                    res["skipped"].append({"item": f"{path}@{sel.timestamps[0]:.3f}s", "reason": av_io.describe_error(e, 200)})
-            state["done"] += 1
-            keep = {j for c in range(state["done"], len(sels)) for j in sels[c].indices.tolist()}
-            for j in [j for j in frames if j not in keep]:
-                del frames[j]
-
-    seen = -1
-    for k, (t, img) in enumerate(av_io.iter_frames(path)):
-        i = int(nearest_indices(times, [t])[0]) if t is not None else k
-        seen = i = max(i, seen + 1)  # never step back (duplicate stamps)
-        if i in need:
-            frames[i] = img
-        emit_ready(seen)
-    emit_ready(len(times))  # clips whose last frames never decoded
-    n, dur = state["n"], state["dur"]
-    if n == 0:
-        raise ValueError(f"no clip could be decoded ({len(times)} packets)")
-    res["topics"]["video"] = {"frames": len(times), "clips": n, "duration_s": round(dur, 6)}
-    res["clips"], res["duration_s"] = n, dur
+    feed = feed_for(times)
+    if not Path(path).is_dir():
+        return video_scan.scan(path, feed, index)
+    good, errors = np.zeros(len(times), bool), []
+    for i, f in enumerate(info.images):
+        try:
+            img = _read_image(f)
+        except StreamError as e:
+            errors.append(str(e))
+            continue
+        good[i] = True
+        feed(i, img)
+    return video_scan.VideoScan(path, None, None, good, errors[:3])
 
 
 def ingest_one(path: str, kind: str, out: str, settings: dict[str, Any]) -> dict[str, Any]:
@@ -220,12 +238,19 @@ def build_manifest(settings: dict[str, Any], inputs: dict[str, dict], missing: l
         "total_duration_s": round(sum(r["duration_s"] for r in inputs.values()), 6),
         "inputs": {k: inputs[k] for k in sorted(inputs)},
         "skipped": skipped,
+        "dropped_frames": dropped_frames(inputs),
     }
+
+
+def dropped_frames(inputs: dict[str, dict]) -> int:
+    """Frames left out of the clips because they did not decode, over every input and stream."""
+    return sum(len(t.get("dropped_frames", t.get("bad_frames", []))) for r in inputs.values()
+               for t in r.get("topics", {}).values())
 
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="bootstap ingest", description=__doc__.split("\n\n")[0])
-    p.add_argument("inputs", nargs="+", help="MCAP files, video files (mp4/mov/mkv/webm/avi) or folders")
+    p.add_argument("inputs", nargs="+", help="MCAP files, video files (mp4/mov/mkv/webm/avi), image folders or folders of these")
     p.add_argument("--out", required=True, help="output folder for shards and manifest.json")
     p.add_argument("--clip-len", type=int, default=48, help="frames per clip (default 48)")
     p.add_argument("--fps", type=float, default=None, help="resample to this rate (default: source rate)")
@@ -290,9 +315,8 @@ def main(argv: list[str] | None = None) -> int:
                 (out / s["name"]).exists() for s in old["shards"]):
             continue
         kind = kinds[f]
-        if kind not in ("mcap", "video"):
-            why = {"shards": "already a tar shard (train on it directly)",
-                   "frames": "an image folder (not ingested; train on the folder directly)"}[kind]
+        if kind == "shards":
+            why = "already a tar shard (train on it directly)"
             inputs[key] = {"input": key, "kind": kind, "size": st.st_size, "mtime_ns": st.st_mtime_ns, "status": "skipped",
                            "reason": why, "shards": [], "clips": 0, "duration_s": 0.0, "topics": {}, "skipped": []}
             continue
@@ -330,7 +354,7 @@ def main(argv: list[str] | None = None) -> int:
     atomic_write_json(mpath, manifest, indent=1, sort_keys=True)
     n_ok = sum(r["status"] == "done" for r in inputs.values())
     print(f"ingest: {manifest['total_clips']} clips in {len(manifest['shards'])} shards from {n_ok} inputs "
-          f"({len(manifest['skipped'])} skipped) -> {out}")
+          f"({len(manifest['skipped'])} skipped, {manifest['dropped_frames']} frames dropped) -> {out}")
     for item in manifest["skipped"]:
         print(f"  skipped {item['item']}: {item['reason']}")
     return 0 if n_ok or not files else 1

@@ -20,9 +20,16 @@ stream (frames in natural sorted order, ``frame_2`` before ``frame_10``; timesta
   is cached per stream. A clip decodes from the keyframe before its first frame up to its
   last frame, converting only the frames it uses.
 * Cutting (stride / fps resampling / padding / max_side) is `bootstap.data.sampling`.
-* Bad streams (unreadable, empty, no video stream, too short, decode errors) are skipped
-  through `SkipLog`, one warning each; no usable stream at all raises a ValueError naming
-  the inputs at the first iteration.
+* Bad streams (unreadable, empty, no video stream, too short) are skipped through `SkipLog`,
+  one warning each; no usable stream at all raises a ValueError naming the inputs at the first
+  iteration.
+* Damaged streams cost only their bad frames: the first clip that fails to decode (or a probe
+  that finds fewer packets than the container claims: a truncated file) makes the source decode
+  the whole stream once (`video_scan.scan`; image folders: every image), with one SkipLog line
+  saying how many frames were dropped and where. From the next epoch on, the stream's clips are
+  cut from its runs of good consecutive frames (`video_scan.run_starts`); in the epoch of the
+  discovery, planned clips that hold a bad frame are passed over. Which streams were found
+  damaged, and in which epoch, is part of the state, so a resumed run plans the same clips.
 
 Not handled: display-matrix rotation (phone videos come out as stored), non-first video
 streams, and audio.
@@ -43,10 +50,12 @@ import cv2
 import numpy as np
 
 from bootstap.data.av_io import to_rgb
+from bootstap.data.image_decode import decode_compressed
 from bootstap.data.inputs import IMAGE_EXTS, paths_of
 from bootstap.data.partition import SlotSource
 from bootstap.data.sampling import clip_starts, cut_clip, resize_max_side, select_indices
 from bootstap.data.types import Clip, ClipSampling, NoUsableData
+from bootstap.data.video_scan import VideoScan, run_starts, scan
 
 log = logging.getLogger(__name__)
 
@@ -78,6 +87,7 @@ class StreamInfo:
     timestamps: np.ndarray  # float64 [N] seconds, ascending
     pts: np.ndarray | None = None  # int64 [N] container pts (video files with packet pts)
     images: list[str] | None = None  # frame files (image folders)
+    claimed: int | None = None  # frame count the container header states (video files)
 
     @property
     def num_frames(self) -> int:
@@ -91,6 +101,7 @@ def _probe_video(path: str) -> StreamInfo:
                 raise StreamError("no video stream")
             s = c.streams.video[0]
             tb = s.time_base
+            claimed = int(s.frames) or None
             pts: list[int] = []
             no_pts = False
             first = False
@@ -119,7 +130,7 @@ def _probe_video(path: str) -> StreamInfo:
         return _probe_by_decoding(path)
     uniq = np.unique(np.asarray(pts, dtype=np.int64))
     ts = uniq.astype(np.float64) * (tb.numerator / tb.denominator)
-    return StreamInfo(path=path, timestamps=ts, pts=uniq)
+    return StreamInfo(path=path, timestamps=ts, pts=uniq, claimed=claimed)
 
 
 def _probe_by_decoding(path: str) -> StreamInfo:
@@ -140,8 +151,7 @@ def _probe_images(path: str, fps: float) -> StreamInfo:
     files = [str(p) for p in _image_files(Path(path))]
     if not files:
         raise StreamError("no image files")
-    if _read_image(files[0]) is None:
-        raise StreamError(f"unreadable image {Path(files[0]).name}")
+    _read_image(files[0])
     return StreamInfo(path=path, timestamps=np.arange(len(files), dtype=np.float64) / fps, images=files)
 
 
@@ -152,9 +162,31 @@ def probe(path: str, image_fps: float = 30.0) -> StreamInfo:
     return _probe_video(path)
 
 
-def _read_image(path: str) -> np.ndarray | None:
-    img = cv2.imread(path, cv2.IMREAD_COLOR)
-    return None if img is None else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+def _read_image(path: str) -> np.ndarray:
+    """RGB uint8 of one frame file; its header size is checked before decoding. Raises `StreamError`."""
+    try:
+        with open(path, "rb") as f:
+            return decode_compressed(f.read())
+    except (OSError, ValueError) as e:
+        raise StreamError(f"unreadable image {Path(path).name}: {e}") from None
+
+
+def scan_stream(info: StreamInfo) -> VideoScan:
+    """Which frames of a stream decode: every frame of a video (`video_scan.scan`), every image of a folder."""
+    if info.images is None:
+        try:
+            return scan(info.path)
+        except Exception as e:
+            raise StreamError(f"unreadable: {type(e).__name__}: {e}") from None
+    good, errors = np.zeros(len(info.images), bool), []
+    for i, f in enumerate(info.images):
+        try:
+            _read_image(f)
+            good[i] = True
+        except StreamError as e:
+            if len(errors) < 3:
+                errors.append(str(e))
+    return VideoScan(info.path, None, None, good, errors)
 
 
 def _decode_video(info: StreamInfo, wanted: Sequence[int]) -> dict[int, np.ndarray]:
@@ -177,6 +209,8 @@ def _decode_video(info: StreamInfo, wanted: Sequence[int]) -> dict[int, np.ndarr
                 count = -1
                 for fr in c.decode(s):
                     count += 1
+                    if fr.is_corrupt:  # concealed damage: the frame is not what was recorded
+                        raise StreamError(f"decode error: corrupt frame at pts {fr.pts}")
                     if seekable:
                         if fr.pts is None:
                             continue
@@ -189,6 +223,8 @@ def _decode_video(info: StreamInfo, wanted: Sequence[int]) -> dict[int, np.ndarr
                         out[j] = to_rgb(fr)
                     if j >= hi:
                         break
+        except StreamError:
+            raise
         except Exception as e:
             raise StreamError(f"decode error: {type(e).__name__}: {e}") from None
         if len(out) == len(want):
@@ -201,13 +237,7 @@ def decode_frames(info: StreamInfo, wanted: Sequence[int]) -> dict[int, np.ndarr
     """Source frames by index (RGB uint8 [H,W,3]); raises `StreamError`."""
     if info.images is None:
         return _decode_video(info, wanted)
-    out = {}
-    for i in sorted(set(int(i) for i in wanted)):
-        img = _read_image(info.images[i])
-        if img is None:
-            raise StreamError(f"unreadable image {Path(info.images[i]).name}")
-        out[i] = img
-    return out
+    return {i: _read_image(info.images[i]) for i in sorted(set(int(i) for i in wanted))}
 
 
 def read_video(path: str | os.PathLike, max_side: int | None = None, image_fps: float = 30.0) -> tuple[np.ndarray, np.ndarray]:
@@ -241,7 +271,9 @@ class VideoClipSource(SlotSource):
         self.seed, self.image_fps = int(seed), float(image_fps)
         self._all: list[str] | None = None
         self._probes: dict[str, StreamInfo | None] = {}  # None = failed probe / too short
-        self._bad: set[str] = set()  # failed while decoding a clip
+        self._bad: set[str] = set()  # failed while decoding a clip, and no frame of it decodes
+        self._damaged: dict[str, int] = {}  # stream with bad frames -> epoch it was found in (-1: at its probe)
+        self._scans: dict[str, VideoScan] = {}  # which frames of a damaged stream decode (cache)
         self._plan: tuple[int, list[tuple[int, int]]] | None = None
 
     # ---- items, probes, plan --------------------------------------------------------
@@ -267,13 +299,47 @@ class VideoClipSource(SlotSource):
         if item not in self._probes:
             try:
                 info = probe(item, self.image_fps)
-                if not clip_starts(info.timestamps, self.sampling):
+                if info.claimed is not None and info.claimed > info.num_frames:  # truncated: known before any epoch
+                    self._damaged.setdefault(item, -1)
+                    self._probes[item] = info
+                    self._note_damage(item, self._scan(item))
+                if not self._starts(item, info, 0):
                     raise StreamError(f"too short: {info.num_frames} frames for a {self.sampling.length}-frame clip")
             except StreamError as e:
                 self._skip(item, str(e))
                 info = None
             self._probes[item] = info
         return self._probes[item]
+
+    def _scan(self, item: str) -> VideoScan:
+        if item not in self._scans:
+            self._scans[item] = scan_stream(self._probes[item])
+        return self._scans[item]
+
+    def _note_damage(self, item: str, sc: VideoScan) -> None:
+        note = sc.note() or "decode errors"
+        self._skip(item, f"damaged: {note}; clips are cut from the {sc.decoded} good frames")
+
+    def _starts(self, item: str, info: StreamInfo, epoch: int | None) -> list[int]:
+        """Consecutive clip starts of a stream; from the good runs when its damage was found before ``epoch``."""
+        found = self._damaged.get(item)
+        if found is None or epoch is None or found >= epoch:
+            return clip_starts(info.timestamps, self.sampling)
+        return run_starts(info.timestamps, self._scan(item).good, self.sampling)
+
+    def _random_starts(self, item: str, info: StreamInfo, epoch: int, rng: np.random.Generator) -> list[int]:
+        """As many random starts as `_starts` gives; a damaged stream's are drawn inside its good runs."""
+        starts = self._starts(item, info, epoch)
+        found = self._damaged.get(item)
+        if found is None or found >= epoch:
+            return [select_indices(info.timestamps, self.sampling, rng).start for _ in starts]
+        good = self._scan(item).good
+        ok = [k for k in range(info.num_frames) if good[k] and self._all_good(info, good, k)]
+        return [ok[int(rng.integers(0, len(ok)))] for _ in starts] if ok else []
+
+    def _all_good(self, info: StreamInfo, good: np.ndarray, start: int) -> bool:
+        sel = select_indices(info.timestamps, self.sampling, start_index=start)
+        return sel is not None and bool(good[sel.indices].all())
 
     def plan(self, epoch: int) -> list[tuple[int, int]]:
         """(index into `items`, start frame) of this reader's clips of an epoch, in reading order."""
@@ -289,9 +355,10 @@ class VideoClipSource(SlotSource):
                 info = self.info(item)
                 if info is None:
                     continue
-                starts = clip_starts(info.timestamps, self.sampling)
                 if self.sampling.random_start:
-                    starts = [select_indices(info.timestamps, self.sampling, rng).start for _ in starts]
+                    starts = self._random_starts(item, info, epoch, rng)
+                else:
+                    starts = self._starts(item, info, epoch)
                 out.extend((i, s) for s in starts)
             return out
 
@@ -317,6 +384,8 @@ class VideoClipSource(SlotSource):
         sel = select_indices(info.timestamps, self.sampling, start_index=start)
         if sel is None:
             raise StreamError(f"no clip at start {start}")
+        if item in self._damaged and not self._scan(item).good[sel.indices].all():
+            raise StreamError("holds damaged frames")  # planned before the damage was known; said once already
         frames = decode_frames(info, sel.indices)
         try:
             clip = cut_clip(frames, info.timestamps, self.sampling, start_index=start, source=item)
@@ -342,10 +411,24 @@ class VideoClipSource(SlotSource):
             try:
                 clip = self.read_clip(item, start)
             except StreamError as e:
-                self._bad.add(item)
-                self._skip(item, str(e))
+                self._on_bad_clip(item, e)
                 continue
             yield clip
+
+    def _on_bad_clip(self, item: str, e: StreamError) -> None:
+        """A clip failed: find out once which frames of the stream decode; a stream with none is dropped."""
+        if item in self._damaged:
+            return
+        try:
+            sc = self._scan(item)
+        except StreamError as e2:
+            sc, e = None, e2
+        if sc is None or sc.decoded == 0 or sc.note() is None:  # nothing decodes, or the scan sees no damage
+            self._bad.add(item)
+            self._skip(item, str(e) if sc is None or sc.decoded == 0 else f"{e} (a full decode finds no damage)")
+            return
+        self._damaged[item] = self.epoch
+        self._note_damage(item, sc)
 
     def _skip(self, item: str, reason: str) -> None:
         # after a restore the skip log already holds this item: do not count or warn twice
@@ -357,12 +440,14 @@ class VideoClipSource(SlotSource):
 
     def state_dict(self) -> dict[str, Any]:
         return {"epoch": self.epoch, "pos": self.pos, "bad": sorted(self._bad), "skips": self.skips.state_dict(),
-                "items": self._fingerprint()}
+                "damaged": dict(sorted(self._damaged.items())), "items": self._fingerprint()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         if state.get("items") not in (None, self._fingerprint()):
             log.warning("VideoClipSource: the file set differs from the checkpoint's; resume is not exact")
         self.epoch, self.pos = int(state["epoch"]), int(state["pos"])
         self._bad = set(state.get("bad", []))
+        self._damaged = {str(k): int(v) for k, v in state.get("damaged", {}).items()}
+        self._plan = None
         if "skips" in state:
             self.skips.load_state_dict(state["skips"])

@@ -1,0 +1,253 @@
+"""What of a video file really decodes: a per-packet decode that drops damaged frames and keeps the rest.
+
+FFmpeg shows damage three ways, and a frame counts as good only when none applies to it:
+
+* a packet whose decode raises (``InvalidDataError``): that frame never comes out;
+* a frame flagged ``is_corrupt`` (error concealment was used), or a frame that never comes out at all;
+* frames predicted from damaged data: after an error or a corrupt frame, every frame until the next
+  keyframe that decodes clean is dropped, flagged or not. (On an H.264 mp4 with 2000 bytes
+  overwritten in its mdat, the two frames after the damaged keyframe's GOP lost their references,
+  came out unflagged and differed from the intact file by up to 255 grey levels.)
+
+The frame index is the position of the packet pts among the stream's sorted unique packet pts
+(the index of `video.StreamInfo`); packets without pts are indexed by output order. A truncated
+file demuxes fewer packets than its header claims: `VideoScan.note` says so ("claims 64 frames,
+25 decode") instead of letting it pass as a short video.
+
+`run_starts` cuts consecutive clips from runs of good consecutive frames only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from typing import Callable
+
+import av
+import numpy as np
+
+from bootstap.data.av_io import to_rgb
+from bootstap.data.sampling import select_indices
+from bootstap.data.types import ClipSampling
+
+
+def fmt_ranges(indices, limit: int = 4) -> str:
+    """'3, 30-39, 60-63' for sorted indices (the first ``limit`` runs, then '...')."""
+    idx = sorted(int(i) for i in indices)
+    runs: list[list[int]] = []
+    for i in idx:
+        if runs and i == runs[-1][1] + 1:
+            runs[-1][1] = i
+        else:
+            runs.append([i, i])
+    text = ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs[:limit])
+    return text + (", ..." if len(runs) > limit else "")
+
+
+@dataclasses.dataclass
+class VideoScan:
+    """The outcome of decoding every frame of a file's first video stream."""
+
+    path: str
+    claimed: int | None  # frame count the container header states (None: it does not say)
+    pts: np.ndarray | None  # int64 [N] sorted unique packet pts (None: packets carry no pts)
+    good: np.ndarray  # bool [N] per frame index
+    errors: list[str] = dataclasses.field(default_factory=list)  # the first few decode errors
+    stopped: str | None = None  # demuxing stopped at damaged data
+
+    @property
+    def num_frames(self) -> int:
+        """Frames the packets promise (the index range)."""
+        return len(self.good)
+
+    @property
+    def decoded(self) -> int:
+        return int(self.good.sum())
+
+    @property
+    def dropped(self) -> list[int]:
+        return np.flatnonzero(~self.good).tolist()
+
+    @property
+    def truncated(self) -> bool:
+        return self.stopped is not None or (self.claimed is not None and self.claimed > self.num_frames)
+
+    def note(self) -> str | None:
+        """One clause on what is wrong (None when every claimed frame decodes clean)."""
+        parts = []
+        if self.truncated:
+            claimed = self.claimed if self.claimed is not None else self.num_frames
+            parts.append(f"truncated: the container claims {claimed} frames, {self.decoded} decode")
+        if self.dropped:
+            why = f"; first error: {self.errors[0]}" if self.errors else ""
+            parts.append(f"{len(self.dropped)} of {self.num_frames} frames undecodable, dropped "
+                         f"(frames {fmt_ranges(self.dropped)}{why})")
+        return "; ".join(parts) or None
+
+
+@dataclasses.dataclass
+class Packets:
+    """What a demux-only pass learns: the frame index of a stream before anything is decoded."""
+
+    claimed: int | None  # the container header's frame count
+    pts: np.ndarray | None  # int64 [N] sorted unique packet pts; None when packets carry none
+    times: np.ndarray  # float64 [N] seconds per frame index (from pts, else from the frame rate)
+    stopped: str | None  # demuxing stopped at damaged data
+
+
+def packets(path: str | os.PathLike) -> Packets:
+    """Demux the first video stream (no decoding); raises ValueError without a video stream."""
+    with av.open(os.fspath(path)) as c:
+        if not c.streams.video:
+            raise ValueError("no video stream")
+        s = c.streams.video[0]
+        claimed = int(s.frames) or None
+        tb, rate = s.time_base, float(s.average_rate or s.guessed_rate or 30)
+        pts, no_pts, stopped, count = [], False, None, 0
+        try:
+            for pkt in c.demux(s):
+                if pkt.size == 0 or getattr(pkt, "is_discard", False):
+                    continue
+                count += 1
+                if pkt.pts is None:
+                    no_pts = True
+                else:
+                    pts.append(int(pkt.pts))
+        except Exception as e:  # a damaged container: keep the packets before the damage
+            stopped = f"{type(e).__name__}: {e}"[:160]
+    if no_pts or tb is None:
+        return Packets(claimed, None, np.arange(count, dtype=np.float64) / rate, stopped)
+    uniq = np.unique(np.asarray(pts, np.int64))
+    return Packets(claimed, uniq, uniq.astype(np.float64) * (tb.numerator / tb.denominator), stopped)
+
+
+def scan(path: str | os.PathLike, on_frame: Callable[[int, np.ndarray], None] | None = None,
+         index: Packets | None = None) -> VideoScan:
+    """Decode every frame of ``path`` packet by packet; ``on_frame(index, rgb)`` gets each good frame,
+    in increasing index order. Raises only when the file cannot be opened at all."""
+    path = os.fspath(path)
+    index = index or packets(path)
+    claimed, pts, stopped = index.claimed, index.pts, index.stopped
+    n = len(index.times)
+    good = np.zeros(n, bool)
+    errors: list[str] = []
+    tainted, seen, count = False, -1, 0
+
+    def take(fr: av.VideoFrame) -> None:
+        nonlocal tainted, seen, count, good
+        if pts is not None:
+            if fr.pts is None:
+                return
+            j = int(np.searchsorted(pts, fr.pts))
+            if j >= n or pts[j] != fr.pts:
+                return
+        else:
+            j = count
+            if j >= n:
+                return
+        count += 1
+        if fr.is_corrupt:
+            tainted = True
+        elif fr.key_frame:
+            tainted = False
+        if tainted or j <= seen:  # damaged, or out of order (a frame never goes back)
+            return
+        seen = j
+        good[j] = True
+        if on_frame is not None:
+            on_frame(j, to_rgb(fr))
+
+    with av.open(path) as c:
+        s = c.streams.video[0]
+        try:
+            for pkt in c.demux(s):
+                if getattr(pkt, "is_discard", False):
+                    continue
+                try:
+                    frames = pkt.decode()
+                except av.error.FFmpegError as e:
+                    tainted = True
+                    if len(errors) < 3:
+                        errors.append(f"packet pts {pkt.pts}: {e.strerror}")
+                    continue
+                for fr in frames:
+                    take(fr)
+        except av.error.FFmpegError as e:
+            stopped = stopped or f"{type(e).__name__}: {e}"[:160]
+    return VideoScan(path, claimed, pts, good, errors, stopped)
+
+
+def run_starts(timestamps: np.ndarray, good: np.ndarray, sampling: ClipSampling) -> list[int]:
+    """Starts of consecutive non-overlapping clips made of good frames only: from the first good frame
+    of each run, clip after clip (`sampling.clip_starts`' spacing); a clip that would hold a bad frame
+    is not cut, and the next one starts at the first good frame after that bad frame."""
+    ts = np.asarray(timestamps, np.float64)
+    good = np.asarray(good, bool)
+    out: list[int] = []
+    i = _next_good(good, 0)
+    while i is not None:
+        sel = select_indices(ts, sampling, start_index=i)
+        if sel is None or not sel.valid.all():
+            break
+        hi = int(sel.indices.max())
+        bad = np.flatnonzero(~good[i:hi + 1])
+        if len(bad):
+            i = _next_good(good, i + int(bad[0]) + 1)
+            continue
+        out.append(i)
+        if sampling.fps is None:
+            nxt = i + sampling.length * sampling.stride
+        else:
+            nxt = max(int(np.searchsorted(ts, ts[i] + sampling.length / sampling.fps - 1e-9, side="left")), i + 1)
+        i = _next_good(good, nxt)
+    return out
+
+
+class RunCutter:
+    """`run_starts`, online: feed the good frames in increasing index order (a gap means bad frames);
+    ``emit(selection, {index: frame})`` gets each whole clip as soon as its last frame has arrived."""
+
+    def __init__(self, timestamps: np.ndarray, sampling: ClipSampling, emit: Callable) -> None:
+        self.ts, self.sampling, self.emit = np.asarray(timestamps, np.float64), sampling, emit
+        self.start: int | None = None  # the next clip's first frame (None: the next good frame)
+        self.sel = None
+        self.frames: dict[int, np.ndarray] = {}
+        self.last = -1
+        self.done = False
+
+    def _begin(self, i: int) -> None:
+        self.start, self.sel = i, select_indices(self.ts, self.sampling, start_index=i)
+        if self.sel is None or not self.sel.valid.all():
+            self.done = True  # too little stream left for another clip
+        self.frames = {k: f for k, f in self.frames.items() if k >= i}
+
+    def feed(self, j: int, frame: np.ndarray) -> None:
+        if self.done:
+            return
+        if j > self.last + 1 and self.start is not None and self.start <= j - 1 and self.last + 1 <= int(self.sel.indices.max()):
+            self.start, self.frames = None, {}  # a bad frame inside the pending clip
+        self.last = j
+        if self.start is None:
+            self._begin(j)
+        self.frames[j] = frame
+        while not self.done and j >= int(self.sel.indices.max()):
+            self.emit(self.sel, self.frames)
+            s = self.start
+            if self.sampling.fps is None:
+                nxt = s + self.sampling.length * self.sampling.stride
+            else:
+                nxt = max(int(np.searchsorted(self.ts, self.ts[s] + self.sampling.length / self.sampling.fps - 1e-9)), s + 1)
+            if nxt >= len(self.ts):
+                self.done = True
+            else:
+                self._begin(nxt)
+
+
+def _next_good(good: np.ndarray, i: int) -> int | None:
+    if i >= len(good):
+        return None
+    k = np.flatnonzero(good[i:])
+    return i + int(k[0]) if len(k) else None
+
+
+__all__ = ["Packets", "RunCutter", "VideoScan", "fmt_ranges", "packets", "run_starts", "scan"]

@@ -1,0 +1,194 @@
+"""Issue 16: a bad input costs exactly its bad part, says so in one line, and everything good around it flows.
+
+The damaged mp4s are made here: an H.264 mp4 written with PyAV (moov first, so a cut file still has its
+index), then 2000 bytes overwritten in the middle of its mdat, or the file cut at 40 % / 90 %. Which
+frames are good is computed independently of the code under test: decode the intact file, decode the
+damaged one (skipping packets that raise) and keep the frames that are bit-identical to the intact ones.
+"""
+
+from __future__ import annotations
+
+import io
+import itertools
+import json
+import struct
+import zlib
+from pathlib import Path
+
+import av
+import numpy as np
+import pytest
+
+from bootstap.data.ingest import main as ingest
+from bootstap.data.types import ClipSampling
+from bootstap.data.video import VideoClipSource
+from bootstap.data.video_scan import run_starts, scan
+
+N, GOP, H, W = 64, 8, 48, 64
+
+
+def index_image(i: int) -> np.ndarray:
+    """8 vertical bars = the 8 bits of i, with seeded noise so that packets are large enough to damage."""
+    img = np.zeros((H, W, 3), np.int32)
+    for b in range(8):
+        if (i >> b) & 1:
+            img[:, b * 8:(b + 1) * 8] = 200
+    img += np.random.default_rng(i).integers(0, 40, img.shape)
+    return img.clip(0, 255).astype(np.uint8)
+
+
+def write_mp4(path: Path, n: int = N) -> Path:
+    with av.open(str(path), "w", options={"movflags": "faststart"}) as c:
+        s = c.add_stream("libx264", rate=10)
+        s.width, s.height, s.pix_fmt = W, H, "yuv420p"
+        s.options = {"crf": "18", "preset": "ultrafast", "bf": "0", "g": str(GOP)}
+        for i in range(n):
+            for p in s.encode(av.VideoFrame.from_ndarray(index_image(i), format="rgb24")):
+                c.mux(p)
+        for p in s.encode(None):
+            c.mux(p)
+    return path
+
+
+def overwrite_mdat(src: Path, dst: Path, at: float = 0.5, size: int = 2000, seed: int = 1) -> Path:
+    d = bytearray(src.read_bytes())
+    m = d.find(b"mdat")
+    pos = int(m + (len(d) - m) * at)
+    d[pos:pos + size] = np.random.default_rng(seed).integers(0, 256, size, dtype=np.uint8).tobytes()
+    dst.write_bytes(bytes(d))
+    return dst
+
+
+def cut(src: Path, dst: Path, fraction: float) -> Path:
+    data = src.read_bytes()
+    dst.write_bytes(data[:int(len(data) * fraction)])
+    return dst
+
+
+def decode_by_pts(path: Path) -> dict[int, np.ndarray]:
+    """The reference decode: every frame that comes out, by pts, packets that raise are passed over."""
+    out = {}
+    with av.open(str(path)) as c:
+        for pkt in c.demux(c.streams.video[0]):
+            try:
+                out.update((f.pts, f.to_ndarray(format="rgb24")) for f in pkt.decode())
+            except av.error.FFmpegError:
+                pass
+    return out
+
+
+def truth(intact: Path, damaged: Path) -> np.ndarray:
+    """bool [N]: frame i of the damaged file is bit-identical to frame i of the intact one."""
+    ref = sorted(decode_by_pts(intact).items())
+    got = decode_by_pts(damaged)
+    return np.array([p in got and np.array_equal(got[p], img) for p, img in ref])
+
+
+def runs_clip_count(good: np.ndarray, length: int) -> int:
+    """Clips of ``length`` that fit, back to back, in each run of good consecutive frames."""
+    return sum(len(list(g)) // length for k, g in itertools.groupby(good) if k)
+
+
+@pytest.fixture(scope="module")
+def mp4s(tmp_path_factory):
+    d = tmp_path_factory.mktemp("mp4")
+    intact = write_mp4(d / "intact.mp4")
+    return {"intact": intact, "middle": overwrite_mdat(intact, d / "middle.mp4"),
+            "cut40": cut(intact, d / "cut40.mp4", 0.4), "cut90": cut(intact, d / "cut90.mp4", 0.9)}
+
+
+# ------------------------------------------------------------------------------------- 1. mp4 damage
+@pytest.mark.parametrize("name", ["middle", "cut40", "cut90"])
+def test_scan_keeps_exactly_the_frames_that_survived(mp4s, name):
+    good = truth(mp4s["intact"], mp4s[name])
+    sc = scan(mp4s[name])
+    assert 0 < sc.decoded < N and sc.claimed == N
+    assert sc.decoded == good.sum()
+    np.testing.assert_array_equal(np.flatnonzero(sc.good), np.flatnonzero(good))
+    note = sc.note()
+    if name == "middle":  # frames after the damage decode again from the next keyframe
+        assert good[-GOP:].all() and not sc.truncated
+        bad = np.flatnonzero(~good)
+        assert f"{len(bad)} of {N} frames undecodable, dropped (frames {bad[0]}-{bad[-1]};" in note, note
+    else:
+        assert sc.truncated and f"truncated: the container claims {N} frames, {good.sum()} decode" in note, note
+
+
+def test_scan_of_an_intact_file_has_nothing_to_say(mp4s):
+    sc = scan(mp4s["intact"])
+    assert sc.decoded == N and sc.note() is None and not sc.truncated
+
+
+def test_run_starts_cut_only_good_runs():
+    good = np.ones(30, bool)
+    good[[5, 17]] = False
+    ts = np.arange(30) / 10
+    assert run_starts(ts, good, ClipSampling(length=4)) == [0, 6, 10, 18, 22, 26]
+    assert run_starts(ts, good, ClipSampling(length=4, stride=2)) == [6, 18]  # 6..12, 18..24 (0..6 holds 5)
+
+
+def test_ingest_cuts_clips_around_the_damage_and_reports_it(mp4s, tmp_path, capsys):
+    good = truth(mp4s["intact"], mp4s["middle"])
+    out = tmp_path / "shards"
+    assert ingest([str(mp4s["middle"]), "--out", str(out), "--clip-len", "12", "--workers", "1"]) == 0
+    m = json.loads((out / "manifest.json").read_text())
+    rec = m["inputs"][str(mp4s["middle"].resolve())]
+    assert rec["status"] == "done"  # was: skipped as a whole at the first decode error
+    assert m["total_clips"] == runs_clip_count(good, 12) == 4
+    bad = np.flatnonzero(~good).tolist()
+    assert rec["topics"]["video"]["dropped_frames"] == bad and m["dropped_frames"] == len(bad)
+    text = capsys.readouterr().out
+    assert f"{len(bad)} frames dropped" in text and f"frames {bad[0]}-{bad[-1]}" in text, text
+
+
+def test_ingest_mentions_a_truncated_video(mp4s, tmp_path, capsys):
+    good = truth(mp4s["intact"], mp4s["cut40"])
+    out = tmp_path / "shards"
+    assert ingest([str(mp4s["cut40"]), "--out", str(out), "--clip-len", "8", "--workers", "1"]) == 0
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["total_clips"] == good.sum() // 8
+    assert f"claims {N} frames, {good.sum()} decode" in capsys.readouterr().out
+
+
+def clip_indices(clip) -> list[int]:
+    return [int(round(t * 10)) for t in clip.timestamps]
+
+
+def test_video_source_keeps_the_good_clips_of_a_damaged_stream(mp4s, caplog):
+    good = truth(mp4s["intact"], mp4s["middle"])
+    ref = sorted(decode_by_pts(mp4s["intact"]).items())
+    src = VideoClipSource([mp4s["middle"]], ClipSampling(length=12, random_start=False), seed=0)
+    it = iter(src)
+    clips = [next(it) for _ in range(8)]  # two epochs and more: the stream is never dropped
+    for c in clips:
+        idx = clip_indices(c)
+        assert good[idx].all()
+        for k, i in enumerate(idx):  # the frames are the recorded ones (index_image's bars survive coding)
+            assert np.abs(c.frames[k].astype(int) - ref[i][1].astype(int)).mean() < 3
+    assert src.epoch >= 1 and str(mp4s["middle"]) not in src._bad
+    starts = [clip_indices(c)[0] for c in clips]
+    first = [s for s in range(0, N - 11, 12) if good[s:s + 12].all()]  # epoch 0: the plan made before the damage was known
+    assert sorted(starts[:len(first)]) == first == [0, 12, 48]
+    later = starts[len(first):len(first) + 4]  # epoch 1: clips from the good runs
+    assert sorted(later) == run_starts(np.arange(N) / 10, good, ClipSampling(length=12)) == [0, 12, 40, 52]
+    (entry,) = src.skips.items  # said once, with the count and where
+    bad = np.flatnonzero(~good)
+    assert entry["item"] == str(mp4s["middle"])
+    assert f"{len(bad)} of {N} frames undecodable, dropped (frames {bad[0]}-{bad[-1]}" in entry["reason"]
+    # resume: the same next clips after a restore, damage and all
+    state = src.state_dict()
+    a = [clip_indices(next(it)) for _ in range(5)]
+    src2 = VideoClipSource([mp4s["middle"]], ClipSampling(length=12, random_start=False), seed=0)
+    src2.load_state_dict(state)
+    it2 = iter(src2)
+    assert [clip_indices(next(it2)) for _ in range(5)] == a
+
+
+def test_video_source_on_a_truncated_file_says_so_and_trains_on_what_is_there(mp4s):
+    good = truth(mp4s["intact"], mp4s["cut90"])
+    src = VideoClipSource([mp4s["cut90"]], ClipSampling(length=8, random_start=True), seed=0)
+    it = iter(src)
+    for _ in range(10):
+        assert good[clip_indices(next(it))].all()
+    (entry,) = src.skips.items
+    assert f"claims {N} frames, {good.sum()} decode" in entry["reason"]

@@ -192,3 +192,83 @@ def test_video_source_on_a_truncated_file_says_so_and_trains_on_what_is_there(mp
         assert good[clip_indices(next(it))].all()
     (entry,) = src.skips.items
     assert f"claims {N} frames, {good.sum()} decode" in entry["reason"]
+
+
+# ------------------------------------------------------------------------------ 2. huge image headers
+def png_claiming(w: int, h: int) -> bytes:
+    """A PNG whose IHDR claims w x h pixels, with a few bytes of image data (CRCs right)."""
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(b"\0" * 64)) + chunk(b"IEND", b""))
+
+
+def jpeg_claiming(w: int, h: int) -> bytes:
+    """A real small JPEG whose SOF0 header is patched to claim w x h pixels."""
+    from media_files import jpeg, pattern
+
+    d = bytearray(jpeg(pattern(16, 16)))
+    sof = d.find(b"\xff\xc0")
+    d[sof + 5:sof + 9] = struct.pack(">HH", h, w)
+    return bytes(d)
+
+
+@pytest.mark.parametrize("make", [png_claiming, jpeg_claiming])
+def test_a_huge_header_is_refused_before_decoding(make, monkeypatch):
+    from bootstap.data import image_decode
+
+    monkeypatch.setattr(image_decode.cv2, "imdecode", lambda *a: pytest.fail("decoded a 60000x60000 image"))
+    with pytest.raises(image_decode.ImageTooLarge, match="header claims 60000x60000 px, over the cap"):
+        image_decode.decode_compressed(make(60000, 60000))
+    with pytest.raises(image_decode.ImageTooLarge, match="20000x20000"):  # under OpenCV's own cap: a 1.2 GB allocation
+        image_decode.decode_compressed(make(20000, 20000))
+
+
+def write_frames(folder: Path, n: int, huge: set[int]) -> Path:
+    from media_files import png, pattern
+
+    folder.mkdir()
+    for i in range(n):
+        (folder / f"frame_{i}.png").write_bytes(png_claiming(60000, 60000) if i in huge else png(pattern(24, 32, i)))
+    return folder
+
+
+def test_frame_folder_with_a_huge_image_costs_that_frame(tmp_path):
+    folder = write_frames(tmp_path / "cam", 12, huge={5})
+    src = VideoClipSource([folder], ClipSampling(length=3, random_start=False), image_fps=10)
+    it = iter(src)
+    first = sorted(clip_indices(next(it)) [0] for _ in range(3))  # epoch 0: 0, 3, 6, 9 planned; 3-5 holds frame 5
+    assert first == [0, 6, 9]
+    assert sorted(clip_indices(next(it))[0] for _ in range(3)) == [0, 6, 9]  # epoch 1: the good runs
+    (entry,) = src.skips.items
+    assert entry["item"] == str(folder) and "1 of 12 frames undecodable, dropped (frames 5;" in entry["reason"]
+    assert "frame_5.png" in entry["reason"] and "60000x60000" in entry["reason"]
+
+
+def test_ingest_takes_an_image_folder_and_drops_its_bad_frame(tmp_path, capsys):
+    folder = write_frames(tmp_path / "cam", 12, huge={5})
+    out = tmp_path / "shards"
+    assert ingest([str(folder), "--out", str(out), "--clip-len", "3", "--workers", "1"]) == 0
+    m = json.loads((out / "manifest.json").read_text())
+    rec = m["inputs"][str(folder.resolve())]
+    assert rec["kind"] == "frames" and rec["status"] == "done" and rec["clips"] == m["total_clips"] == 3  # 0-2, 6-8, 9-11
+    assert rec["topics"]["video"]["dropped_frames"] == [5] and m["dropped_frames"] == 1
+    assert "(0 skipped" not in capsys.readouterr().out
+
+
+def test_mcap_png_with_a_huge_header_is_dropped_with_its_message_named(tmp_path, capsys):
+    from media_files import NS, T0, png, pattern, write_ros2
+
+    msgs = []
+    for i in range(16):
+        data = png_claiming(60000, 60000) if i == 9 else png(pattern(24, 32, i))
+        t = T0 + i * NS // 10
+        msgs.append(("compressed", {"format": "png", "data": data}, t, t + 1000))
+    log = write_ros2(tmp_path / "log.mcap", {"/cam/png": msgs})
+    out = tmp_path / "shards"
+    assert ingest([str(log), "--out", str(out), "--clip-len", "4", "--workers", "1"]) == 0
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["total_clips"] == 3 and m["dropped_frames"] == 1  # 0-3, 4-7, 12-15; 8-11 holds message 9
+    text = capsys.readouterr().out
+    assert "1 frames dropped" in text
+    assert f"{log}:/cam/png" in text and "message 9" in text and "60000x60000" in text, text

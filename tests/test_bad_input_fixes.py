@@ -272,3 +272,65 @@ def test_mcap_png_with_a_huge_header_is_dropped_with_its_message_named(tmp_path,
     text = capsys.readouterr().out
     assert "1 frames dropped" in text
     assert f"{log}:/cam/png" in text and "message 9" in text and "60000x60000" in text, text
+
+
+# ---------------------------------------------------------------------------------- 3, 4. inspect
+def test_inspect_counts_the_frames_that_decode(mp4s, capsys):
+    from bootstap.data.inspect import main as inspect
+
+    good = int(truth(mp4s["intact"], mp4s["cut40"]).sum())
+    assert inspect([str(mp4s["cut40"]), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert (d["frames"], d["claimed_frames"], d["decoded"]) == (good, N, True)  # was 64: the header's claim
+    assert inspect([str(mp4s["cut40"])]) == 0
+    text = capsys.readouterr().out
+    assert f"{good} (claims {N})" in text and f"truncated: the container claims {N} frames, {good} decode" in text
+    assert inspect([str(mp4s["intact"]), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert (d["frames"], d["claimed_frames"], d["decode_note"]) == (N, N, None)
+
+
+def test_inspect_says_when_it_did_not_decode(mp4s, capsys, monkeypatch):
+    from bootstap.data import video_scan
+    from bootstap.data.inspect import main as inspect
+
+    monkeypatch.setattr(video_scan.decode_summary, "__defaults__", (1000,))  # a 1000-byte limit
+    assert inspect([str(mp4s["cut40"])]) == 0
+    text = capsys.readouterr().out
+    assert "frames as the container claims: not decoded" in text and "64" in text
+
+
+def write_fox_video(path: Path, packets: list[bytes]) -> Path:
+    from foxglove_schemas_protobuf.CompressedVideo_pb2 import CompressedVideo
+    from mcap_protobuf.writer import Writer
+    from media_files import NS, T0
+
+    with open(path, "wb") as f:
+        wr = Writer(f)
+        for i, data in enumerate(packets):
+            t = T0 + i * NS // 10
+            v = CompressedVideo(frame_id="cam", format="h264", data=data)
+            v.timestamp.FromNanoseconds(t)
+            wr.write_message("/fox/video", v, log_time=t, publish_time=t)
+        wr.finish()
+    return path
+
+
+def test_inspect_marks_a_video_topic_without_keyframe_unusable(tmp_path, capsys):
+    from bootstap.data.inspect import main as inspect
+    from media_files import h264_packets, pattern
+
+    packets = h264_packets([pattern(48, 64, i) for i in range(12)], gop=100)  # one IDR, at message 0
+    log = write_fox_video(tmp_path / "p.mcap", packets[1:])  # starts on P-frames, never gets a keyframe
+    assert inspect([str(log), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["camera_topics"] == []  # was listed as usable, with 0 frames
+    (u,) = d["unusable_topics"]
+    assert u["topic"] == "/fox/video" and u["reason"].startswith("unusable: no frame decodes (no keyframe in its 11 messages")
+    assert inspect([str(log)]) == 0
+    text = capsys.readouterr().out
+    assert "no usable camera topics" in text and "skipped /fox/video: unusable: no frame decodes" in text
+    ok = write_fox_video(tmp_path / "ok.mcap", packets)
+    assert inspect([str(ok), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert [t["topic"] for t in d["camera_topics"]] == ["/fox/video"] and d["camera_topics"][0]["frames"] == 12

@@ -3,7 +3,10 @@
 MCAP: per camera topic its schema, message encoding, pixel encoding/format, message count,
 frame size, rate (median spacing of the chosen clock), time span and which clock was used;
 topics that cannot be used (depth, unsupported) with the reason; and any damage (truncated
-recording). Video: codec, size, fps, frames, duration. A missing or unreadable file prints one
+recording). Video: codec, size, fps, frames, duration. The frame count of a video is the number
+of frames that really decode: files up to 512 MB are decoded in full (`video_scan.decode_summary`;
+a truncated or damaged file shows "24 (claims 64)" and a line on the damage); larger files show
+the container's claim and say that they were not decoded. A missing or unreadable file prints one
 line naming it and exits with code 2.
 """
 
@@ -32,9 +35,13 @@ def describe_mcap(path: str) -> dict[str, Any]:
         streams, skipped, built = discover(mf)
         todo = [s.topic for s in streams if s.topic not in built]
         indexes = {**built, **(build_indexes(mf, todo) if todo else {})}
-        topics = []
+        topics, undecodable = [], []
         for s in streams:
             idx = indexes.get(s.topic)
+            why = _decode_problem(mf, idx, read_frames)
+            if why:
+                undecodable.append({"topic": s.topic, "reason": why})
+                continue
             row: dict[str, Any] = {"topic": s.topic, "schema": s.schema, "message_encoding": s.message_encoding,
                                    "encoding": s.encoding, "messages": len(idx.log_ns) if idx else 0,
                                    "frames": len(idx) if idx else 0, "width": s.width or None, "height": s.height or None}
@@ -55,14 +62,33 @@ def describe_mcap(path: str) -> dict[str, Any]:
             cams = {s.topic for s in streams} | {t for t, _ in skipped}
             other = len({ch.topic for ch in mf.summary.channels.values()} - cams)
         return {"file": path, "type": "mcap", "header": header, "read_mode": mf.mode, "damage": mf.damage,
-                "camera_topics": topics, "unusable_topics": [{"topic": t, "reason": r} for t, r in skipped],
+                "camera_topics": topics,
+                "unusable_topics": [{"topic": t, "reason": r} for t, r in skipped] + undecodable,
                 "other_topics": other}
+
+
+DECODE_PROBE = 3  # frames decoded per topic before it is listed as usable
+
+
+def _decode_problem(mf: Any, idx: Any, read_frames: Any) -> str | None:
+    """Why a listed topic gives no frame (no keyframe, nothing decodes), from decoding its first few frames."""
+    if idx is None or len(idx.log_ns) == 0:
+        return "unusable: no messages could be read"
+    if len(idx) == 0:
+        return (f"unusable: no frame decodes (no keyframe in its {len(idx.log_ns)} messages: "
+                "a video recording must start on, or contain, an IDR frame)")
+    try:
+        got = read_frames(mf, idx, [int(o) for o in idx.order[:DECODE_PROBE]])
+    except Exception as e:
+        return f"unusable: its first frames do not decode ({str(e)[:160]})"
+    return None if got else "unusable: its first frames do not decode"
 
 
 def describe_video(path: str) -> dict[str, Any]:
     from bootstap.data import av_io
+    from bootstap.data.video_scan import decode_summary
 
-    return {"file": path, "type": "video", **av_io.probe(path)}
+    return {"file": path, "type": "video", **av_io.probe(path), **decode_summary(path)}
 
 
 def _fmt(v: Any) -> str:
@@ -79,10 +105,16 @@ def _table(rows: list[dict[str, Any]], cols: list[tuple[str, str]]) -> str:
     return "\n".join("  ".join(c[i].ljust(widths[i]) for i in range(len(cols))).rstrip() for c in cells)
 
 
+def _frames_cell(d: dict[str, Any]) -> str:
+    claimed = d.get("claimed_frames")
+    return f"{d['frames']} (claims {claimed})" if claimed is not None and claimed != d["frames"] else str(d["frames"])
+
+
 def render(d: dict[str, Any]) -> str:
     if d["type"] == "video":
-        return _table([d], [("codec", "codec"), ("width", "width"), ("height", "height"), ("fps", "fps"),
-                            ("frames", "frames"), ("duration_s", "duration [s]"), ("pix_fmt", "pix_fmt")])
+        return _table([{**d, "frames": _frames_cell(d)}], [("codec", "codec"), ("width", "width"), ("height", "height"), ("fps", "fps"),
+                            ("frames", "frames"), ("duration_s", "duration [s]"), ("pix_fmt", "pix_fmt")]) + (
+            f"\n{d['decode_note']}" if d.get("decode_note") else "")
     hdr = d["header"]
     about = f" ({hdr['error']})" if "error" in hdr else f" (profile {hdr['profile'] or '-'}, {hdr['library']})"
     lines = [f"{d['file']}: MCAP{about}, read {d['read_mode']}"]

@@ -203,6 +203,21 @@ def run_starts(timestamps: np.ndarray, good: np.ndarray, sampling: ClipSampling)
     return out
 
 
+INSPECT_DECODE_BYTES = 512 << 20  # `inspect` decodes files up to this size in full (about 10 s of CPU per 100 MB of H.264)
+
+
+def decode_summary(path: str | os.PathLike, max_bytes: int = INSPECT_DECODE_BYTES) -> dict:
+    """For `inspect`: how many frames really decode. Files over ``max_bytes`` are not decoded (cost); the
+    result then says so and the frame count stays the container's claim."""
+    size = os.path.getsize(path)
+    if size > max_bytes:
+        return {"decoded": False, "decode_note": f"frames as the container claims: not decoded (the file is "
+                                                  f"{size / 2**20:.0f} MB, over the {max_bytes >> 20} MB inspect decodes)"}
+    sc = scan(path)
+    return {"decoded": True, "frames": sc.decoded, "claimed_frames": sc.claimed, "dropped_frames": len(sc.dropped),
+            "decode_note": sc.note()}
+
+
 class RunCutter:
     """`run_starts`, online: feed the good frames in increasing index order (a gap means bad frames);
     ``emit(selection, {index: frame})`` gets each whole clip as soon as its last frame has arrived."""

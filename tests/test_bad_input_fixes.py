@@ -334,3 +334,78 @@ def test_inspect_marks_a_video_topic_without_keyframe_unusable(tmp_path, capsys)
     assert inspect([str(ok), "--json"]) == 0
     d = json.loads(capsys.readouterr().out)
     assert [t["topic"] for t in d["camera_topics"]] == ["/fox/video"] and d["camera_topics"][0]["frames"] == 12
+
+
+# ----------------------------------------------------------------------------------- 6. track, train
+@pytest.fixture(scope="module")
+def tiny_ckpt(tmp_path_factory):
+    import torch
+
+    from model import TAPNext
+    from model.checkpoint import export_checkpoint
+
+    torch.manual_seed(0)
+    model = TAPNext(image_size=(32, 32), width=32, num_heads=2, lru_width=32, depth=1)
+    return export_checkpoint(model, tmp_path_factory.mktemp("ckpt") / "tiny.pt")
+
+
+def audio_only_mp4(path: Path) -> Path:
+    with av.open(str(path), "w") as c:
+        s = c.add_stream("aac", rate=16000)
+        for i in range(4):
+            fr = av.AudioFrame.from_ndarray(np.zeros((1, 1024), np.float32), format="fltp", layout="mono")
+            fr.sample_rate, fr.pts = 16000, i * 1024
+            for p in s.encode(fr):
+                c.mux(p)
+        for p in s.encode(None):
+            c.mux(p)
+    return path
+
+
+def test_track_errors_name_the_file(tmp_path, tiny_ckpt, capsys):
+    from bootstap.cli import main as cli
+
+    (tmp_path / "zero.mp4").write_bytes(b"")
+    (tmp_path / "junk.mp4").write_bytes(b"not a video " * 50)
+    (tmp_path / "folder").mkdir()
+    cases = {audio_only_mp4(tmp_path / "audio.mp4"): "no video stream (streams: audio)",
+             tmp_path / "zero.mp4": "empty file (0 bytes)",
+             tmp_path / "junk.mp4": "not a decodable video",
+             tmp_path / "folder": "is a folder, not a video file or MCAP log"}
+    for path, why in cases.items():
+        assert cli(["track", str(path), "--checkpoint", str(tiny_ckpt), "--out", str(tmp_path / "o")]) == 2
+        (line,) = capsys.readouterr().err.strip().splitlines()
+        assert line == f"bootstap track: error: {path}: {why}" or line.startswith(f"bootstap track: error: {path}: {why}"), line
+
+
+@pytest.mark.parametrize("name, stop", [("cut40", "the file ends early"), ("middle", "does not decode")])
+def test_track_a_damaged_video_up_to_the_damage(mp4s, name, stop, tmp_path, tiny_ckpt, capsys):
+    from bootstap.cli import main as cli
+
+    good = truth(mp4s["intact"], mp4s[name])
+    first_bad = int(np.flatnonzero(~good)[0]) if not good.all() else len(good)
+    assert cli(["track", str(mp4s[name]), "0,10,10", "--checkpoint", str(tiny_ckpt), "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert f"bootstap track: {mp4s[name]}: " in out and stop in out
+    assert f"tracking the {first_bad} frames of the {N} the container claims before the damage" in out, out
+    meta = json.loads((tmp_path / "tracks.json").read_text())
+    assert meta["frames"] == first_bad  # (was: an FFmpeg error without the file's name, and no tracks)
+
+
+def test_an_empty_folder_among_the_inputs_is_a_warning_once(tmp_path, caplog):
+    from bootstap.data.inputs import InputError
+    from bootstap.data.sources import build_clip_source
+
+    video = write_mp4(tmp_path / "v.mp4", 16)
+    (tmp_path / "empty").mkdir()
+    caplog.set_level("WARNING")
+    for _ in range(2):  # built twice (e.g. training and held-out): said once
+        src = build_clip_source([str(video), str(tmp_path / "empty")], ClipSampling(length=8), seed=0)
+        assert next(iter(src)).frames.shape == (8, H, W, 3)
+    lines = [r.getMessage() for r in caplog.records if "empty" in r.getMessage()]
+    assert lines == [f"data.real: {tmp_path / 'empty'} is a folder with no video, image, tar or MCAP file in it; "
+                     "reading the other inputs"]
+    with pytest.raises(InputError, match="is a folder with no video"):  # nothing else: still an error
+        build_clip_source([str(tmp_path / "empty")], ClipSampling(length=8))
+    with pytest.raises(InputError, match="does not exist"):  # a typo is never only a warning
+        build_clip_source([str(video), str(tmp_path / "typo")], ClipSampling(length=8))

@@ -150,11 +150,13 @@ def test_ingest_reports_what_it_does_not_take(tree, tmp_path, capsys):
     out_text = capsys.readouterr()
     m = json.loads((out / "manifest.json").read_text())
     reasons = {Path(s["item"]).name: s["reason"] for s in m["skipped"]}
-    assert reasons["frames"].startswith("an image folder")
+    assert "frames" not in reasons  # issue 16: an image folder is ingested as a stream, as training reads it
+    frames = m["inputs"][str((tree / "frames").resolve())]
+    assert frames["kind"] == "frames" and frames["status"] == "done" and frames["clips"] == 6 // T
     assert "nothing-*.mp4" in reasons
     assert m["total_clips"] > 0
     assert "nothing-*.mp4 matches no file" in out_text.err
-    assert "skipped " + str(tree / "frames") + ": an image folder" in out_text.out  # reasons printed, not only in the manifest
+    assert "skipped " + str(tree / "nothing-*.mp4") + ": no such file" in out_text.out  # reasons printed, not only in the manifest
 
 
 def test_inspect_reads_the_same_kinds(tree, capsys):

@@ -120,17 +120,17 @@ def test_track_checks_queries_before_decoding_and_never_overwrites_silently(tmp_
     clip = tmp_path / "clip.mp4"
     write_video(clip, video(t=5, h=48, w=64), fps=10)
     ckpt = export_checkpoint(tiny(4), tmp_path / "m.pt")
-    real_decode = track_cmd.iter_video_frames
+    real_decode = track_cmd.decode_good
 
     def no_decode(path):
         raise AssertionError("decoded before the queries were checked")
 
-    monkeypatch.setattr(track_cmd, "iter_video_frames", no_decode)
+    monkeypatch.setattr(track_cmd, "decode_good", no_decode)
     for query in ("0,70,10", "0,10,-1", "9,10,10"):
         assert cli(["track", str(clip), query, "--checkpoint", str(ckpt)]) == 2
         err = capsys.readouterr().err
         assert "is outside the video (5 frames, 64x48 px)" in err, err
-    monkeypatch.setattr(track_cmd, "iter_video_frames", real_decode)
+    monkeypatch.setattr(track_cmd, "decode_good", real_decode)
     monkeypatch.chdir(tmp_path)
     assert cli(["track", str(clip), "0,10,10", "--checkpoint", str(ckpt)]) == 0
     assert (tmp_path / "outputs/track/clip/tracks.npz").is_file()

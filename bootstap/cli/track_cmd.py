@@ -21,7 +21,8 @@ from augment.affine import inside_view
 from bootstap.data.inputs import sniff
 from bootstap.evaluation.viz import contact_sheet, draw_tracks, write_png, write_video
 from model.checkpoint import CheckpointError
-from model.tracker import Tracker, grid_points, iter_video_frames
+from bootstap.data.video_scan import good_frames as decode_good
+from model.tracker import Tracker, grid_points
 from model.weights import load_model
 
 
@@ -42,15 +43,25 @@ def video_fps(path: Path) -> float:
 
 
 def probe(path: Path) -> tuple[int | None, int, int]:
-    """(frame count or None where the container does not say, width, height), without decoding."""
+    """(frame count or None where the container does not say, width, height), without decoding.
+    Raises ValueError naming the file: empty, not a video, no video stream."""
     import av
 
+    from bootstap.data.av_io import describe_error
+
+    if path.stat().st_size == 0:
+        raise ValueError(f"{path}: empty file (0 bytes)")
     try:
         with av.open(str(path)) as c:
+            if not c.streams.video:
+                kinds = ", ".join(st.type for st in c.streams) or "none"
+                raise ValueError(f"{path}: no video stream (streams: {kinds})")
             s = c.streams.video[0]
             return (int(s.frames) or None), int(s.codec_context.width), int(s.codec_context.height)
-    except Exception as e:  # not a video, no video stream
-        raise ValueError(f"{path}: cannot open video ({type(e).__name__}: {e})") from None
+    except Exception as e:
+        if isinstance(e, ValueError) and str(e).startswith(str(path)):
+            raise
+        raise ValueError(f"{path}: {describe_error(e)}") from None
 
 
 def bad_query(queries: np.ndarray, frames: int | None, width: int, height: int) -> str | None:
@@ -80,15 +91,29 @@ def output_dir(out: Path | None, name: str) -> tuple[Path, str | None]:
 
 
 def read_video(path: Path, max_frames: int | None, n_frames: int | None) -> np.ndarray:
+    """Frames 0, 1, ... up to the first one that does not decode (frame t must stay frame t), with a note
+    naming the file when that is short of the container's count. Raises ValueError naming the file."""
+    from bootstap.data.av_io import describe_error, to_rgb
     from bootstap.runtime.progress import bar
 
-    frames = []
-    for i, f in enumerate(bar(iter_video_frames(path), "decode", n_frames, "frame")):
-        if max_frames is not None and i >= max_frames:
-            break
-        frames.append(f)
+    frames, stop = [], None
+    try:
+        for j, fr in bar(decode_good(path), "decode", n_frames, "frame"):
+            if max_frames is not None and len(frames) >= max_frames:
+                break
+            if j != len(frames):  # frames len(frames) .. j-1 did not decode
+                stop = f"frame {len(frames)} does not decode"
+                break
+            frames.append(to_rgb(fr))
+    except Exception as e:
+        raise ValueError(f"{path}: cannot decode ({describe_error(e)})") from None
     if not frames:
-        raise ValueError(f"{path}: no decodable frames")
+        raise ValueError(f"{path}: no decodable frames" + (f" ({stop})" if stop else ""))
+    want = n_frames if max_frames is None or n_frames is None else min(n_frames, max_frames)
+    if stop or (want is not None and len(frames) < want):
+        claims = f" of the {n_frames} the container claims" if n_frames else ""
+        print(f"bootstap track: {path}: {stop or 'the file ends early'}; tracking the {len(frames)} frames{claims} "
+              "before the damage")
     return np.stack(frames)
 
 
@@ -114,8 +139,10 @@ def main(argv: list[str]) -> int:
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
 
-    if not args.video.is_file():
+    if not args.video.exists():
         return fail(f"{args.video}: no such video file")
+    if not args.video.is_file():
+        return fail(f"{args.video}: is a folder, not a video file or MCAP log")
     log = None
     if sniff(str(args.video)) == "mcap":
         from bootstap.data.mcap_topic import McapTopic
@@ -140,7 +167,7 @@ def main(argv: list[str]) -> int:
 
 
 def fail(msg: str) -> int:
-    print(f"bootstap track: {msg}", file=sys.stderr)
+    print(f"bootstap track: error: {msg}", file=sys.stderr)
     return 2
 
 
@@ -167,7 +194,8 @@ def _track(args: argparse.Namespace, log, n_frames: int | None, width: int, heig
         else:
             video = read_video(args.video, args.max_frames, n_frames)
     except ValueError as e:
-        return fail(str(e))
+        msg = str(e)
+        return fail(msg if str(args.video) in msg else f"{args.video}: {msg}")
     size = video.shape[1:3]
     problem = bad_query(queries, len(video), size[1], size[0])  # the container's frame count can be missing
     if problem:

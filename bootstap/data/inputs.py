@@ -147,6 +147,24 @@ def classify(specs: Iterable[str | os.PathLike] | str | os.PathLike, kinds: Sequ
     return list(dict.fromkeys(out))
 
 
+def classify_lenient(specs: Iterable[str | os.PathLike], kinds: Sequence[str] = KINDS,
+                     what: str = "input") -> tuple[list[Input], list[InputError]]:
+    """As `classify`, except that a folder with nothing of ``kinds`` in it is returned as an error to warn
+    about instead of raised, as long as another spec gives inputs (a path that does not exist still raises)."""
+    out: list[Input] = []
+    empty: list[InputError] = []
+    for spec in specs:
+        try:
+            out += classify_one(spec, kinds, what)
+        except InputError as e:
+            if not os.path.isdir(os.fspath(spec)):
+                raise
+            empty.append(e)
+    if not out and empty:
+        raise empty[0]
+    return list(dict.fromkeys(out)), empty
+
+
 def by_kind(inputs: Iterable[Input]) -> dict[str, list[str]]:
     """{kind: [path, ...]} for the kinds present, in `KINDS` order."""
     groups: dict[str, list[str]] = {}
@@ -172,4 +190,4 @@ def paths_of(specs: Iterable[str | os.PathLike], kinds: Sequence[str], on_missin
 
 
 __all__ = ["Input", "InputError", "KINDS", "MCAP_EXTS", "VIDEO_EXTS", "IMAGE_EXTS", "SHARD_EXTS", "MCAP_MAGIC",
-           "expand_braces", "expand", "sniff", "classify", "classify_one", "by_kind", "paths_of"]
+           "expand_braces", "expand", "sniff", "classify", "classify_lenient", "classify_one", "by_kind", "paths_of"]

@@ -14,10 +14,11 @@ import logging
 import os
 from typing import Any, Iterable, Iterator, Sequence
 
-from bootstap.data.inputs import by_kind, classify
+from bootstap.data.inputs import by_kind, classify_lenient
 from bootstap.data.types import ClipSampling, NoUsableData, SkipLog
 
 log = logging.getLogger(__name__)
+_WARNED: set[str] = set()  # empty-folder warnings already given
 
 
 class RoundRobin:
@@ -83,7 +84,12 @@ def build_clip_source(specs: Iterable[str | os.PathLike], sampling: ClipSampling
     """The clip stream of the user's specs; `inputs.InputError` names a spec that matches nothing.
 
     One kind of input gives its source itself (its state_dict is the source's), several a `RoundRobin`."""
-    groups = by_kind(classify(specs, what=what))
+    found, empty = classify_lenient(list(specs), what=what)
+    for e in empty:  # an empty folder among other inputs: said once per process, not an error
+        if str(e) not in _WARNED:
+            _WARNED.add(str(e))
+            log.warning("%s; reading the other inputs", e)
+    groups = by_kind(found)
     kw = dict(seed=seed, rank=rank, world_size=world_size)
     sources: list[Any] = []
     videos = groups.get("video", []) + groups.get("frames", [])

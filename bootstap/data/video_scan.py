@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from typing import Callable
+from typing import Callable, Iterator
 
 import av
 import numpy as np
@@ -125,37 +125,45 @@ def scan(path: str | os.PathLike, on_frame: Callable[[int, np.ndarray], None] | 
          index: Packets | None = None) -> VideoScan:
     """Decode every frame of ``path`` packet by packet; ``on_frame(index, rgb)`` gets each good frame,
     in increasing index order. Raises only when the file cannot be opened at all."""
+    result: list[VideoScan] = []
+    for j, fr in good_frames(path, index, result):
+        if on_frame is not None:
+            on_frame(j, to_rgb(fr))
+    return result[0]
+
+
+def good_frames(path: str | os.PathLike, index: Packets | None = None,
+                result: list | None = None) -> Iterator[tuple[int, av.VideoFrame]]:
+    """(frame index, frame) of every good frame, in increasing index order; when the generator is run to
+    its end, the `VideoScan` is appended to ``result``."""
     path = os.fspath(path)
     index = index or packets(path)
-    claimed, pts, stopped = index.claimed, index.pts, index.stopped
-    n = len(index.times)
+    pts, stopped, n = index.pts, index.stopped, len(index.times)
     good = np.zeros(n, bool)
     errors: list[str] = []
     tainted, seen, count = False, -1, 0
 
-    def take(fr: av.VideoFrame) -> None:
-        nonlocal tainted, seen, count, good
+    def place(fr: av.VideoFrame) -> int | None:
+        """The frame's index when it is good (the taint rule of the module doc), else None."""
+        nonlocal tainted, seen, count
         if pts is not None:
-            if fr.pts is None:
-                return
-            j = int(np.searchsorted(pts, fr.pts))
-            if j >= n or pts[j] != fr.pts:
-                return
+            j = -1 if fr.pts is None else int(np.searchsorted(pts, fr.pts))
+            if not 0 <= j < n or pts[j] != fr.pts:
+                return None
         else:
             j = count
             if j >= n:
-                return
+                return None
         count += 1
         if fr.is_corrupt:
             tainted = True
         elif fr.key_frame:
             tainted = False
         if tainted or j <= seen:  # damaged, or out of order (a frame never goes back)
-            return
+            return None
         seen = j
         good[j] = True
-        if on_frame is not None:
-            on_frame(j, to_rgb(fr))
+        return j
 
     with av.open(path) as c:
         s = c.streams.video[0]
@@ -171,10 +179,13 @@ def scan(path: str | os.PathLike, on_frame: Callable[[int, np.ndarray], None] | 
                         errors.append(f"packet pts {pkt.pts}: {e.strerror}")
                     continue
                 for fr in frames:
-                    take(fr)
+                    j = place(fr)
+                    if j is not None:
+                        yield j, fr
         except av.error.FFmpegError as e:
             stopped = stopped or f"{type(e).__name__}: {e}"[:160]
-    return VideoScan(path, claimed, pts, good, errors, stopped)
+    if result is not None:
+        result.append(VideoScan(path, index.claimed, pts, good, errors, stopped))
 
 
 def run_starts(timestamps: np.ndarray, good: np.ndarray, sampling: ClipSampling) -> list[int]:
@@ -265,4 +276,5 @@ def _next_good(good: np.ndarray, i: int) -> int | None:
     return i + int(k[0]) if len(k) else None
 
 
-__all__ = ["Packets", "RunCutter", "VideoScan", "fmt_ranges", "packets", "run_starts", "scan"]
+__all__ = ["Packets", "RunCutter", "VideoScan", "decode_summary", "fmt_ranges", "good_frames", "packets", "run_starts",
+           "scan"]

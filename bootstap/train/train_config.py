@@ -17,7 +17,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
 from augment.config import AugmentConfig
-from bootstap.data.inputs import KINDS, InputError, classify, expand
+from bootstap.data.inputs import KINDS, InputError, classify_lenient, expand
 from bootstap.train.losses import LossWeights
 from bootstap.train.pseudo_labels import PseudoLabelConfig
 
@@ -209,7 +209,7 @@ def validate(cfg: TrainConf, world_size: int = 1) -> None:
         prev = int(stage["until"])
     for key, specs in (("data.real", d.real), ("data.held_out", d.held_out), ("data.texture_videos", d.texture_videos)):
         try:
-            classify(specs, kinds=("video", "frames") if key == "data.texture_videos" else KINDS, what=key)
+            classify_lenient(specs, kinds=("video", "frames") if key == "data.texture_videos" else KINDS, what=key)
         except InputError as e:
             raise ConfigError(str(e)) from None
     if d.synthetic == "realtex":

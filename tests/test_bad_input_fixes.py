@@ -409,3 +409,19 @@ def test_an_empty_folder_among_the_inputs_is_a_warning_once(tmp_path, caplog):
         build_clip_source([str(tmp_path / "empty")], ClipSampling(length=8))
     with pytest.raises(InputError, match="does not exist"):  # a typo is never only a warning
         build_clip_source([str(video), str(tmp_path / "typo")], ClipSampling(length=8))
+
+
+def test_eval_unlabeled_reports_the_dropped_frames(mp4s, tmp_path, tiny_ckpt, capsys):
+    from bootstap.cli import main as cli
+
+    good = truth(mp4s["intact"], mp4s["middle"])
+    bad = np.flatnonzero(~good)
+    run = tmp_path / "run"
+    assert cli(["eval-unlabeled", f"data.real=[{mp4s['middle']}]", "data.clip_len=12", "data.max_clips=null",
+                "eval.num_queries=8", f"model.checkpoint={tiny_ckpt}", f"hydra.run.dir={run}", "device=cpu"]) == 0
+    m = json.loads((run / "metrics.json").read_text())
+    # one pass over the plan made before the damage was known: clips 0, 12 and 48; 24 and 36 hold bad frames
+    assert m["num_clips"] == sum(good[s:s + 12].all() for s in range(0, N - 11, 12)) == 3
+    (entry,) = m["skipped"]
+    assert f"{len(bad)} of {N} frames undecodable, dropped (frames {bad[0]}-{bad[-1]}" in entry["reason"]
+    assert f"skipped {mp4s['middle']}: damaged: {len(bad)} of {N} frames" in capsys.readouterr().out

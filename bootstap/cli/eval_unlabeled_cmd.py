@@ -30,8 +30,9 @@ from bootstap.evaluation.eval_config import Baseline, EvalUnlabeledAppConfig, Vi
 log = logging.getLogger(__name__)
 
 
-def collect_clips(cfg: EvalUnlabeledAppConfig) -> list[Clip]:
-    """Up to `data.max_clips` clips: one epoch of each input kind, interleaved (`data.sources`)."""
+def collect_clips(cfg: EvalUnlabeledAppConfig, skipped: list[dict[str, str]] | None = None) -> list[Clip]:
+    """Up to `data.max_clips` clips: one epoch of each input kind, interleaved (`data.sources`). Inputs skipped
+    or damaged on the way (with the frames they lost) are appended to ``skipped`` ({"item", "reason"})."""
     data, seed = cfg.data, cfg.eval.seed
     sampling = ClipSampling(length=data.clip_len, stride=data.stride, fps=data.fps, max_side=data.max_side,
                             random_start=False)
@@ -42,8 +43,11 @@ def collect_clips(cfg: EvalUnlabeledAppConfig) -> list[Clip]:
         raise UserError(str(e)) from None
     limit = data.max_clips or None
     clips = list(itertools.islice(source, limit))
+    if skipped is not None:
+        skipped.extend(source.skips.items)
     if not clips:
-        raise UserError(f"data.real={list(data.real)}: no clip of {data.clip_len} frames could be read")
+        raise UserError(f"data.real={list(data.real)}: no clip of {data.clip_len} frames could be read "
+                        f"({source.skips.summary()})")
     return clips
 
 
@@ -71,7 +75,8 @@ def evaluate(cfg: EvalUnlabeledAppConfig, out_dir: Path) -> dict[str, Any]:
     ev = cfg.eval
     device = resolve_device(cfg.device)
     print(f"reading up to {cfg.data.max_clips or 'all'} clips of {cfg.data.clip_len} frames ...", flush=True)
-    clips = collect_clips(cfg)
+    skipped: list[dict[str, str]] = []
+    clips = collect_clips(cfg, skipped)
     model, description = load_eval_model(cfg.model.checkpoint, ev.seed)
     h, w = clips[0].frames.shape[1:3]
     print(f"{len(clips)} clips of {cfg.data.clip_len} frames (first: {clips[0].source}, {w}x{h})")  # W×H, as inspect
@@ -98,12 +103,15 @@ def evaluate(cfg: EvalUnlabeledAppConfig, out_dir: Path) -> dict[str, Any]:
         "summary": results["tapnext"]["summary"],
         "per_clip": results["tapnext"]["per_clip"],
         "baselines": {name: r for name, r in results.items() if name != "tapnext"},
+        "skipped": skipped,  # inputs left out, and damaged ones with the frames they lost
         "config": config_dict(cfg),
     }
     out_dir.mkdir(parents=True, exist_ok=True)
     write_json(out_dir / "metrics.json", result)
     print(f"label-free metrics ({len(clips)} clips, {ev.num_queries} queries each, seed {ev.seed}):")
     print(format_label_free({name: r["summary"] for name, r in results.items()}))
+    for item in skipped:  # said in the log as they happened; repeated here beside the numbers they shaped
+        print(f"  skipped {item['item']}: {item['reason']}")
     print(f"wrote {out_dir / 'metrics.json'}")
     return result
 

@@ -425,3 +425,29 @@ def test_eval_unlabeled_reports_the_dropped_frames(mp4s, tmp_path, tiny_ckpt, ca
     (entry,) = m["skipped"]
     assert f"{len(bad)} of {N} frames undecodable, dropped (frames {bad[0]}-{bad[-1]}" in entry["reason"]
     assert f"skipped {mp4s['middle']}: damaged: {len(bad)} of {N} frames" in capsys.readouterr().out
+
+
+# ------------------------------------------------------------------------- sweep: one line, exit 2
+def test_argparse_commands_explain_bad_input_in_one_line(tmp_path, capsys):
+    from bootstap.cli import main as cli
+
+    (tmp_path / "zero.mp4").write_bytes(b"")
+    (tmp_path / "afile").write_text("x")
+    video = write_mp4(tmp_path / "v.mp4", 16)
+    cases = [
+        (["inspect", str(tmp_path)], f"bootstap inspect: error: {tmp_path}: is a folder (inspect takes one file)"),
+        (["inspect", str(tmp_path / "zero.mp4")], f"bootstap inspect: error: {tmp_path / 'zero.mp4'}: empty file (0 bytes)"),
+        (["ingest", str(video), "--out", str(tmp_path / "afile")],
+         f"bootstap ingest: error: --out {tmp_path / 'afile'}: cannot create the folder (File exists)"),
+        (["ingest", str(video), "--out", str(tmp_path / "o"), "--clips-per-shard", "0"],
+         "bootstap ingest: error: --clips-per-shard must be >= 1, got 0"),
+    ]
+    for argv, line in cases:
+        assert cli(argv) == 2, argv
+        assert capsys.readouterr().err.strip().splitlines() == [line]
+
+
+def test_ingest_names_an_empty_file(tmp_path, capsys):
+    (tmp_path / "zero.mp4").write_bytes(b"")
+    assert ingest([str(tmp_path / "zero.mp4"), "--out", str(tmp_path / "o"), "--workers", "1"]) == 1
+    assert f"skipped {tmp_path / 'zero.mp4'}: empty file (0 bytes)" in capsys.readouterr().out

@@ -61,5 +61,5 @@ def test_bad_files_exit_2_with_one_line(tmp_path, capsys, name):
         p.write_bytes(np.random.default_rng(0).bytes(2000))
     assert main([str(p)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith(f"bootstap inspect: {p}: ")
+    assert len(err) == 1 and err[0].startswith(f"bootstap inspect: error: {p}: ")
     assert ("no such file" in err[0]) if name.startswith("missing") else ("cannot read" in err[0])

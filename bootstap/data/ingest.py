@@ -164,7 +164,9 @@ def _ingest_video(path: str, s: dict[str, Any], writer: ShardWriter, res: dict[s
     if note:
         res["skipped"].append({"item": path, "reason": note})
     if n == 0:
-        raise ValueError(f"no clip could be decoded ({note or f'{sc.num_frames} frames'})")
+        failed = [x["reason"] for x in res["skipped"] if x["item"].startswith(f"{path}@")]
+        raise ValueError(f"no clip could be written (first: {failed[0]})" if failed else
+                         f"no clip could be decoded ({note or f'{sc.num_frames} frames'})")
     res["clips"], res["duration_s"] = n, dur
 
 
@@ -173,6 +175,8 @@ def _decode_stream(path: str, sampling: ClipSampling, feed_for: Any) -> Any:
     its good frames. Raises ValueError for a stream too short for one clip."""
     from bootstap.data import video_scan
 
+    if not Path(path).is_dir() and os.path.getsize(path) == 0:
+        raise ValueError("empty file (0 bytes)")
     if Path(path).is_dir():
         from bootstap.data.video import StreamError, _read_image, probe
 
@@ -276,11 +280,17 @@ def main(argv: list[str] | None = None) -> int:
         logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(message)s")
     try:
         ClipSampling(length=args.clip_len, fps=args.fps, max_side=args.max_side)
+        if args.clips_per_shard < 1:
+            raise ValueError(f"--clips-per-shard must be >= 1, got {args.clips_per_shard}")
     except ValueError as e:
-        print(f"bootstap ingest: {e}", file=sys.stderr)
+        print(f"bootstap ingest: error: {e}", file=sys.stderr)
         return 2
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        print(f"bootstap ingest: error: --out {out}: cannot create the folder ({e.strerror})", file=sys.stderr)
+        return 2
     settings = {"clip_len": args.clip_len, "fps": args.fps, "max_side": args.max_side, "topics": args.topics,
                 "clips_per_shard": args.clips_per_shard, "encoder": av_io.encoder_name()}
     mpath = out / MANIFEST
@@ -289,10 +299,10 @@ def main(argv: list[str] | None = None) -> int:
         try:
             prev = json.loads(mpath.read_text())
         except Exception as e:
-            print(f"bootstap ingest: {mpath}: unreadable manifest ({e})", file=sys.stderr)
+            print(f"bootstap ingest: error: {mpath}: unreadable manifest ({e})", file=sys.stderr)
             return 2
         if prev.get("settings") != settings:
-            print(f"bootstap ingest: {out} was made with other settings ({settings_diff(prev.get('settings') or {}, settings)}); "
+            print(f"bootstap ingest: error: {out} was made with other settings ({settings_diff(prev.get('settings') or {}, settings)}); "
                   "use another --out, or the same settings", file=sys.stderr)
             return 2
         inputs = prev.get("inputs", {})

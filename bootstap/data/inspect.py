@@ -142,8 +142,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", action="store_true", help="machine-readable output")
     args = p.parse_args(argv)
     path = args.file
-    if not Path(path).is_file():
-        print(f"bootstap inspect: {path}: no such file", file=sys.stderr)
+    problem = ("no such file" if not Path(path).exists() else "is a folder (inspect takes one file)"
+               if Path(path).is_dir() else "empty file (0 bytes)" if Path(path).stat().st_size == 0 else None)
+    if problem:
+        print(f"bootstap inspect: error: {path}: {problem}", file=sys.stderr)
         return 2
     try:
         with open(path, "rb") as f:
@@ -154,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
         from bootstap.data.av_io import describe_error
 
         why = describe_error(e)
-        print(f"bootstap inspect: {path}: cannot read ({why})", file=sys.stderr)
+        print(f"bootstap inspect: error: {path}: cannot read ({why})", file=sys.stderr)
         return 2
     print(json.dumps(d, indent=1) if args.json else render(d))
     return 0

@@ -49,7 +49,7 @@ import av
 import cv2
 import numpy as np
 
-from bootstap.data.av_io import to_rgb
+from bootstap.data.av_io import describe_error, to_rgb
 from bootstap.data.image_decode import decode_compressed
 from bootstap.data.inputs import IMAGE_EXTS, paths_of
 from bootstap.data.partition import SlotSource
@@ -95,6 +95,8 @@ class StreamInfo:
 
 
 def _probe_video(path: str) -> StreamInfo:
+    if os.path.getsize(path) == 0:
+        raise StreamError("empty file (0 bytes)")
     try:
         with av.open(path) as c:
             if not c.streams.video:
@@ -121,7 +123,7 @@ def _probe_video(path: str) -> StreamInfo:
     except StreamError:
         raise
     except Exception as e:  # PyAV raises many types for damaged files: all mean "unreadable"
-        raise StreamError(f"unreadable: {type(e).__name__}: {e}") from None
+        raise StreamError(f"unreadable: {describe_error(e)}") from None
     if not pts and not no_pts:
         raise StreamError("no frames")
     if not first:
@@ -304,7 +306,8 @@ class VideoClipSource(SlotSource):
                     self._probes[item] = info
                     self._note_damage(item, self._scan(item))
                 if not self._starts(item, info, 0):
-                    raise StreamError(f"too short: {info.num_frames} frames for a {self.sampling.length}-frame clip")
+                    good = f" ({self._scans[item].decoded} decode)" if item in self._scans else ""
+                    raise StreamError(f"too short: {info.num_frames} frames{good} for a {self.sampling.length}-frame clip")
             except StreamError as e:
                 self._skip(item, str(e))
                 info = None
@@ -313,7 +316,11 @@ class VideoClipSource(SlotSource):
 
     def _scan(self, item: str) -> VideoScan:
         if item not in self._scans:
-            self._scans[item] = scan_stream(self._probes[item])
+            info = self._probes[item]
+            try:
+                self._scans[item] = scan_stream(info)
+            except StreamError as e:  # gone unreadable since its probe: no frame of it is good
+                self._scans[item] = VideoScan(item, None, None, np.zeros(info.num_frames, bool), [str(e)])
         return self._scans[item]
 
     def _note_damage(self, item: str, sc: VideoScan) -> None:

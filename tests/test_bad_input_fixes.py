@@ -8,7 +8,6 @@ damaged one (skipping packets that raise) and keep the frames that are bit-ident
 
 from __future__ import annotations
 
-import io
 import itertools
 import json
 import struct
@@ -151,7 +150,7 @@ def test_ingest_mentions_a_truncated_video(mp4s, tmp_path, capsys):
 
 
 def clip_indices(clip) -> list[int]:
-    return [int(round(t * 10)) for t in clip.timestamps]
+    return [round(t * 10) for t in clip.timestamps]
 
 
 def test_video_source_keeps_the_good_clips_of_a_damaged_stream(mp4s, caplog):
@@ -237,7 +236,7 @@ def test_frame_folder_with_a_huge_image_costs_that_frame(tmp_path):
     folder = write_frames(tmp_path / "cam", 12, huge={5})
     src = VideoClipSource([folder], ClipSampling(length=3, random_start=False), image_fps=10)
     it = iter(src)
-    first = sorted(clip_indices(next(it)) [0] for _ in range(3))  # epoch 0: 0, 3, 6, 9 planned; 3-5 holds frame 5
+    first = sorted(clip_indices(next(it))[0] for _ in range(3))  # epoch 0: 0, 3, 6, 9 planned; 3-5 holds frame 5
     assert first == [0, 6, 9]
     assert sorted(clip_indices(next(it))[0] for _ in range(3)) == [0, 6, 9]  # epoch 1: the good runs
     (entry,) = src.skips.items
@@ -403,8 +402,8 @@ def test_an_empty_folder_among_the_inputs_is_a_warning_once(tmp_path, caplog):
         src = build_clip_source([str(video), str(tmp_path / "empty")], ClipSampling(length=8), seed=0)
         assert next(iter(src)).frames.shape == (8, H, W, 3)
     lines = [r.getMessage() for r in caplog.records if "empty" in r.getMessage()]
-    assert lines == [f"data.real: {tmp_path / 'empty'} is a folder with no video, image, tar or MCAP file in it; "
-                     "reading the other inputs"]
+    assert lines == [(f"data.real: {tmp_path / 'empty'} is a folder with no video, image, tar or MCAP file in it; "
+                      "reading the other inputs")]
     with pytest.raises(InputError, match="is a folder with no video"):  # nothing else: still an error
         build_clip_source([str(tmp_path / "empty")], ClipSampling(length=8))
     with pytest.raises(InputError, match="does not exist"):  # a typo is never only a warning

@@ -178,7 +178,7 @@ def _decode_stream(path: str, sampling: ClipSampling, feed_for: Any) -> Any:
     if not Path(path).is_dir() and os.path.getsize(path) == 0:
         raise ValueError("empty file (0 bytes)")
     if Path(path).is_dir():
-        from bootstap.data.video import StreamError, _read_image, probe
+        from bootstap.data.video import StreamError, read_image, probe
 
         info = probe(path)
         times = info.timestamps
@@ -195,7 +195,7 @@ def _decode_stream(path: str, sampling: ClipSampling, feed_for: Any) -> Any:
     good, errors = np.zeros(len(times), bool), []
     for i, f in enumerate(info.images):
         try:
-            img = _read_image(f)
+            img = read_image(f)
         except StreamError as e:
             errors.append(str(e))
             continue

@@ -27,9 +27,8 @@ stream (frames in natural sorted order, ``frame_2`` before ``frame_10``; timesta
   that finds fewer packets than the container claims: a truncated file) makes the source decode
   the whole stream once (`video_scan.scan`; image folders: every image), with one SkipLog line
   saying how many frames were dropped and where. From the next epoch on, the stream's clips are
-  cut from its runs of good consecutive frames (`video_scan.run_starts`); in the epoch of the
-  discovery, planned clips that hold a bad frame are passed over. Which streams were found
-  damaged, and in which epoch, is part of the state, so a resumed run plans the same clips.
+  cut from its runs of good consecutive frames; in the epoch of the discovery, planned clips
+  that hold a bad frame are passed over (`stream_damage.DamageBook`, part of the state).
 
 Not handled: display-matrix rotation (phone videos come out as stored), non-first video
 streams, and audio.
@@ -46,16 +45,16 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import av
-import cv2
 import numpy as np
 
 from bootstap.data.av_io import describe_error, to_rgb
 from bootstap.data.image_decode import decode_compressed
 from bootstap.data.inputs import IMAGE_EXTS, paths_of
 from bootstap.data.partition import SlotSource
-from bootstap.data.sampling import clip_starts, cut_clip, resize_max_side, select_indices
+from bootstap.data.sampling import cut_clip, resize_max_side, select_indices
 from bootstap.data.types import Clip, ClipSampling, NoUsableData
-from bootstap.data.video_scan import VideoScan, run_starts, scan
+from bootstap.data.stream_damage import DamageBook
+from bootstap.data.video_scan import VideoScan, scan
 
 log = logging.getLogger(__name__)
 
@@ -153,7 +152,7 @@ def _probe_images(path: str, fps: float) -> StreamInfo:
     files = [str(p) for p in _image_files(Path(path))]
     if not files:
         raise StreamError("no image files")
-    _read_image(files[0])
+    read_image(files[0])
     return StreamInfo(path=path, timestamps=np.arange(len(files), dtype=np.float64) / fps, images=files)
 
 
@@ -164,7 +163,7 @@ def probe(path: str, image_fps: float = 30.0) -> StreamInfo:
     return _probe_video(path)
 
 
-def _read_image(path: str) -> np.ndarray:
+def read_image(path: str) -> np.ndarray:
     """RGB uint8 of one frame file; its header size is checked before decoding. Raises `StreamError`."""
     try:
         with open(path, "rb") as f:
@@ -183,7 +182,7 @@ def scan_stream(info: StreamInfo) -> VideoScan:
     good, errors = np.zeros(len(info.images), bool), []
     for i, f in enumerate(info.images):
         try:
-            _read_image(f)
+            read_image(f)
             good[i] = True
         except StreamError as e:
             if len(errors) < 3:
@@ -239,7 +238,7 @@ def decode_frames(info: StreamInfo, wanted: Sequence[int]) -> dict[int, np.ndarr
     """Source frames by index (RGB uint8 [H,W,3]); raises `StreamError`."""
     if info.images is None:
         return _decode_video(info, wanted)
-    return {i: _read_image(info.images[i]) for i in sorted(set(int(i) for i in wanted))}
+    return {i: read_image(info.images[i]) for i in sorted(set(int(i) for i in wanted))}
 
 
 def read_video(path: str | os.PathLike, max_side: int | None = None, image_fps: float = 30.0) -> tuple[np.ndarray, np.ndarray]:
@@ -274,8 +273,7 @@ class VideoClipSource(SlotSource):
         self._all: list[str] | None = None
         self._probes: dict[str, StreamInfo | None] = {}  # None = failed probe / too short
         self._bad: set[str] = set()  # failed while decoding a clip, and no frame of it decodes
-        self._damaged: dict[str, int] = {}  # stream with bad frames -> epoch it was found in (-1: at its probe)
-        self._scans: dict[str, VideoScan] = {}  # which frames of a damaged stream decode (cache)
+        self._damage = DamageBook(self.sampling, self._scan)  # streams with bad frames (stream_damage.py)
         self._plan: tuple[int, list[tuple[int, int]]] | None = None
 
     # ---- items, probes, plan --------------------------------------------------------
@@ -302,11 +300,11 @@ class VideoClipSource(SlotSource):
             try:
                 info = probe(item, self.image_fps)
                 if info.claimed is not None and info.claimed > info.num_frames:  # truncated: known before any epoch
-                    self._damaged.setdefault(item, -1)
+                    self._damage.add(item, -1)
                     self._probes[item] = info
-                    self._note_damage(item, self._scan(item))
-                if not self._starts(item, info, 0):
-                    good = f" ({self._scans[item].decoded} decode)" if item in self._scans else ""
+                    self._skip(item, self._damage.reason(item))
+                if not self._damage.starts(item, info.timestamps, 0):
+                    good = f" ({self._damage.scan(item).decoded} decode)" if item in self._damage else ""
                     raise StreamError(f"too short: {info.num_frames} frames{good} for a {self.sampling.length}-frame clip")
             except StreamError as e:
                 self._skip(item, str(e))
@@ -315,38 +313,11 @@ class VideoClipSource(SlotSource):
         return self._probes[item]
 
     def _scan(self, item: str) -> VideoScan:
-        if item not in self._scans:
-            info = self._probes[item]
-            try:
-                self._scans[item] = scan_stream(info)
-            except StreamError as e:  # gone unreadable since its probe: no frame of it is good
-                self._scans[item] = VideoScan(item, None, None, np.zeros(info.num_frames, bool), [str(e)])
-        return self._scans[item]
-
-    def _note_damage(self, item: str, sc: VideoScan) -> None:
-        note = sc.note() or "decode errors"
-        self._skip(item, f"damaged: {note}; clips are cut from the {sc.decoded} good frames")
-
-    def _starts(self, item: str, info: StreamInfo, epoch: int | None) -> list[int]:
-        """Consecutive clip starts of a stream; from the good runs when its damage was found before ``epoch``."""
-        found = self._damaged.get(item)
-        if found is None or epoch is None or found >= epoch:
-            return clip_starts(info.timestamps, self.sampling)
-        return run_starts(info.timestamps, self._scan(item).good, self.sampling)
-
-    def _random_starts(self, item: str, info: StreamInfo, epoch: int, rng: np.random.Generator) -> list[int]:
-        """As many random starts as `_starts` gives; a damaged stream's are drawn inside its good runs."""
-        starts = self._starts(item, info, epoch)
-        found = self._damaged.get(item)
-        if found is None or found >= epoch:
-            return [select_indices(info.timestamps, self.sampling, rng).start for _ in starts]
-        good = self._scan(item).good
-        ok = [k for k in range(info.num_frames) if good[k] and self._all_good(info, good, k)]
-        return [ok[int(rng.integers(0, len(ok)))] for _ in starts] if ok else []
-
-    def _all_good(self, info: StreamInfo, good: np.ndarray, start: int) -> bool:
-        sel = select_indices(info.timestamps, self.sampling, start_index=start)
-        return sel is not None and bool(good[sel.indices].all())
+        info = self._probes[item]
+        try:
+            return scan_stream(info)
+        except StreamError as e:  # gone unreadable since its probe: no frame of it is good
+            return VideoScan(item, None, None, np.zeros(info.num_frames, bool), [str(e)])
 
     def plan(self, epoch: int) -> list[tuple[int, int]]:
         """(index into `items`, start frame) of this reader's clips of an epoch, in reading order."""
@@ -363,9 +334,9 @@ class VideoClipSource(SlotSource):
                 if info is None:
                     continue
                 if self.sampling.random_start:
-                    starts = self._random_starts(item, info, epoch, rng)
+                    starts = self._damage.random_starts(item, info.timestamps, epoch, rng)
                 else:
-                    starts = self._starts(item, info, epoch)
+                    starts = self._damage.starts(item, info.timestamps, epoch)
                 out.extend((i, s) for s in starts)
             return out
 
@@ -391,7 +362,7 @@ class VideoClipSource(SlotSource):
         sel = select_indices(info.timestamps, self.sampling, start_index=start)
         if sel is None:
             raise StreamError(f"no clip at start {start}")
-        if item in self._damaged and not self._scan(item).good[sel.indices].all():
+        if self._damage.holds_bad(item, sel.indices):
             raise StreamError("holds damaged frames")  # planned before the damage was known; said once already
         frames = decode_frames(info, sel.indices)
         try:
@@ -424,18 +395,15 @@ class VideoClipSource(SlotSource):
 
     def _on_bad_clip(self, item: str, e: StreamError) -> None:
         """A clip failed: find out once which frames of the stream decode; a stream with none is dropped."""
-        if item in self._damaged:
+        if item in self._damage:
             return
-        try:
-            sc = self._scan(item)
-        except StreamError as e2:
-            sc, e = None, e2
-        if sc is None or sc.decoded == 0 or sc.note() is None:  # nothing decodes, or the scan sees no damage
+        sc = self._damage.scan(item)
+        if sc.decoded == 0 or sc.note() is None:  # nothing decodes, or a full decode sees no damage
             self._bad.add(item)
-            self._skip(item, str(e) if sc is None or sc.decoded == 0 else f"{e} (a full decode finds no damage)")
+            self._skip(item, str(e) if sc.decoded == 0 else f"{e} (a full decode finds no damage)")
             return
-        self._damaged[item] = self.epoch
-        self._note_damage(item, sc)
+        self._damage.add(item, self.epoch)
+        self._skip(item, self._damage.reason(item))
 
     def _skip(self, item: str, reason: str) -> None:
         # after a restore the skip log already holds this item: do not count or warn twice
@@ -447,14 +415,14 @@ class VideoClipSource(SlotSource):
 
     def state_dict(self) -> dict[str, Any]:
         return {"epoch": self.epoch, "pos": self.pos, "bad": sorted(self._bad), "skips": self.skips.state_dict(),
-                "damaged": dict(sorted(self._damaged.items())), "items": self._fingerprint()}
+                "damaged": self._damage.state_dict(), "items": self._fingerprint()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         if state.get("items") not in (None, self._fingerprint()):
             log.warning("VideoClipSource: the file set differs from the checkpoint's; resume is not exact")
         self.epoch, self.pos = int(state["epoch"]), int(state["pos"])
         self._bad = set(state.get("bad", []))
-        self._damaged = {str(k): int(v) for k, v in state.get("damaged", {}).items()}
+        self._damage.load_state_dict(state.get("damaged", {}))
         self._plan = None
         if "skips" in state:
             self.skips.load_state_dict(state["skips"])

@@ -450,3 +450,20 @@ def test_ingest_names_an_empty_file(tmp_path, capsys):
     (tmp_path / "zero.mp4").write_bytes(b"")
     assert ingest([str(tmp_path / "zero.mp4"), "--out", str(tmp_path / "o"), "--workers", "1"]) == 1
     assert f"skipped {tmp_path / 'zero.mp4'}: empty file (0 bytes)" in capsys.readouterr().out
+
+
+def test_a_video_topic_without_keyframe_says_so_everywhere(tmp_path, capsys):
+    """Not 'too short ... lower data.clip_len': the topic has 11 messages and no frame decodes."""
+    from bootstap.cli import main as cli
+    from bootstap.data.sources import build_clip_source
+    from bootstap.data.types import NoUsableData
+    from media_files import h264_packets, pattern
+
+    log = write_fox_video(tmp_path / "p.mcap", h264_packets([pattern(48, 64, i) for i in range(12)], gop=100)[1:])
+    why = "no frame decodes (no keyframe in its 11 messages"
+    with pytest.raises(NoUsableData, match=why.replace("(", r"\(")):
+        next(iter(build_clip_source([str(log)], ClipSampling(length=4))))
+    assert cli(["track", str(log), "--out", str(tmp_path / "t")]) == 2
+    assert f"bootstap track: error: {log}: topic /fox/video has no readable frames ({why}" in capsys.readouterr().err
+    assert ingest([str(log), "--out", str(tmp_path / "o"), "--clip-len", "4", "--workers", "1"]) == 0
+    assert f"skipped {log}:/fox/video: {why}" in capsys.readouterr().out

@@ -100,8 +100,10 @@ def _ingest_mcap(path: str, s: dict[str, Any], writer: ShardWriter, res: dict[st
             n_clips, dur = 0, 0.0
             sels = [select_indices(idx.timestamps, sampling, start_index=k) for k in clip_starts(idx.timestamps, sampling)] if idx else []
             if not sels:
-                res["skipped"].append({"item": st.name, "reason": f"too short for a {sampling.length}-frame clip "
-                                                                  f"({len(idx) if idx else 0} frames)"})
+                from bootstap.data.mcap_video import no_keyframe_reason
+
+                res["skipped"].append({"item": st.name, "reason": no_keyframe_reason(idx) or f"too short for a "
+                                       f"{sampling.length}-frame clip ({len(idx) if idx else 0} frames)"})
             bad: dict[int, str] = {}  # message ordinal -> why it did not decode (one bad frame costs its clips)
             for batch in _batches(sels):
                 try:

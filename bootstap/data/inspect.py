@@ -74,9 +74,10 @@ def _decode_problem(mf: Any, idx: Any, read_frames: Any) -> str | None:
     """Why a listed topic gives no frame (no keyframe, nothing decodes), from decoding its first few frames."""
     if idx is None or len(idx.log_ns) == 0:
         return "unusable: no messages could be read"
+    from bootstap.data.mcap_video import no_keyframe_reason
+
     if len(idx) == 0:
-        return (f"unusable: no frame decodes (no keyframe in its {len(idx.log_ns)} messages: "
-                "a video recording must start on, or contain, an IDR frame)")
+        return f"unusable: {no_keyframe_reason(idx) or 'no frames'}"
     try:
         got = read_frames(mf, idx, [int(o) for o in idx.order[:DECODE_PROBE]])
     except Exception as e:

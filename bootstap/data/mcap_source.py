@@ -25,6 +25,7 @@ import numpy as np
 
 from bootstap.data.inputs import paths_of
 from bootstap.data.mcap_reader import McapFile, StreamIndex, StreamInfo, build_indexes, discover, read_frames
+from bootstap.data.mcap_video import no_keyframe_reason
 from bootstap.data.partition import SlotSource
 from bootstap.data.sampling import clip_starts, cut_clip, select_indices
 from bootstap.data.types import Clip, ClipSampling, NoUsableData
@@ -110,8 +111,8 @@ class McapClipSource(SlotSource):
                     continue
                 starts = clip_starts(idx.timestamps, self.sampling)
                 if not starts:
-                    self.skips.skip(s.name, f"too short: {len(idx)} frames over {_span(idx):.2f}s for a "
-                                            f"{self.sampling.length}-frame clip")
+                    self.skips.skip(s.name, no_keyframe_reason(idx) or f"too short: {len(idx)} frames over "
+                                            f"{_span(idx):.2f}s for a {self.sampling.length}-frame clip")
                     continue
                 self.indexes[i], self.starts[i] = idx, starts
 

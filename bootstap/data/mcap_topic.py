@@ -63,8 +63,10 @@ class McapTopic:
             chosen = hits[0]
         idx = built.get(chosen.topic) or build_indexes(self._mf, [chosen.topic]).get(chosen.topic)
         if idx is None or len(idx) == 0:
-            raise ValueError(f"{self.path}: topic {chosen.topic} has no readable frames"
-                             + (f" ({self._mf.damage})" if self._mf.damage else ""))
+            from bootstap.data.mcap_video import no_keyframe_reason
+
+            why = no_keyframe_reason(idx) or self._mf.damage
+            raise ValueError(f"{self.path}: topic {chosen.topic} has no readable frames" + (f" ({why})" if why else ""))
         return idx
 
     @property

@@ -44,6 +44,15 @@ def is_keyframe(data: bytes, fmt: str) -> bool:
     return 5 in types
 
 
+def no_keyframe_reason(index) -> str | None:
+    """Why a video topic with messages gives no frame at all (None when it gives some or is not video):
+    nothing before a keyframe can be decoded, and this one has none (`mcap_reader.StreamIndex`)."""
+    if index is None or index.info.kind != "video" or len(index) or not len(index.log_ns):
+        return None
+    return (f"no frame decodes (no keyframe in its {len(index.log_ns)} messages: "
+            "a video recording must start on, or contain, an IDR frame)")
+
+
 class PacketDecoder:
     """Stateful decoder for one stream; feed packets in order, get (tag, RGB frame) pairs back."""
 

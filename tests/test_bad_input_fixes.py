@@ -467,3 +467,22 @@ def test_a_video_topic_without_keyframe_says_so_everywhere(tmp_path, capsys):
     assert f"bootstap track: error: {log}: topic /fox/video has no readable frames ({why}" in capsys.readouterr().err
     assert ingest([str(log), "--out", str(tmp_path / "o"), "--clip-len", "4", "--workers", "1"]) == 0
     assert f"skipped {log}:/fox/video: {why}" in capsys.readouterr().out
+
+
+def test_readers_sharing_a_damaged_stream_keep_one_plan(mp4s):
+    """Two readers split one stream's clips; each finds only the damage in its own clips, so neither may
+    re-plan from what it found: together they read each good clip of an epoch exactly once."""
+    good = truth(mp4s["intact"], mp4s["middle"])
+    expect = [s for s in range(0, N - 11, 12) if good[s:s + 12].all()]
+    srcs = [VideoClipSource([mp4s["middle"]], ClipSampling(length=12, random_start=False), seed=0, rank=r, world_size=2)
+            for r in range(2)]
+    epochs: dict[int, list[int]] = {}
+    for src in srcs:
+        it = iter(src)
+        while True:
+            clip = next(it)  # src.epoch is now the epoch whose plan gave the clip
+            if src.epoch == 3:
+                break
+            epochs.setdefault(src.epoch, []).append(clip_indices(clip)[0])
+    for e in (0, 1, 2):
+        assert sorted(epochs[e]) == expect, (e, epochs)

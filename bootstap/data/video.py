@@ -333,10 +333,11 @@ class VideoClipSource(SlotSource):
                 info = self.info(item)
                 if info is None:
                     continue
+                shared = not self.by_unit
                 if self.sampling.random_start:
-                    starts = self._damage.random_starts(item, info.timestamps, epoch, rng)
+                    starts = self._damage.random_starts(item, info.timestamps, epoch, rng, shared)
                 else:
-                    starts = self._damage.starts(item, info.timestamps, epoch)
+                    starts = self._damage.starts(item, info.timestamps, epoch, shared)
                 out.extend((i, s) for s in starts)
             return out
 

@@ -86,7 +86,7 @@ class StreamInfo:
     timestamps: np.ndarray  # float64 [N] seconds, ascending
     pts: np.ndarray | None = None  # int64 [N] container pts (video files with packet pts)
     images: list[str] | None = None  # frame files (image folders)
-    claimed: int | None = None  # frame count the container header states (video files)
+    claimed: int | None = None  # frame count the container header states, less edit-list cuts (video files)
 
     @property
     def num_frames(self) -> int:
@@ -110,6 +110,7 @@ def _probe_video(path: str) -> StreamInfo:
                 # flush packets carry nothing; "discard" packets are cut by an edit list (mp4/mov)
                 # and never come out of the decoder
                 if pkt.size == 0 or getattr(pkt, "is_discard", False):
+                    claimed = claimed - 1 if claimed and pkt.size else claimed  # the claim counts edit-list cuts
                     continue
                 if pkt.pts is None:
                     no_pts = True
@@ -207,10 +208,11 @@ def _decode_video(info: StreamInfo, wanted: Sequence[int]) -> dict[int, np.ndarr
                 s = c.streams.video[0]
                 if use_seek:
                     c.seek(int(info.pts[want[0]]), stream=s, backward=True, any_frame=False)
-                count = -1
+                count, started = -1, False
                 for fr in c.decode(s):
                     count += 1
-                    if fr.is_corrupt:  # concealed damage: the frame is not what was recorded
+                    started = started or fr.key_frame  # frames before it (open-GOP leading B-frames) may lack refs
+                    if fr.is_corrupt and started:  # concealed damage: the frame is not what was recorded
                         raise StreamError(f"decode error: corrupt frame at pts {fr.pts}")
                     if seekable:
                         if fr.pts is None:

@@ -89,7 +89,7 @@ class VideoScan:
 class Packets:
     """What a demux-only pass learns: the frame index of a stream before anything is decoded."""
 
-    claimed: int | None  # the container header's frame count
+    claimed: int | None  # the container header's frame count, less the packets an edit list cuts (never shown)
     pts: np.ndarray | None  # int64 [N] sorted unique packet pts; None when packets carry none
     times: np.ndarray  # float64 [N] seconds per frame index (from pts, else from the frame rate)
     stopped: str | None  # demuxing stopped at damaged data
@@ -103,9 +103,11 @@ def packets(path: str | os.PathLike) -> Packets:
         s = c.streams.video[0]
         claimed = int(s.frames) or None
         tb, rate = s.time_base, float(s.average_rate or s.guessed_rate or 30)
-        pts, no_pts, stopped, count = [], False, None, 0
+        pts, no_pts, stopped, count, cut = [], False, None, 0, 0
         try:
             for pkt in c.demux(s):
+                if pkt.size and getattr(pkt, "is_discard", False):
+                    cut += 1
                 if pkt.size == 0 or getattr(pkt, "is_discard", False):
                     continue
                 count += 1
@@ -115,6 +117,7 @@ def packets(path: str | os.PathLike) -> Packets:
                     pts.append(int(pkt.pts))
         except Exception as e:  # a damaged container: keep the packets before the damage
             stopped = f"{type(e).__name__}: {e}"[:160]
+    claimed = claimed - cut if claimed is not None else None
     if no_pts or tb is None:
         return Packets(claimed, None, np.arange(count, dtype=np.float64) / rate, stopped)
     uniq = np.unique(np.asarray(pts, np.int64))

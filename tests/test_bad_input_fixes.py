@@ -283,7 +283,8 @@ def test_inspect_counts_the_frames_that_decode(mp4s, capsys):
     assert (d["frames"], d["claimed_frames"], d["decoded"]) == (good, N, True)  # was 64: the header's claim
     assert inspect([str(mp4s["cut40"])]) == 0
     text = capsys.readouterr().out
-    assert f"{good} (claims {N})" in text and f"truncated: the container claims {N} frames, {good} decode" in text
+    assert f"{good} (claims {N})" in text and f"damaged: truncated: the container claims {N} frames, {good} decode" in text
+    assert "frames: counted by decoding every one" in text
     assert inspect([str(mp4s["intact"]), "--json"]) == 0
     d = json.loads(capsys.readouterr().out)
     assert (d["frames"], d["claimed_frames"], d["decode_note"]) == (N, N, None)
@@ -486,3 +487,10 @@ def test_readers_sharing_a_damaged_stream_keep_one_plan(mp4s):
             epochs.setdefault(src.epoch, []).append(clip_indices(clip)[0])
     for e in (0, 1, 2):
         assert sorted(epochs[e]) == expect, (e, epochs)
+
+
+def test_inspect_limit_is_the_one_in_video_scan():
+    from bootstap.data.inspect import INSPECT_DECODE_MB
+    from bootstap.data.video_scan import INSPECT_DECODE_BYTES
+
+    assert INSPECT_DECODE_BYTES == INSPECT_DECODE_MB << 20

@@ -68,6 +68,7 @@ def describe_mcap(path: str) -> dict[str, Any]:
 
 
 DECODE_PROBE = 3  # frames decoded per topic before it is listed as usable
+INSPECT_DECODE_MB = 512  # = video_scan.INSPECT_DECODE_BYTES, kept here so that rendering imports no decoder
 
 
 def _decode_problem(mf: Any, idx: Any, read_frames: Any) -> str | None:
@@ -115,7 +116,9 @@ def render(d: dict[str, Any]) -> str:
     if d["type"] == "video":
         return _table([{**d, "frames": _frames_cell(d)}], [("codec", "codec"), ("width", "width"), ("height", "height"), ("fps", "fps"),
                             ("frames", "frames"), ("duration_s", "duration [s]"), ("pix_fmt", "pix_fmt")]) + (
-            f"\n{d['decode_note']}" if d.get("decode_note") else "")
+            f"\n{'damaged: ' if d.get('decoded') else ''}{d['decode_note']}" if d.get("decode_note") else "") + (
+            f"\nframes: counted by decoding every one (inspect decodes files up to {INSPECT_DECODE_MB} MB)"
+            if d.get("decoded") else "")
     hdr = d["header"]
     about = f" ({hdr['error']})" if "error" in hdr else f" (profile {hdr['profile'] or '-'}, {hdr['library']})"
     lines = [f"{d['file']}: MCAP{about}, read {d['read_mode']}"]

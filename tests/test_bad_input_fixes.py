@@ -494,3 +494,14 @@ def test_inspect_limit_is_the_one_in_video_scan():
     from bootstap.data.video_scan import INSPECT_DECODE_BYTES
 
     assert INSPECT_DECODE_BYTES == INSPECT_DECODE_MB << 20
+
+
+def test_a_bad_first_image_does_not_refuse_the_folder(tmp_path):
+    folder = write_frames(tmp_path / "cam", 9, huge={0})
+    src = VideoClipSource([folder], ClipSampling(length=4, random_start=False), image_fps=10)
+    it = iter(src)  # (was: the whole folder refused at its probe)
+    starts = [clip_indices(next(it))[0] for _ in range(3)]
+    assert starts[0] == 4 and sorted(starts[1:]) == [1, 5]  # epoch 0: 0-3 fails, 4-7; epoch 1: the good run 1-8
+    bad = write_frames(tmp_path / "bad", 9, huge=set(range(9)))
+    with pytest.raises(ValueError, match="none of the first 8 images decodes .unreadable image frame_0.png: png header claims"):
+        next(iter(VideoClipSource([bad], ClipSampling(length=4))))

@@ -149,11 +149,22 @@ def _probe_by_decoding(path: str) -> StreamInfo:
     return StreamInfo(path=path, timestamps=np.arange(n, dtype=np.float64) / rate, pts=None)
 
 
+PROBE_IMAGES = 8
+
+
 def _probe_images(path: str, fps: float) -> StreamInfo:
     files = [str(p) for p in _image_files(Path(path))]
     if not files:
         raise StreamError("no image files")
-    read_image(files[0])
+    errors = []
+    for f in files[:PROBE_IMAGES]:  # one bad first image does not refuse the folder (its frame is dropped later)
+        try:
+            read_image(f)
+            break
+        except StreamError as e:
+            errors.append(str(e))
+    else:
+        raise StreamError(errors[0] if len(files) == 1 else f"none of the first {len(errors)} images decodes ({errors[0]})")
     return StreamInfo(path=path, timestamps=np.arange(len(files), dtype=np.float64) / fps, images=files)
 
 

@@ -505,3 +505,19 @@ def test_a_bad_first_image_does_not_refuse_the_folder(tmp_path):
     bad = write_frames(tmp_path / "bad", 9, huge=set(range(9)))
     with pytest.raises(ValueError, match="none of the first 8 images decodes .unreadable image frame_0.png: png header claims"):
         next(iter(VideoClipSource([bad], ClipSampling(length=4))))
+
+
+def test_ingest_says_a_truncated_mcap_is_damaged(tmp_path, capsys):
+    """The manifest recorded the damage while the summary said '(0 skipped)'."""
+    from media_files import ros2_rgb_stream, truncate, write_ros2
+
+    cut_log = truncate(write_ros2(tmp_path / "g.mcap", {"/cam": ros2_rgb_stream(40)}, chunk_size=8000),
+                       tmp_path / "cut.mcap", 0.5)
+    assert ingest([str(cut_log), "--out", str(tmp_path / "o"), "--clip-len", "4", "--workers", "1"]) == 0
+    m = json.loads((tmp_path / "o" / "manifest.json").read_text())
+    frames = m["inputs"][str(cut_log.resolve())]["topics"]["/cam"]["frames"]
+    assert 0 < frames < 40 and m["total_clips"] == frames // 4
+    text = capsys.readouterr().out
+    assert "(1 skipped, 0 frames dropped)" in text
+    assert f"skipped {cut_log}: damaged recording, read up to the damage (stopped at damaged data" in text
+    assert f"frames before it: /cam {frames}" in text

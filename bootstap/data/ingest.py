@@ -135,6 +135,10 @@ def _ingest_mcap(path: str, s: dict[str, Any], writer: ShardWriter, res: dict[st
                                                                   f"(messages {', '.join(map(str, sorted(bad)[:8]))})"})
             res["clips"] += n_clips
             res["duration_s"] += dur
+        if mf.damage:  # said, not only recorded: the summary line counts it
+            got = ", ".join(f"{t} {v['frames']}" for t, v in res["topics"].items())
+            res["skipped"].append({"item": path, "reason": f"damaged recording, read up to the damage ({mf.damage}); "
+                                                           f"frames before it: {got}"})
 
 
 def _ingest_video(path: str, s: dict[str, Any], writer: ShardWriter, res: dict[str, Any]) -> None:

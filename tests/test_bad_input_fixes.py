@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from bootstap.data.ingest import main as ingest
+from bootstap.data.sampling import select_indices
 from bootstap.data.types import ClipSampling
 from bootstap.data.video import VideoClipSource
 from bootstap.data.video_scan import run_starts, scan
@@ -521,3 +522,24 @@ def test_ingest_says_a_truncated_mcap_is_damaged(tmp_path, capsys):
     assert "(1 skipped, 0 frames dropped)" in text
     assert f"skipped {cut_log}: damaged recording, read up to the damage (stopped at damaged data" in text
     assert f"frames before it: /cam {frames}" in text
+
+
+@pytest.mark.parametrize("sampling", [ClipSampling(length=4), ClipSampling(length=3, stride=2),
+                                      ClipSampling(length=5, fps=4.0)], ids=["plain", "stride", "fps"])
+def test_the_online_cutter_of_ingest_cuts_what_run_starts_plans(sampling):
+    """ingest cuts clips while it decodes (RunCutter); the video source plans them from a scan (run_starts)."""
+    from bootstap.data.video_scan import RunCutter
+
+    rng = np.random.default_rng(0)
+    for trial in range(40):
+        n = int(rng.integers(5, 60))
+        good = rng.random(n) > 0.15
+        ts = np.cumsum(rng.uniform(0.08, 0.12, n))  # ~10 fps, uneven
+        got = []
+        cutter = RunCutter(ts, sampling, lambda sel, frames: got.append((sel.start, sorted(frames))))
+        for j in np.flatnonzero(good):
+            cutter.feed(int(j), np.zeros((2, 2, 3), np.uint8) + j)
+        assert [s for s, _ in got] == run_starts(ts, good, sampling), trial
+        for s, have in got:  # every frame a clip needs was handed over, and only good ones
+            need = select_indices(ts, sampling, start_index=s).indices
+            assert set(need.tolist()) <= set(have) and good[have].all()

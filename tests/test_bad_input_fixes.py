@@ -435,9 +435,18 @@ def test_argparse_commands_explain_bad_input_in_one_line(tmp_path, capsys):
     (tmp_path / "zero.mp4").write_bytes(b"")
     (tmp_path / "afile").write_text("x")
     video = write_mp4(tmp_path / "v.mp4", 16)
+    import tarfile
+
+    with tarfile.open(tmp_path / "s.tar", "w") as tf:
+        tf.add(video, arcname="clip_000000.mp4")
     cases = [
         (["inspect", str(tmp_path)], f"bootstap inspect: error: {tmp_path}: is a folder (inspect takes one file)"),
         (["inspect", str(tmp_path / "zero.mp4")], f"bootstap inspect: error: {tmp_path / 'zero.mp4'}: empty file (0 bytes)"),
+        (["inspect", str(tmp_path / "s.tar")], f"bootstap inspect: error: {tmp_path / 's.tar'}: a tar shard (inspect reads "
+                                               "MCAP logs and videos; the shard's clips are listed in its ingest manifest)"),
+        (["track", str(video), "--out", str(tmp_path / "afile")], f"bootstap track: error: --out {tmp_path / 'afile'} is a file, not a folder"),
+        (["track", str(video), "--max-frames", "0"], "bootstap track: error: --max-frames must be >= 1, got 0"),
+        (["track", str(video), "--grid", "0"], "bootstap track: error: --grid must be >= 1, got 0"),
         (["ingest", str(video), "--out", str(tmp_path / "afile")],
          f"bootstap ingest: error: --out {tmp_path / 'afile'}: cannot create the folder (File exists)"),
         (["ingest", str(video), "--out", str(tmp_path / "o"), "--clips-per-shard", "0"],

@@ -139,6 +139,11 @@ def main(argv: list[str]) -> int:
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
 
+    for flag, value in (("--max-frames", args.max_frames), ("--grid", args.grid)):
+        if value is not None and value < 1:
+            return fail(f"{flag} must be >= 1, got {value}")
+    if args.out is not None and args.out.exists() and not args.out.is_dir():
+        return fail(f"--out {args.out} is a file, not a folder")
     if not args.video.exists():
         return fail(f"{args.video}: no such video file")
     if not args.video.is_file():

@@ -140,6 +140,12 @@ def render(d: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _is_shard(path: str) -> bool:
+    from bootstap.data.inputs import sniff
+
+    return sniff(path) == "shards"
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="bootstap inspect", description=__doc__.split("\n\n")[0])
     p.add_argument("file")
@@ -147,7 +153,9 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     path = args.file
     problem = ("no such file" if not Path(path).exists() else "is a folder (inspect takes one file)"
-               if Path(path).is_dir() else "empty file (0 bytes)" if Path(path).stat().st_size == 0 else None)
+               if Path(path).is_dir() else "empty file (0 bytes)" if Path(path).stat().st_size == 0 else
+               "a tar shard (inspect reads MCAP logs and videos; the shard's clips are listed in its ingest manifest)"
+               if _is_shard(path) else None)
     if problem:
         print(f"bootstap inspect: error: {path}: {problem}", file=sys.stderr)
         return 2

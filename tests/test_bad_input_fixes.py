@@ -552,3 +552,31 @@ def test_the_online_cutter_of_ingest_cuts_what_run_starts_plans(sampling):
         for s, have in got:  # every frame a clip needs was handed over, and only good ones
             need = select_indices(ts, sampling, start_index=s).indices
             assert set(need.tolist()) <= set(have) and good[have].all()
+
+
+def test_a_corrupt_video_packet_in_an_mcap_costs_its_gop_tail(tmp_path, capsys):
+    """One damaged CompressedVideo packet: FFmpeg flags that frame only; the frames after it in its GOP
+    come out unflagged but wrong. They are dropped up to the next keyframe, and counted."""
+    from bootstap.data.mcap_reader import McapFile, build_indexes, read_frames
+    from media_files import h264_packets
+
+    packets = h264_packets([index_image(i) for i in range(30)], gop=10)
+    damaged = list(packets)
+    b = bytearray(damaged[13])
+    b[len(b) // 3:] = np.random.default_rng(0).bytes(len(b) - len(b) // 3)
+    damaged[13] = bytes(b)
+    got = {}
+    for name, pk in (("ok", packets), ("bad", damaged)):
+        log = write_fox_video(tmp_path / f"{name}.mcap", pk)
+        with McapFile(log) as mf:
+            idx = build_indexes(mf, ["/fox/video"])["/fox/video"]
+            errors = {}
+            got[name] = read_frames(mf, idx, range(30), on_error=lambda o, e: errors.setdefault(o, str(e)))
+    same = {o for o in got["bad"] if np.array_equal(got["bad"][o], got["ok"][o])}
+    assert set(got["bad"]) == same  # everything kept is what was recorded (was: frames 13-19 differed)
+    assert sorted(errors) == sorted(set(range(30)) - same) == list(range(13, 20))  # the rest of the GOP of frame 13
+    out = tmp_path / "shards"
+    assert ingest([str(log), "--out", str(out), "--clip-len", "5", "--workers", "1"]) == 0
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["dropped_frames"] == 7 and m["total_clips"] == 4  # 0-4, 5-9, 20-24, 25-29 (10-14 and 15-19 hold bad frames)
+    assert "7 frames dropped" in capsys.readouterr().out

@@ -390,6 +390,8 @@ def read_frames(mf: McapFile, index: StreamIndex, ordinals: Iterable[int],
             break
     if dec is not None:
         out.update((t, f) for t, f in dec.flush() if t in wanted)
+        for t in (t for t in dec.dropped if t in wanted and on_error is not None):  # decoded from damaged data
+            on_error(t, ValueError("video frame decoded from damaged data (dropped up to the next keyframe)"))
     missing = wanted - out.keys()
     if missing and on_error is None:
         raise ValueError(f"{len(missing)} of {len(wanted)} frames unreadable (first: message {min(missing)})"

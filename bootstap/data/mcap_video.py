@@ -4,6 +4,12 @@ Each message holds one Annex B access unit (h264/h265) and there are no B-frames
 order is presentation order (docs/mcap.md §2.5). A packet can only be decoded after the
 keyframe that starts its group of pictures; readers therefore locate keyframes with
 `is_keyframe` and always decode from one, in message order, with one decoder per stream.
+
+Damage: a packet that fails to decode, or a frame FFmpeg flags corrupt, taints every frame after it
+until the next keyframe that decodes clean; tainted frames are dropped (`PacketDecoder.dropped`),
+because frames predicted from damaged data come out unflagged but wrong (measured: one corrupt
+H.264 packet at message 13 of a 10-frame GOP gave frames 14-19 unflagged and different from the
+intact decode; the rule drops exactly 13-19). The same rule as `video_scan` for files.
 """
 
 from __future__ import annotations
@@ -63,14 +69,28 @@ class PacketDecoder:
         self.ctx = av.CodecContext.create(codec, "r")
         self.ctx.thread_type = "NONE"  # frame threading would delay output by several packets
         self.errors = 0
+        self.tainted = False
+        self.dropped: list[int] = []  # tags of frames that decoded from damaged data
 
     def _frames(self, packet: av.Packet | None) -> list[tuple[int, np.ndarray]]:
         try:
             frames = self.ctx.decode(packet)
         except (av.error.InvalidDataError, av.error.EOFError, ValueError):
             self.errors += 1
+            self.tainted = True
             return []
-        return [(int(f.pts) if f.pts is not None else -1, to_rgb(f)) for f in frames]
+        out = []
+        for f in frames:
+            tag = int(f.pts) if f.pts is not None else -1
+            if f.is_corrupt:
+                self.tainted = True
+            elif f.key_frame:
+                self.tainted = False
+            if self.tainted:
+                self.dropped.append(tag)
+            else:
+                out.append((tag, to_rgb(f)))
+        return out
 
     def decode(self, data: bytes, tag: int) -> list[tuple[int, np.ndarray]]:
         """Feed one access unit labelled `tag`; returns the frames that came out, by their tag."""

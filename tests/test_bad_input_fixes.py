@@ -580,3 +580,20 @@ def test_a_corrupt_video_packet_in_an_mcap_costs_its_gop_tail(tmp_path, capsys):
     m = json.loads((out / "manifest.json").read_text())
     assert m["dropped_frames"] == 7 and m["total_clips"] == 4  # 0-4, 5-9, 20-24, 25-29 (10-14 and 15-19 hold bad frames)
     assert "7 frames dropped" in capsys.readouterr().out
+
+
+def test_track_an_mcap_topic_up_to_its_first_bad_frame(tmp_path, tiny_ckpt, capsys):
+    from bootstap.cli import main as cli
+    from media_files import NS, T0, jpeg, pattern, write_ros2
+
+    msgs = []
+    for i in range(12):
+        data = png_claiming(60000, 60000) if i == 7 else jpeg(pattern(24, 32, i))
+        t = T0 + i * NS // 10
+        msgs.append(("compressed", {"format": "jpeg", "data": data}, t, t + 1000))
+    log = write_ros2(tmp_path / "log.mcap", {"/cam": msgs})
+    assert cli(["track", str(log), "0,10,10", "--checkpoint", str(tiny_ckpt), "--out", str(tmp_path / "t")]) == 0
+    out = capsys.readouterr().out
+    assert f"bootstap track: {log}: topic /cam: frame 7 (message 7) does not decode (png header claims 60000x60000" in out
+    assert "tracking the 7 frames of 12 before it" in out
+    assert json.loads((tmp_path / "t" / "tracks.json").read_text())["frames"] == 7  # (was: no tracks at all)

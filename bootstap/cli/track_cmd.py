@@ -196,6 +196,8 @@ def _track(args: argparse.Namespace, log, n_frames: int | None, width: int, heig
             if log.damage:
                 print(f"bootstap track: {args.video}: {log.damage}; tracking the frames before the damage")
             video, times = log.read(args.max_frames)
+            if log.note:
+                print(f"bootstap track: {log.note}")
         else:
             video = read_video(args.video, args.max_frames, n_frames)
     except ValueError as e:

@@ -27,6 +27,7 @@ from bootstap.data.sampling import estimate_fps
 class McapTopic:
     def __init__(self, path: str | Path, topic: str | None = None) -> None:
         self.path = str(path)
+        self.note: str | None = None  # set by `read` when it stops before a frame that does not decode
         try:
             self._mf = McapFile(self.path)
         except (OSError, ValueError) as e:
@@ -84,10 +85,20 @@ class McapTopic:
     def read(self, max_frames: int | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """(RGB uint8 [T, H, W, 3] in time order, {'log_time_ns', 'publish_time_ns', 'stamp_ns': int64 [T]})."""
         order = self.index.order[:max_frames] if max_frames is not None else self.index.order
+        errors: dict[int, str] = {}
         try:
-            got = read_frames(self._mf, self.index, order)
+            got = read_frames(self._mf, self.index, order, on_error=lambda o, e: errors.setdefault(int(o), str(e)))
         except ValueError as e:
             raise ValueError(f"{self.path}: topic {self.topic}: {e}") from None
+        k = next((t for t, o in enumerate(order) if int(o) not in got), len(order))
+        if k < len(order):  # frame t must stay frame t: track up to the first frame that does not decode
+            o = int(order[k])
+            why = errors.get(o, "not read")
+            if k == 0:
+                raise ValueError(f"{self.path}: topic {self.topic}: its first frame (message {o}) does not decode ({why})")
+            self.note = (f"{self.path}: topic {self.topic}: frame {k} (message {o}) does not decode ({why}); "
+                         f"tracking the {k} frames of {len(order)} before it")
+            order = order[:k]
         frames = [got[int(o)] for o in order]
         sizes = {f.shape[:2] for f in frames}
         if len(sizes) > 1:

@@ -77,7 +77,7 @@ def test_spec_matching_nothing_is_one_line(tree, spec, reason):
 
 
 def test_empty_folder_and_symlink_loop(tree):
-    with pytest.raises(InputError, match="is a folder with no video, image, tar or MCAP file"):
+    with pytest.raises(InputError, match="is a folder with no video, image, tar, MCAP or bag file"):
         classify([tree / "empty"])
     with pytest.raises(InputError, match="is a folder with no video"):
         classify([tree / "loop"])  # the loop is not followed

@@ -1,9 +1,10 @@
 """`bootstap track VIDEO [t,x,y ...]`: predictions (npz + JSON), an overlay video and a contact sheet.
 
-VIDEO can be an MCAP robot log: `bootstap track LOG.mcap --topic /camera/image_raw [t,x,y ...]`
-tracks that camera topic (`bootstap.data.mcap_topic`; without --topic, the log's only camera
-topic) and adds each frame's log_time, publish_time and header stamp (int64 ns) to the npz and
-JSON, so the tracks can be joined with the robot's other topics.
+VIDEO can be an MCAP robot log or a ROS bag (ROS 1 .bag, ROS 2 .db3 or bag folder):
+`bootstap track LOG.mcap --topic /camera/image_raw [t,x,y ...]` tracks that camera topic
+(`bootstap.data.mcap_topic`; without --topic, the log's only camera topic) and adds each frame's
+log_time, publish_time and header stamp (int64 ns) to the npz and JSON, so the tracks can be joined
+with the robot's other topics.
 """
 
 from __future__ import annotations
@@ -94,13 +95,13 @@ def read_video(path: Path, max_frames: int | None, n_frames: int | None) -> np.n
 
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="bootstap track", description=(
-        "Track points through a video, or through one camera topic of an MCAP robot log. Queries are 't,x,y': "
+        "Track points through a video, or through one camera topic of an MCAP robot log or ROS bag. Queries are 't,x,y': "
         "frame index, then x and y in input pixels (raster convention: the top-left pixel's centre is 0.5,0.5). "
         "Without queries, a grid at frame 0."))
-    p.add_argument("video", type=Path, help="a video file or an MCAP log")
+    p.add_argument("video", type=Path, help="a video file, an MCAP log or a ROS bag")
     p.add_argument("queries", nargs="*", type=parse_query)
     p.add_argument("--topic", default=None,
-                   help="MCAP: the camera topic to track (default: the log's only camera topic)")
+                   help="MCAP / bag: the camera topic to track (default: the log's only camera topic)")
     p.add_argument("--checkpoint", default=None, help="any checkpoint `bootstap export` reads (default: bundled)")
     p.add_argument("--grid", type=int, default=8, help="n x n query grid at frame 0 when no queries are given")
     p.add_argument("--out", type=Path, default=None,
@@ -114,10 +115,11 @@ def main(argv: list[str]) -> int:
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
 
-    if not args.video.is_file():
+    kind = sniff(str(args.video))
+    if not args.video.is_file() and not (kind == "bag" and args.video.is_dir()):  # a ROS 2 bag is a folder
         return fail(f"{args.video}: no such video file")
     log = None
-    if sniff(str(args.video)) == "mcap":
+    if kind in ("mcap", "bag"):
         from bootstap.data.mcap_topic import McapTopic
 
         try:  # topic chosen and indexed (timestamps, frame count) before any image is decoded
@@ -126,7 +128,7 @@ def main(argv: list[str]) -> int:
             return fail(str(e))
         n_frames, width, height = log.frames, log.width, log.height
     elif args.topic is not None:
-        return fail(f"--topic is for MCAP logs; {args.video} is a video file")
+        return fail(f"--topic is for MCAP logs and ROS bags; {args.video} is a video file")
     else:
         try:  # the queries are checked against the container's size and length before anything is decoded
             n_frames, width, height = probe(args.video)

@@ -1,8 +1,8 @@
-"""`bootstap ingest INPUTS... --out DIR`: MCAP files and videos -> tar shards of fixed-length clips.
+"""`bootstap ingest INPUTS... --out DIR`: MCAP files, ROS bags and videos -> tar shards of fixed-length clips.
 
 Each input (file, or every .mcap/video file under a folder) is one task in a process pool. A
 task cuts consecutive, non-overlapping clips of ``--clip-len`` frames from every camera stream
-(MCAP: each camera topic; video: the first video stream), optionally resampled to ``--fps`` and
+(MCAP and bags: each camera topic; video: the first video stream), optionally resampled to ``--fps`` and
 capped to ``--max-side``, encodes each as an H.264 mp4 and writes it with a JSON record
 (source, topic, start time, fps, size, frame count, per-frame timestamps) into shards named
 ``<input>-<hash>-NNNNNN.tar`` (`shards.ShardWriter`: a shard appears only once complete).
@@ -80,10 +80,11 @@ def _batches(sels: list) -> Any:
 
 
 def _ingest_mcap(path: str, s: dict[str, Any], writer: ShardWriter, res: dict[str, Any]) -> None:
-    from bootstap.data.mcap_reader import McapFile, build_indexes, discover, read_frames
+    from bootstap.data.mcap_reader import build_indexes, discover, read_frames
+    from bootstap.data.recording import open_recording
 
     sampling = _sampling(s)
-    with McapFile(path) as mf:
+    with open_recording(path) as mf:  # an MCAP file or a ROS bag
         streams, skipped, built = discover(mf, s["topics"])
         res["skipped"] += [{"item": f"{path}:{t}", "reason": r} for t, r in skipped]
         if not streams:
@@ -192,7 +193,7 @@ def ingest_one(path: str, kind: str, out: str, settings: dict[str, Any]) -> dict
         old.unlink()
     writer = ShardWriter(out, prefix, settings["clips_per_shard"])
     try:
-        (_ingest_mcap if kind == "mcap" else _ingest_video)(path, settings, writer, res)
+        (_ingest_mcap if kind in ("mcap", "bag") else _ingest_video)(path, settings, writer, res)
         res["shards"] = writer.finish()
     except Exception as e:
         writer.abort()
@@ -225,12 +226,13 @@ def build_manifest(settings: dict[str, Any], inputs: dict[str, dict], missing: l
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="bootstap ingest", description=__doc__.split("\n\n")[0])
-    p.add_argument("inputs", nargs="+", help="MCAP files, video files (mp4/mov/mkv/webm/avi) or folders")
+    p.add_argument("inputs", nargs="+", help="MCAP files, ROS bags (.bag, .db3, ROS 2 bag folders), video files "
+                                             "(mp4/mov/mkv/webm/avi) or folders")
     p.add_argument("--out", required=True, help="output folder for shards and manifest.json")
     p.add_argument("--clip-len", type=int, default=48, help="frames per clip (default 48)")
     p.add_argument("--fps", type=float, default=None, help="resample to this rate (default: source rate)")
     p.add_argument("--max-side", type=int, default=None, help="cap the longer image side (default: source size)")
-    p.add_argument("--topics", nargs="+", default=None, help="MCAP topics, names or globs (default: every camera topic)")
+    p.add_argument("--topics", nargs="+", default=None, help="MCAP / bag topics, names or globs (default: every camera topic)")
     p.add_argument("--clips-per-shard", type=int, default=64, help="clips per tar shard (default 64)")
     p.add_argument("--workers", type=int, default=min(4, os.cpu_count() or 1), help="worker processes")
     return p
@@ -290,7 +292,7 @@ def main(argv: list[str] | None = None) -> int:
                 (out / s["name"]).exists() for s in old["shards"]):
             continue
         kind = kinds[f]
-        if kind not in ("mcap", "video"):
+        if kind not in ("mcap", "bag", "video"):
             why = {"shards": "already a tar shard (train on it directly)",
                    "frames": "an image folder (not ingested; train on the folder directly)"}[kind]
             inputs[key] = {"input": key, "kind": kind, "size": st.st_size, "mtime_ns": st.st_mtime_ns, "status": "skipped",

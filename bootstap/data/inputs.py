@@ -4,14 +4,16 @@
     # [Input(kind='mcap', path='logs/a.mcap'), Input(kind='video', path='videos/cat.mp4'), ...]
 
 Kinds: ``video`` (a video file), ``frames`` (a folder of images: one stream), ``shards`` (a tar
-shard written by `bootstap ingest`), ``mcap`` (an MCAP log). Rules:
+shard written by `bootstap ingest`), ``mcap`` (an MCAP log), ``bag`` (a ROS 1 ``.bag``, a ROS 2
+``.db3``, or a ROS 2 bag folder: metadata.yaml beside its .db3/.mcap files). Rules:
 
 * A spec is expanded with brace patterns (``{000..015}``, ``{a,b}``) first, then globs
   (``*``, ``?``, ``[...]``, ``**``). A spec that matches nothing is an `InputError` naming it.
 * A file is classified by its extension; a file with an unknown extension by its first bytes
   (MCAP magic, tar header), else it is handed to the video reader, which says what it is not.
-* A folder is searched recursively: tar shards, MCAP logs and video files in it are inputs of
-  their kinds, and every folder that holds images is one ``frames`` input. Symlinked folders are
+* A folder is searched recursively: tar shards, MCAP logs, bags and video files in it are inputs of
+  their kinds, and every folder that holds images is one ``frames`` input. A ROS 2 bag folder is
+  one ``bag`` input (its files are not searched). Symlinked folders are
   not followed (no loops).
 
 Training, pretraining, eval-unlabeled, ingest and inspect all go through `classify`; the sources
@@ -31,7 +33,9 @@ MCAP_EXTS = (".mcap",)
 VIDEO_EXTS = (".mp4", ".mov", ".mkv", ".webm", ".avi")
 IMAGE_EXTS = (".png", ".jpg", ".jpeg")
 SHARD_EXTS = (".tar",)
-KINDS = ("video", "frames", "shards", "mcap")
+BAG_EXTS = (".bag", ".db3")
+BAG_STORAGE_EXTS = (".db3", ".mcap", ".db3.zstd", ".mcap.zstd")  # files of a ROS 2 bag folder
+KINDS = ("video", "frames", "shards", "mcap", "bag")
 MCAP_MAGIC = b"\x89MCAP"
 
 _BRACE = re.compile(r"\{([^{}]*)\}")
@@ -82,9 +86,25 @@ def expand(spec: str | os.PathLike) -> list[str]:
     return list(dict.fromkeys(hits))
 
 
+def is_bag_folder(names: Iterable[str]) -> bool:
+    """Whether a folder holding these file names is a ROS 2 bag (metadata.yaml + storage files)."""
+    names = list(names)
+    return "metadata.yaml" in names and any(n.lower().endswith(BAG_STORAGE_EXTS) for n in names)
+
+
+def is_bag_dir(path: str | os.PathLike) -> bool:
+    try:
+        return os.path.isdir(path) and is_bag_folder(os.listdir(path))
+    except OSError:
+        return False
+
+
 def sniff(path: str) -> str:
-    """The kind of a file from its extension, else from its first bytes (default: video)."""
+    """The kind of a file from its extension, else from its first bytes (default: video); 'bag' for a
+    ROS 2 bag folder."""
     ext = Path(path).suffix.lower()
+    if ext in BAG_EXTS or is_bag_dir(path):
+        return "bag"
     if ext in MCAP_EXTS:
         return "mcap"
     if ext in SHARD_EXTS:
@@ -107,11 +127,16 @@ def _walk(folder: str) -> list[Input]:
     found: list[Input] = []
     for root, dirs, files in os.walk(folder):  # followlinks=False: a symlink loop cannot recurse
         dirs.sort()
+        if is_bag_folder(files):  # a ROS 2 bag: one input, not a folder of loose files
+            found.append(Input("bag", root))
+            dirs[:] = []
+            continue
         exts = [Path(f).suffix.lower() for f in files]
         if any(e in IMAGE_EXTS for e in exts):
             found.append(Input("frames", root))
         for name, ext in sorted(zip(files, exts)):
-            kind = "shards" if ext in SHARD_EXTS else "mcap" if ext in MCAP_EXTS else "video" if ext in VIDEO_EXTS else None
+            kind = ("shards" if ext in SHARD_EXTS else "mcap" if ext in MCAP_EXTS else "bag" if ext in BAG_EXTS
+                    else "video" if ext in VIDEO_EXTS else None)
             if kind:
                 found.append(Input(kind, os.path.join(root, name)))
     return found
@@ -130,7 +155,7 @@ def classify_one(spec: str | os.PathLike, kinds: Sequence[str] = KINDS, what: st
     kept = [i for i in found if i.kind in kinds]
     if not kept:
         if os.path.isdir(hits[0]) and not found:
-            raise InputError(what, spec, "is a folder with no video, image, tar or MCAP file in it")
+            raise InputError(what, spec, "is a folder with no video, image, tar, MCAP or bag file in it")
         got = sorted({i.kind for i in found})
         raise InputError(what, spec, f"holds {'/'.join(got) or 'nothing'}, expected {' or '.join(kinds)}")
     return kept
@@ -171,5 +196,5 @@ def paths_of(specs: Iterable[str | os.PathLike], kinds: Sequence[str], on_missin
     return list(dict.fromkeys(out))
 
 
-__all__ = ["Input", "InputError", "KINDS", "MCAP_EXTS", "VIDEO_EXTS", "IMAGE_EXTS", "SHARD_EXTS", "MCAP_MAGIC",
-           "expand_braces", "expand", "sniff", "classify", "classify_one", "by_kind", "paths_of"]
+__all__ = ["Input", "InputError", "KINDS", "MCAP_EXTS", "VIDEO_EXTS", "IMAGE_EXTS", "SHARD_EXTS", "BAG_EXTS", "MCAP_MAGIC",
+           "expand_braces", "expand", "is_bag_dir", "is_bag_folder", "sniff", "classify", "classify_one", "by_kind", "paths_of"]

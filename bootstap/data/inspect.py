@@ -1,6 +1,6 @@
-"""`bootstap inspect FILE [--json]`: the camera topics of an MCAP file, or a video's stream.
+"""`bootstap inspect FILE [--json]`: the camera topics of an MCAP file or ROS bag, or a video's stream.
 
-MCAP: per camera topic its schema, message encoding, pixel encoding/format, message count,
+MCAP and bags (ROS 1 .bag, ROS 2 .db3 or bag folder; same columns): per camera topic its schema, message encoding, pixel encoding/format, message count,
 frame size, rate (median spacing of the chosen clock), time span and which clock was used;
 topics that cannot be used (depth, unsupported) with the reason; and any damage (truncated
 recording). Video: codec, size, fps, frames, duration. A missing or unreadable file prints one
@@ -15,20 +15,19 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from bootstap.data.inputs import sniff
 from bootstap.data.sampling import estimate_fps
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
-def describe_mcap(path: str) -> dict[str, Any]:
-    from bootstap.data.mcap_reader import McapFile, build_indexes, discover, read_frames
+def describe_recording(path: str, kind: str = "mcap") -> dict[str, Any]:
+    """The JSON of an MCAP file (kind 'mcap') or a ROS bag ('bag'); both have the same topic fields."""
+    from bootstap.data.mcap_reader import build_indexes, discover, read_frames
+    from bootstap.data.recording import header_of, open_recording
 
-    with McapFile(path) as mf:
-        try:
-            h = mf._reader.get_header()
-            header = {"profile": h.profile, "library": h.library}
-        except Exception as e:  # a damaged header does not stop the topic listing; it is reported
-            header = {"error": f"header unreadable: {type(e).__name__}: {e}"}
+    with open_recording(path, kind) as mf:
+        header = header_of(mf)
         streams, skipped, built = discover(mf)
         todo = [s.topic for s in streams if s.topic not in built]
         indexes = {**built, **(build_indexes(mf, todo) if todo else {})}
@@ -54,7 +53,7 @@ def describe_mcap(path: str) -> dict[str, Any]:
         if mf.summary is not None:
             cams = {s.topic for s in streams} | {t for t, _ in skipped}
             other = len({ch.topic for ch in mf.summary.channels.values()} - cams)
-        return {"file": path, "type": "mcap", "header": header, "read_mode": mf.mode, "damage": mf.damage,
+        return {"file": path, "type": kind, "header": header, "read_mode": mf.mode, "damage": mf.damage,
                 "camera_topics": topics, "unusable_topics": [{"topic": t, "reason": r} for t, r in skipped],
                 "other_topics": other}
 
@@ -84,8 +83,11 @@ def render(d: dict[str, Any]) -> str:
         return _table([d], [("codec", "codec"), ("width", "width"), ("height", "height"), ("fps", "fps"),
                             ("frames", "frames"), ("duration_s", "duration [s]"), ("pix_fmt", "pix_fmt")])
     hdr = d["header"]
-    about = f" ({hdr['error']})" if "error" in hdr else f" (profile {hdr['profile'] or '-'}, {hdr['library']})"
-    lines = [f"{d['file']}: MCAP{about}, read {d['read_mode']}"]
+    if d["type"] == "bag":
+        what = f"{hdr['format']} ({hdr['storage']} storage, {hdr['messages']} messages)"
+    else:
+        what = "MCAP" + (f" ({hdr['error']})" if "error" in hdr else f" (profile {hdr['profile'] or '-'}, {hdr['library']})")
+    lines = [f"{d['file']}: {what}, read {d['read_mode']}"]
     if d["damage"]:
         lines.append(f"damaged: {d['damage']}; showing the messages before the damage")
     for r in d["camera_topics"]:
@@ -110,14 +112,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", action="store_true", help="machine-readable output")
     args = p.parse_args(argv)
     path = args.file
-    if not Path(path).is_file():
+    is_bag = sniff(path) == "bag"
+    if not Path(path).is_file() and not (is_bag and Path(path).is_dir()):  # a ROS 2 bag is a folder
         print(f"bootstap inspect: {path}: no such file", file=sys.stderr)
         return 2
     try:
-        with open(path, "rb") as f:
-            magic = f.read(8)
-        is_mcap = magic == MCAP_MAGIC or Path(path).suffix.lower() == ".mcap"
-        d = describe_mcap(path) if is_mcap else describe_video(path)
+        if is_bag:
+            d = describe_recording(path, "bag")
+        else:
+            with open(path, "rb") as f:
+                magic = f.read(8)
+            is_mcap = magic == MCAP_MAGIC or Path(path).suffix.lower() == ".mcap"
+            d = describe_recording(path) if is_mcap else describe_video(path)
     except Exception as e:
         from bootstap.data.av_io import describe_error
 

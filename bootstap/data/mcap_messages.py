@@ -147,4 +147,13 @@ class CameraMessage:
         raise UnsupportedImage("video packets need a stateful decoder")
 
 
-__all__ = ["CAMERA_SCHEMAS", "CameraMessage", "DepthImage", "UnsupportedImage", "camera_kind", "make_decoder", "unsupported_reason"]
+def camera_message(schema_name: str, msg: Any) -> CameraMessage:
+    """The decode of one image message both readers share: its schema (type) name and its decoded
+    fields (an mcap_ros1/ros2/protobuf/JSON message, or a rosbags message from a bag)."""
+    kind = CAMERA_SCHEMAS.get(schema_name)
+    if kind is None:
+        raise UnsupportedImage(f"{schema_name} is not a camera message type")
+    return CameraMessage.from_decoded(kind, msg)
+
+
+__all__ = ["CAMERA_SCHEMAS", "CameraMessage", "camera_message", "DepthImage", "UnsupportedImage", "camera_kind", "make_decoder", "unsupported_reason"]

@@ -31,7 +31,7 @@ from mcap_protobuf.decoder import DecoderFactory as PbDecoderFactory
 from mcap_ros1.decoder import DecoderFactory as Ros1DecoderFactory
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
-from bootstap.data.mcap_messages import CameraMessage, camera_kind, make_decoder, unsupported_reason
+from bootstap.data.mcap_messages import CameraMessage, camera_kind, camera_message, make_decoder, unsupported_reason
 from bootstap.data.mcap_video import PacketDecoder, codec_name, is_keyframe
 from bootstap.data.sampling import order_frames
 
@@ -163,7 +163,7 @@ class McapFile:
         dec = self._decoders.get(channel.id)
         if dec is None:
             dec = self._decoders[channel.id] = make_decoder(schema, channel, self._factories)
-        return CameraMessage.from_decoded(camera_kind(schema) or "raw", dec(data))
+        return camera_message(schema.name, dec(data))
 
     def messages(self, topics: list[str] | None, start_ns: int | None = None, end_ns: int | None = None) -> Iterator[tuple]:
         """(schema, channel, message) in canonical order. Indexed reads raise on damage; scans stop

@@ -1,4 +1,5 @@
-"""`McapClipSource`: an endless, resumable stream of `Clip`s from the camera topics of MCAP files.
+"""`McapClipSource`: an endless, resumable stream of `Clip`s from the camera topics of recordings:
+MCAP files and ROS bags (`recording.open_recording` picks the backend per input).
 
 * Streams: every camera topic of every file (or those matching `topics`, names or globs), one
   stream per (file, topic), sorted by (file, topic) so every reader sees the same list.
@@ -25,6 +26,7 @@ import numpy as np
 
 from bootstap.data.inputs import paths_of
 from bootstap.data.mcap_reader import McapFile, StreamIndex, StreamInfo, build_indexes, discover, read_frames
+from bootstap.data.recording import RECORDING_KINDS, open_recording
 from bootstap.data.partition import SlotSource
 from bootstap.data.sampling import clip_starts, cut_clip, select_indices
 from bootstap.data.types import Clip, ClipSampling, NoUsableData
@@ -48,7 +50,7 @@ class McapClipSource(SlotSource):
 
     # ---- setup (lazy: the object stays picklable for DataLoader workers) ----
     def _file(self, path: str) -> McapFile:
-        mf = self._files.pop(path, None) or McapFile(path)
+        mf = self._files.pop(path, None) or open_recording(path)
         self._files[path] = mf
         while len(self._files) > _OPEN_FILES:
             self._files.popitem(last=False)[1].close()
@@ -57,7 +59,7 @@ class McapClipSource(SlotSource):
     def _setup(self) -> None:
         if not self.refresh_reader() and self._ready:  # a DataLoader worker's copy gets its own slot
             return
-        files = paths_of(self.inputs, ("mcap",), self.skips.skip)
+        files = paths_of(self.inputs, RECORDING_KINDS, self.skips.skip)
         streams: list[StreamInfo] = []
         built: dict[tuple[str, str], StreamIndex] = {}
         for path in files:

@@ -1,4 +1,4 @@
-"""One camera topic of one MCAP recording as a video: `bootstap track LOG.mcap --topic T` reads it here.
+"""One camera topic of one recording (MCAP or ROS bag) as a video: `bootstap track LOG --topic T` reads it here.
 
     with McapTopic("run1.mcap", "/camera/image_raw") as cam:   # topic None: the file's only camera topic
         cam.frames, cam.width, cam.height, cam.fps                # known before any image is decoded
@@ -20,7 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from bootstap.data.mcap_reader import McapFile, StreamIndex, build_indexes, discover, match_topics, read_frames
+from bootstap.data.mcap_reader import StreamIndex, build_indexes, discover, match_topics, read_frames
+from bootstap.data.recording import open_recording
 from bootstap.data.sampling import estimate_fps
 
 
@@ -28,7 +29,7 @@ class McapTopic:
     def __init__(self, path: str | Path, topic: str | None = None) -> None:
         self.path = str(path)
         try:
-            self._mf = McapFile(self.path)
+            self._mf = open_recording(self.path)
         except (OSError, ValueError) as e:
             raise ValueError(f"{self.path}: {e}") from None
         try:

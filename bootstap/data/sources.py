@@ -3,7 +3,8 @@
     source = build_clip_source(["videos/", "logs/run.mcap"], ClipSampling(length=24), seed=0)
     for clip in source: ...        # endless; `source.state_dict()` resumes it exactly
 
-One source per kind of input (videos and image folders share the video source), alternated by
+One source per kind of input (videos and image folders share the video source, MCAP logs and ROS
+bags the recording source), alternated by
 `RoundRobin` when there are several. ``one_pass=True`` (evaluation) ends each source after its first
 epoch and the stream after the last one.
 """
@@ -95,10 +96,11 @@ def build_clip_source(specs: Iterable[str | os.PathLike], sampling: ClipSampling
         from bootstap.data.shards import ShardClipSource
 
         sources.append(ShardClipSource(groups["shards"], sampling=sampling, **kw))
-    if "mcap" in groups:
+    recordings = groups.get("mcap", []) + groups.get("bag", [])  # MCAP logs and ROS bags: one source
+    if recordings:
         from bootstap.data.mcap_source import McapClipSource
 
-        sources.append(McapClipSource(groups["mcap"], topics=list(topics) if topics else None, sampling=sampling, **kw))
+        sources.append(McapClipSource(recordings, topics=list(topics) if topics else None, sampling=sampling, **kw))
     return sources[0] if len(sources) == 1 and not one_pass else RoundRobin(sources, one_pass=one_pass)
 
 

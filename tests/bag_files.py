@@ -62,9 +62,9 @@ def write_bag(path: Path, topics: dict, *, ros: int = 2, storage: str = "sqlite3
         writer = Writer(path, version=9, storage_plugin={"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}[storage])
     with writer as w:
         conns = {}
-        for topic, msgs in topics.items():
-            conns[topic] = w.add_connection(topic, TYPES[msgs[0][0]], typestore=store)
         for seq, (log, topic, kind, fields, stamp) in enumerate(rows):
+            if topic not in conns:  # at its first message, as a recorder (and the MCAP writers) do
+                conns[topic] = w.add_connection(topic, TYPES[kind], typestore=store)
             msg = _message(store, ros, kind, fields, stamp, seq)
             raw = store.serialize_ros1(msg, TYPES[kind]) if ros == 1 else store.serialize_cdr(msg, TYPES[kind])
             w.write(conns[topic], log, raw)

@@ -104,7 +104,7 @@ class BagFile:
         schemas: dict[str, BagSchema] = {}
         channels: dict[str, BagChannel] = {}
         counts: dict[int, int] = {}
-        for con in sorted(self._reader.connections, key=lambda c: (c.topic, c.id)):
+        for con in sorted(self._reader.connections, key=lambda c: c.id):  # recording order, as MCAP channel ids
             sc = schemas.get(con.msgtype)
             if sc is None:
                 name = con.msgtype.replace("/msg/", "/", 1) if self.ros1 else con.msgtype

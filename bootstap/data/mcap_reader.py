@@ -384,7 +384,7 @@ def read_frames(mf: McapFile, index: StreamIndex, ordinals: Iterable[int],
                 out[o] = mf.decode(schema, channel, msg.data).to_rgb()
             except Exception as e:  # a corrupt JPEG / PNG, a size that does not match the data
                 if on_error is None:
-                    raise
+                    raise ValueError(f"message {o} (log time {msg.log_time} ns): {e}") from None
                 on_error(o, e)
         if o >= last:
             break

@@ -71,6 +71,8 @@ class McapClipSource(SlotSource):
                 continue
             for topic, why in skipped:
                 self.skips.skip(f"{path}:{topic}", why)
+            if not found and not skipped:  # no topic to blame: say why the file gives nothing
+                self.skips.skip(path, _no_camera(mf, self.topics))
             if mf.damage:
                 log.warning("mcap: %s: %s; using the messages before the damage", path, mf.damage)
             streams += found
@@ -185,6 +187,14 @@ class McapClipSource(SlotSource):
         d = self.__dict__.copy()
         d["_files"] = OrderedDict()  # file handles do not cross processes
         return d
+
+
+def _no_camera(mf: Any, topics: list[str] | None) -> str:
+    cams = [ch.topic for _, ch in mf.camera_channels()] if mf.mode == "indexed" else []
+    if topics and cams:
+        return f"no camera topic matches {topics} (camera topics: {', '.join(cams)})"
+    n = len(mf.summary.channels) if mf.summary is not None else 0
+    return f"no camera topic ({n} other topic{'' if n == 1 else 's'})"
 
 
 def _span(idx: StreamIndex) -> float:

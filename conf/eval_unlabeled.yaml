@@ -13,7 +13,7 @@ model:
   checkpoint: null  # null: the bundled small model (a random-init one, with a warning, if absent)
 
 data:
-  real: ???  # list: video files, image folders, tar-shard globs ('shards/real-{000..015}.tar'), .mcap files
+  real: ???  # list: video files, image folders, tar-shard globs ('shards/real-{000..015}.tar'), .mcap files, ROS bags (.bag, .db3, bag folders)
   topics: null  # MCAP camera topics (patterns); null: every camera topic
   clip_len: 24
   stride: 1  # every stride-th frame (ignored when fps is set)

@@ -212,6 +212,19 @@ def test_training_source_reads_bags_and_resumes_exactly(tmp_path):
     assert all(np.array_equal(x.frames, y.frames) for x, y in zip(got, rest))
 
 
+def test_train_draws_real_clips_from_a_ros2_bag_folder(tmp_path):
+    bag = write_bag(tmp_path / "run", camera_table(), ros=2)
+    run = tmp_path / "train"
+    assert cli(["train", f"data.real=['{bag}']", "data.topics=[/cam/p*]", "data.clip_len=4",
+                "data.syn_clip_len=4", "trainer.steps=2", "optim.warmup_steps=0", "data.batch_size=2", "data.num_queries=8",
+                "model.random_init=true", "model.width=32", "model.depth=1", "model.num_heads=2", "model.lru_width=32",
+                "model.image_size=[32,32]", "eval=none", "logging.tensorboard=false", f"hydra.run.dir={run}",
+                "trainer.checkpoint_every=2"]) == 0
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows if "loss" in r][-1] == 2
+    assert all("real/loss" in r for r in rows if "loss" in r)  # the real stream was drawn
+
+
 def test_eval_unlabeled_on_a_bag(tmp_path):
     bag = write_bag(tmp_path / "run.bag", camera_table(), ros=1)
     ckpt = export_checkpoint(tiny(), tmp_path / "m.pt")

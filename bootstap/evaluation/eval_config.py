@@ -104,7 +104,7 @@ class EvalAppConfig:
 # -------------------------------------------------------------------- bootstap eval-unlabeled
 @dataclasses.dataclass
 class RealDataSection:
-    real: List[str] = MISSING  # video files, image folders, tar-shard globs, .mcap files
+    real: List[str] = MISSING  # video files, image folders, tar-shard globs, .mcap files, ROS bags
     topics: Optional[List[str]] = None  # MCAP camera topics (patterns); null: every camera topic
     clip_len: int = 24
     stride: int = 1  # take every stride-th frame (ignored when fps is set)

@@ -18,7 +18,7 @@ template: |
   ${bootstap_groups:}
 
   == Keys people change most (value now) ==
-  ${bootstap_key:data.real,'video files, image folders, tar-shard globs, .mcap files'}
+  ${bootstap_key:data.real,'video files, image folders, tar-shard globs, .mcap files, ROS bags'}
   ${bootstap_key:data.topics,'MCAP camera topics (names or globs); null = every camera topic'}
   ${bootstap_key:model.checkpoint,'the model: .pt / official .npz; null = bundled small model'}
   ${bootstap_key:data.clip_len,'frames per clip'}

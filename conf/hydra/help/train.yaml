@@ -22,7 +22,7 @@ template: |
   ${bootstap_key:optim.lr,'peak learning rate'}
   ${bootstap_key:optim.warmup_steps,'linear warm-up (shortened to fit short runs unless set here)'}
   ${bootstap_key:model.checkpoint,'initial model: .pt / official .npz; null = bundled small model'}
-  ${bootstap_key:data.real,'videos, folders, shard globs (*.tar), .mcap files; [] = built-in stand-in'}
+  ${bootstap_key:data.real,'videos, folders, shard globs (*.tar), .mcap files, ROS bags; [] = built-in stand-in'}
   ${bootstap_key:data.clip_len,'frames per real clip'}
   ${bootstap_key:data.batch_size,'clips per step, all ranks together (real + synthetic)'}
   ${bootstap_key:data.num_queries,'query points per clip'}

@@ -5,6 +5,7 @@ and damaged bags. Every bag is written here with rosbags' own writers (`bag_file
 import itertools
 import json
 import shutil
+import sqlite3
 
 import cv2
 import numpy as np
@@ -123,9 +124,19 @@ def test_inputs_bag_kind_and_bag_folders_are_one_input(tmp_path):
                                   Input("bag", str(logs / "c")), Input("mcap", str(logs / "d.mcap")),
                                   Input("bag", str(logs / "loose.db3"))])
     assert classify([str(logs / "b")]) == [Input("bag", str(logs / "b"))]
+    assert sorted(classify([f"{logs}/**"])) == sorted(got)  # a recursive glob lists the bag folders' files too
     assert classify([str(logs / "c" / "c.mcap")]) == [Input("mcap", str(logs / "c" / "c.mcap"))]  # a plain .mcap stays mcap
     with McapTopic(logs / "loose.db3", "/cam/png") as cam:  # a bare .db3 reads without its metadata.yaml
         assert np.array_equal(cam.read()[0][1], moving(1))
+
+
+def test_a_ros2_bag_without_message_definitions_uses_the_builtin_types(tmp_path):
+    """rosbag2 before Iron stored no message definitions; the ROS 2 Humble types decode such bags."""
+    bag = write_bag(tmp_path / "humble", {"/cam/rgb": camera_table(3)["/cam/rgb"]}, ros=2)
+    with sqlite3.connect(bag / "humble.db3") as con:
+        con.execute("DELETE FROM message_definitions")
+    with McapTopic(bag, "/cam/rgb") as cam:
+        assert np.array_equal(cam.read()[0], np.stack([moving(i) for i in range(3)]))
 
 
 # ------------------------------------------------------------------------------------------ inspect

@@ -25,7 +25,7 @@ import os
 from pathlib import Path
 from typing import Any, Iterator
 
-from bootstap.data.mcap_messages import CameraMessage, camera_message
+from bootstap.data.mcap_messages import CameraMessage, camera_kind, camera_message
 
 
 @dataclasses.dataclass(frozen=True)
@@ -151,8 +151,6 @@ class BagFile:
 
     def camera_channels(self) -> list[tuple[BagSchema, BagChannel]]:
         """(schema, channel) of every topic whose type is a camera message."""
-        from bootstap.data.mcap_messages import camera_kind
-
         out = []
         for ch in sorted(self.summary.channels.values(), key=lambda c: c.id):
             sc = self.summary.schemas[ch.schema_id]

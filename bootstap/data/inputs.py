@@ -152,6 +152,9 @@ def classify_one(spec: str | os.PathLike, kinds: Sequence[str] = KINDS, what: st
     found: list[Input] = []
     for hit in hits:
         found += _walk(hit) if os.path.isdir(hit) else [Input(sniff(hit), hit)]
+    bags = {os.path.normpath(i.path) for i in found if i.kind == "bag" and os.path.isdir(i.path)}
+    if bags:  # 'logs/**' also lists the files of a ROS 2 bag folder: the folder is the input, once
+        found = [i for i in found if os.path.normpath(os.path.dirname(i.path)) not in bags]
     kept = [i for i in found if i.kind in kinds]
     if not kept:
         if os.path.isdir(hits[0]) and not found:

@@ -315,3 +315,31 @@ def test_damaged_bags_give_one_line_and_training_skips_them(tmp_path, capsys):
     assert bad and "message 3" in items[bad[0]]
     with pytest.raises(NoUsableData, match="no usable camera stream in .*zero.bag.*chatter.bag"):
         next(iter(build_clip_source([str(zero), str(chatter)], s)))
+
+
+def test_damage_inside_a_ros1_bag_keeps_what_came_before_it(tmp_path, capsys):
+    bag = write_bag(tmp_path / "mid.bag", camera_table(20), ros=1)
+    data = bytearray(bag.read_bytes())
+    for k in range(len(data) // 3, len(data) // 3 + 2000, 7):  # scribble over records a third of the way in
+        data[k] ^= 0xFF
+    bag.write_bytes(bytes(data))
+    assert inspect_main([str(bag)]) == 0
+    out = capsys.readouterr().out
+    assert "damaged: stopped at damaged data" in out and "/cam/rgb" in out
+    src = build_clip_source([str(bag)], ClipSampling(length=4, random_start=False), topics=["/cam/rgb", "/cam/png"])
+    clips = list(itertools.islice(iter(src), 6))  # training goes on with the readable frames, each as written
+    for c in clips:
+        idx = np.round((c.timestamps - T0 / 1e9) / 0.1).astype(int)
+        assert np.array_equal(np.diff(idx), [1, 1, 1]) and np.array_equal(c.frames, np.stack([moving(i) for i in idx]))
+
+
+def test_ingest_counts_a_corrupt_frame_of_a_bag(tmp_path):
+    from bootstap.data.ingest import main as ingest
+
+    frame = write_bag(tmp_path / "frame.bag", {"/cam/jpeg": camera_table(corrupt=3)["/cam/jpeg"]}, ros=1)
+    out = tmp_path / "shards"
+    assert ingest([str(frame), "--out", str(out), "--clip-len", "4", "--workers", "1"]) == 0
+    m = json.loads((out / "manifest.json").read_text())
+    topic = m["inputs"][str(frame.resolve())]["topics"]["/cam/jpeg"]
+    assert topic["bad_frames"] == [3] and topic["clips"] == 1 and m["total_clips"] == 1
+    assert any(i["item"] == f"{frame}:/cam/jpeg@{stamp(0) / 1e9:.3f}s" and "message 3" in i["reason"] for i in m["skipped"])

@@ -15,6 +15,7 @@ from bag_files import strings, write_bag
 from media_files import NS, T0, frame_id_of, h264_packets, jpeg, mono16_raw, pattern, png, raw_fields, write_ros1, write_ros2
 
 from bootstap.cli import main as cli
+from bootstap.data import av_io
 from bootstap.data.inputs import Input, classify
 from bootstap.data.inspect import main as inspect_main
 from bootstap.data.mcap_reader import discover
@@ -23,7 +24,6 @@ from bootstap.data.recording import open_recording
 from bootstap.data.shards import iter_samples
 from bootstap.data.sources import build_clip_source
 from bootstap.data.types import ClipSampling, NoUsableData
-from bootstap.data import av_io
 from model import TAPNext
 from model.checkpoint import export_checkpoint
 from model.tracker import Tracker

@@ -297,8 +297,7 @@ def test_damaged_bags_give_one_line_and_training_skips_them(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "no usable camera topics" in out and "1 other (non-camera) topics" in out
     assert cli(["track", str(chatter), "0,5,5", "--topic", "/chatter"]) == 2
-    line = _one_line(capsys)
-    assert str(chatter) in line and "/chatter" in line
+    assert _one_line(capsys) == f"bootstap track: {chatter}: topic /chatter holds std_msgs/String messages, not images (camera topics: none)"
     assert cli(["track", str(frame), "0,5,5", "--topic", "/cam/jpeg"]) == 2  # a corrupt frame: file, topic, message
     line = _one_line(capsys)
     assert line.startswith(f"bootstap track: {frame}: topic /cam/jpeg: ") and "message 3" in line

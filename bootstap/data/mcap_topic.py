@@ -59,6 +59,9 @@ class McapTopic:
                 why = dict(skipped).get(topic)
                 if why:
                     raise ValueError(f"{self.path}: topic {topic} cannot be tracked: {why}")
+                types = _types_of(self._mf, topic)
+                if types:
+                    raise ValueError(f"{self.path}: topic {topic} holds {types} messages, not images (camera topics: {names})")
                 what = "matches several" if hits else "is not one of the"
                 raise ValueError(f"{self.path}: --topic {topic} {what} camera topics ({names})")
             chosen = hits[0]
@@ -108,3 +111,12 @@ class McapTopic:
 
     def __exit__(self, *exc: Any) -> None:
         self.close()
+
+
+def _types_of(mf: Any, topic: str) -> str | None:
+    """The message types of a (non-camera) topic from the file's summary, or None when it has no such topic."""
+    s = mf.summary
+    if s is None:
+        return None
+    types = sorted({getattr(s.schemas.get(ch.schema_id), "name", "unknown") for ch in s.channels.values() if ch.topic == topic})
+    return ", ".join(types) or None

@@ -47,8 +47,9 @@ def _message(store, ros: int, kind: str, fields: dict, stamp: int, seq: int):
                           is_bigendian=fields["is_bigendian"], step=fields["step"], data=data)
 
 
-def write_bag(path: Path, topics: dict, *, ros: int = 2, storage: str = "sqlite3") -> Path:
-    """A ROS 1 .bag (``ros=1``) or a ROS 2 bag folder (sqlite3 or mcap storage), messages by log time."""
+def write_bag(path: Path, topics: dict, *, ros: int = 2, storage: str = "sqlite3", compression: str | None = None) -> Path:
+    """A ROS 1 .bag (``ros=1``) or a ROS 2 bag folder (sqlite3 or mcap storage), messages by log time.
+    ``compression``: ROS 1 'bz2' / 'lz4' chunks; ROS 2 'message' / 'file' (zstd)."""
     store = typestore(ros)
     rows = [(log, topic, kind, fields, stamp) for topic, msgs in topics.items() for kind, fields, stamp, log in msgs]
     rows.sort(key=lambda r: r[0])
@@ -56,10 +57,14 @@ def write_bag(path: Path, topics: dict, *, ros: int = 2, storage: str = "sqlite3
         from rosbags.rosbag1 import Writer
 
         writer = Writer(path)
+        if compression:
+            writer.set_compression(Writer.CompressionFormat[compression.upper()])
     else:
-        from rosbags.rosbag2 import StoragePlugin, Writer
+        from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 
         writer = Writer(path, version=9, storage_plugin={"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}[storage])
+        if compression:
+            writer.set_compression(CompressionMode[compression.upper()], CompressionFormat.ZSTD)
     with writer as w:
         conns = {}
         for seq, (log, topic, kind, fields, stamp) in enumerate(rows):

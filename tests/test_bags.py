@@ -99,6 +99,14 @@ def test_frames_and_timestamps_are_what_was_written(tmp_path, which):
     assert schema == ("sensor_msgs/Image" if which == "ros1" else "sensor_msgs/msg/Image")
 
 
+@pytest.mark.parametrize(("ros", "compression"), [(1, "bz2"), (1, "lz4"), (2, "message"), (2, "file")])
+def test_compressed_bags(tmp_path, ros, compression):
+    bag = write_bag(tmp_path / ("c.bag" if ros == 1 else "c"), camera_table(4), ros=ros, compression=compression)
+    for topic in ("/cam/bgr", "/cam/png"):
+        with McapTopic(bag, topic) as cam:
+            assert np.array_equal(cam.read()[0], np.stack([moving(i) for i in range(4)]))
+
+
 def test_h264_video_topic_in_a_ros2_bag(tmp_path):
     src = [moving(i) for i in range(12)]
     rows = [("video", {"format": "h264", "data": p}, stamp(i), stamp(i) + 100) for i, p in enumerate(h264_packets(src, gop=5))]

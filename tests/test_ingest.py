@@ -93,7 +93,7 @@ def test_crash_leftovers_never_become_shards(inputs, tmp_path):
     m = json.loads((out / "manifest.json").read_text())
     assert sorted(s["name"] for s in m["shards"]) == sorted(n for n in names if n.endswith(".tar"))
     late = [s for s in m["shards"] if s["input"] == str(new)]
-    assert late == [{"name": f"{pre}-000000.tar", "clips": 2, "input": str(new)}]  # 17 frames -> 2 clips of 8
+    assert late == [{"name": f"{pre}-000000.tar", "clips": 2, "input": str(new), "added": 2}]  # 17 frames -> 2 clips of 8; manifest v2
     assert [s["__key__"] for s in iter_samples(str(out / late[0]["name"]))] == ["video_000000", "video_000001"]
 
 

@@ -11,6 +11,8 @@ capped to ``--max-side``, encodes each as an H.264 mp4 and writes it with a JSON
 counts, total duration, per-input topics and every skipped input or stream with its reason. An
 input whose path, size and mtime are recorded there is not processed again, so a rerun is a
 no-op; an input interrupted mid-way is redone from scratch (its partial shards are removed first).
+The manifest's ``version`` grows with every change (`manifest.py`). ``--watch DIR`` keeps running and
+ingests each new, completely written recording under DIR (`watch.py`).
 """
 
 from __future__ import annotations
@@ -31,14 +33,13 @@ import numpy as np
 
 from bootstap.data import av_io
 from bootstap.data.inputs import InputError, classify_one
+from bootstap.data.manifest import MANIFEST, write_manifest
 from bootstap.data.sampling import clip_starts, cut_clip, estimate_fps, nearest_indices, select_indices
 from bootstap.data.shards import ShardWriter
-from model.files import atomic_write_json
 from bootstap.data.types import Clip, ClipSampling
 
 log = logging.getLogger(__name__)
 
-MANIFEST = "manifest.json"
 BATCH_FRAMES = 256  # frames decoded at once from an MCAP stream
 
 
@@ -225,7 +226,7 @@ def build_manifest(settings: dict[str, Any], inputs: dict[str, dict], missing: l
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="bootstap ingest", description=__doc__.split("\n\n")[0])
-    p.add_argument("inputs", nargs="+", help="MCAP files, video files (mp4/mov/mkv/webm/avi) or folders")
+    p.add_argument("inputs", nargs="*", help="MCAP files, video files (mp4/mov/mkv/webm/avi) or folders")
     p.add_argument("--out", required=True, help="output folder for shards and manifest.json")
     p.add_argument("--clip-len", type=int, default=48, help="frames per clip (default 48)")
     p.add_argument("--fps", type=float, default=None, help="resample to this rate (default: source rate)")
@@ -233,7 +234,19 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--topics", nargs="+", default=None, help="MCAP topics, names or globs (default: every camera topic)")
     p.add_argument("--clips-per-shard", type=int, default=64, help="clips per tar shard (default 64)")
     p.add_argument("--workers", type=int, default=min(4, os.cpu_count() or 1), help="worker processes")
+    p.add_argument("--watch", metavar="DIR", default=None,
+                   help="keep running: ingest every new, completely written recording under DIR (bootstap/data/watch.py)")
+    p.add_argument("--poll-seconds", type=float, default=5.0, help="--watch: seconds between scans (default 5)")
+    p.add_argument("--settle-seconds", type=float, default=None,
+                   help="--watch: a file must keep its size and mtime this long (default: one poll)")
+    p.add_argument("--max-polls", type=int, default=None, help="--watch: stop after this many scans (default: never)")
     return p
+
+
+def up_to_date(old: dict[str, Any] | None, st: os.stat_result, out: Path) -> bool:
+    """Whether the manifest entry `old` still describes the input with stat `st` (its shards all present)."""
+    return bool(old) and old["status"] in ("done", "skipped") and old["size"] == st.st_size and \
+        old["mtime_ns"] == st.st_mtime_ns and all((out / s["name"]).exists() for s in old["shards"])
 
 
 def settings_diff(old: dict[str, Any], new: dict[str, Any]) -> str:
@@ -247,6 +260,9 @@ def settings_diff(old: dict[str, Any], new: dict[str, Any]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    if bool(args.inputs) == bool(args.watch):
+        print("bootstap ingest: error: give INPUTS or --watch DIR (not both)", file=sys.stderr)
+        return 2
     if not logging.getLogger().handlers:
         logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(message)s")
     try:
@@ -260,6 +276,7 @@ def main(argv: list[str] | None = None) -> int:
                 "clips_per_shard": args.clips_per_shard, "encoder": av_io.encoder_name()}
     mpath = out / MANIFEST
     inputs: dict[str, dict] = {}
+    prev = None
     if mpath.exists():
         try:
             prev = json.loads(mpath.read_text())
@@ -273,6 +290,10 @@ def main(argv: list[str] | None = None) -> int:
         inputs = prev.get("inputs", {})
     for tmp in out.glob("*.tmp"):  # an interrupted shard or manifest write
         tmp.unlink()
+    if args.watch:
+        from bootstap.data.watch import watch_main
+
+        return watch_main(args, out, settings, inputs, prev)
     found, missing = [], []
     for spec in args.inputs:
         try:
@@ -285,9 +306,7 @@ def main(argv: list[str] | None = None) -> int:
     todo = []
     for f in files:
         key, st = os.path.abspath(f), os.stat(f)
-        old = inputs.get(key)
-        if old and old["status"] in ("done", "skipped") and old["size"] == st.st_size and old["mtime_ns"] == st.st_mtime_ns and all(
-                (out / s["name"]).exists() for s in old["shards"]):
+        if up_to_date(inputs.get(key), st, out):
             continue
         kind = kinds[f]
         if kind not in ("mcap", "video"):
@@ -299,10 +318,11 @@ def main(argv: list[str] | None = None) -> int:
         todo.append((f, kind))
 
     def record(res: dict[str, Any]) -> None:
+        nonlocal prev
         inputs[res["input"]] = res
         if res["status"] != "done":
             log.warning("ingest: skipped %s: %s", res["input"], res.get("reason"))
-        atomic_write_json(mpath, build_manifest(settings, inputs, missing), indent=1, sort_keys=True)
+        prev = write_manifest(mpath, build_manifest(settings, inputs, missing), prev)
 
     from tqdm import tqdm
 
@@ -326,8 +346,7 @@ def main(argv: list[str] | None = None) -> int:
                                 "status": "failed", "reason": f"worker failed: {type(e).__name__}", "shards": [],
                                 "clips": 0, "duration_s": 0.0, "topics": {}, "skipped": []})
                     bar.update()
-    manifest = build_manifest(settings, inputs, missing)
-    atomic_write_json(mpath, manifest, indent=1, sort_keys=True)
+    manifest = write_manifest(mpath, build_manifest(settings, inputs, missing), prev)
     n_ok = sum(r["status"] == "done" for r in inputs.values())
     print(f"ingest: {manifest['total_clips']} clips in {len(manifest['shards'])} shards from {n_ok} inputs "
           f"({len(manifest['skipped'])} skipped) -> {out}")

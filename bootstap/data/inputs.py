@@ -12,7 +12,9 @@ shard written by `bootstap ingest`), ``mcap`` (an MCAP log). Rules:
   (MCAP magic, tar header), else it is handed to the video reader, which says what it is not.
 * A folder is searched recursively: tar shards, MCAP logs and video files in it are inputs of
   their kinds, and every folder that holds images is one ``frames`` input. Symlinked folders are
-  not followed (no loops).
+  not followed (no loops). A folder made by `bootstap ingest` (one holding ``manifest.json``) gives
+  its manifest as its ``shards`` input instead of its tar files (the manifest lists the complete
+  shards, and a source re-reading it sees new ones: `manifest.py`, ``data.refresh_every``).
 
 Training, pretraining, eval-unlabeled, ingest and inspect all go through `classify`; the sources
 (`sources.build_clip_source`) are built from its output.
@@ -33,6 +35,7 @@ IMAGE_EXTS = (".png", ".jpg", ".jpeg")
 SHARD_EXTS = (".tar",)
 KINDS = ("video", "frames", "shards", "mcap")
 MCAP_MAGIC = b"\x89MCAP"
+MANIFEST_NAME = "manifest.json"  # the shard list `bootstap ingest` writes (bootstap/data/manifest.py)
 
 _BRACE = re.compile(r"\{([^{}]*)\}")
 
@@ -84,6 +87,8 @@ def expand(spec: str | os.PathLike) -> list[str]:
 
 def sniff(path: str) -> str:
     """The kind of a file from its extension, else from its first bytes (default: video)."""
+    if Path(path).name == MANIFEST_NAME:
+        return "shards"
     ext = Path(path).suffix.lower()
     if ext in MCAP_EXTS:
         return "mcap"
@@ -110,8 +115,11 @@ def _walk(folder: str) -> list[Input]:
         exts = [Path(f).suffix.lower() for f in files]
         if any(e in IMAGE_EXTS for e in exts):
             found.append(Input("frames", root))
+        listed = MANIFEST_NAME in files  # its tar files come through the manifest
+        if listed:
+            found.append(Input("shards", os.path.join(root, MANIFEST_NAME)))
         for name, ext in sorted(zip(files, exts)):
-            kind = "shards" if ext in SHARD_EXTS else "mcap" if ext in MCAP_EXTS else "video" if ext in VIDEO_EXTS else None
+            kind = None if listed and ext in SHARD_EXTS else "shards" if ext in SHARD_EXTS else "mcap" if ext in MCAP_EXTS else "video" if ext in VIDEO_EXTS else None
             if kind:
                 found.append(Input(kind, os.path.join(root, name)))
     return found

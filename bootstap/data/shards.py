@@ -36,9 +36,10 @@ from typing import Any, Iterator, Sequence
 import numpy as np
 
 from bootstap.data import av_io
-from bootstap.data.inputs import paths_of
+from bootstap.data.manifest import list_shards
 from model.files import AtomicFile
 from bootstap.data.partition import SlotSource
+from bootstap.data.shard_order import epoch_order, joined_order
 from bootstap.data.sampling import cut_clip
 from bootstap.data.types import Clip, ClipSampling, NoUsableData
 
@@ -105,49 +106,73 @@ class ShardClipSource(SlotSource):
 
     def __init__(self, paths: str | Sequence[str], sampling: ClipSampling | None = None, seed: int = 0,
                  rank: int = 0, world_size: int = 1, worker: int = 0, num_workers: int = 1,
-                 shuffle_buffer: int = 64) -> None:
+                 shuffle_buffer: int = 64, refresh_every: int = 0) -> None:
         super().__init__("shards", rank, world_size, worker, num_workers)
         self.inputs = [paths] if isinstance(paths, str) else list(paths)
         self.sampling = sampling or ClipSampling()
         self.seed = int(seed)
         self.shuffle_buffer = max(1, int(shuffle_buffer))
+        self.refresh_every = int(refresh_every)
         self.offset = 0
         self._bad_shards: set[str] = set()
-        self.shards: list[str] | None = None
+        self.shards: list[str] | None = None  # in force; only grows, by appending (shard id = index here)
+        self.versions: dict[str, int] = {}  # manifest -> version in force
+        self.epoch_base: int | None = None  # shards in the current epoch's own order (set at its start)
+        self.joins: list[list[int]] = []  # this epoch's [emitted position, shard count] refresh events
+
+    def _list(self) -> tuple[dict[str, int], list[str]]:
+        return list_shards(self.inputs, self.skips.skip)
 
     def _setup(self) -> None:
-        if not self.refresh_reader() and self.shards is not None:  # a DataLoader worker's copy gets its own slot
-            return
-        files = paths_of(self.inputs, ("shards",), self.skips.skip)
-        if not files:
+        self.refresh_reader()  # a DataLoader worker's copy gets its own slot
+        if self.shards is None:
+            self.versions, self.shards = self._list()
+        if not self.shards:
             raise NoUsableData(f"no tar shard in {', '.join(self.inputs)}: {self.skips.summary()}")
-        self.shards = files
-        self.by_unit = self.reader.by_unit(len(files))
 
-    def _shard_order(self, epoch: int) -> list[int]:
-        r = self.reader
-        if self.by_unit:
-            mine = r.units(len(self.shards))
-            return [mine[j] for j in np.random.default_rng([self.seed, epoch, r.index, 1]).permutation(len(mine))]
-        return [int(j) for j in np.random.default_rng([self.seed, epoch, 2]).permutation(len(self.shards))]
+    def set_step(self, step: int) -> None:
+        """At steps that are multiples of `refresh_every` (> 0), `refresh` (a pure function of the step)."""
+        if self.refresh_every > 0 and step > 0 and step % self.refresh_every == 0:
+            self.refresh(step)
 
-    def _raw(self, epoch: int, counter: list[int]) -> Iterator[tuple[int, int, dict[str, Any]]]:
-        """(shard id, sample index in shard, sample) owned by this reader, before shuffling.
-        `counter[0]` counts every sample read (the global position in by-item mode)."""
+    def refresh(self, step: int | None = None) -> int:
+        """Re-read the inputs; new shards join the list in force (shard_order.py). Returns how many joined."""
+        if self.shards is None:
+            self.versions, self.shards = self._list()
+            return 0
+        versions, listed = self._list()
+        known = set(self.shards)
+        new = [p for p in listed if p not in known]
+        before, self.versions = dict(self.versions), {**self.versions, **versions}
+        if new:
+            self.shards += new
+            self.joins.append([self.pos, len(self.shards)])
+        log.info("shards: refresh at step %s: manifest version %s -> %s, %d new shards (%d in force)", step,
+                 _versions(before), _versions(self.versions), len(new), len(self.shards))
+        return len(new)
+
+    def _raw(self, epoch: int, queue: list[int], by_unit: bool, counter: list[int],
+             exhausted: list[bool]) -> Iterator[tuple[int, int, dict[str, Any]]]:
+        """(shard id, sample index in shard, sample) owned by this reader, before shuffling; `queue` may grow
+        while this runs. `counter[0]` counts every sample read (the global position in by-item mode);
+        `exhausted[0]` turns True when the queue is done."""
         r = self.reader
-        for sid in self._shard_order(epoch):
+        k = 0
+        while k < len(queue):
+            sid, k = queue[k], k + 1
             path = self.shards[sid]
             j = -1
             try:
                 for j, sample in enumerate(iter_samples(path)):
                     p = self.offset + counter[0]
                     counter[0] += 1
-                    if self.by_unit or p % r.count == r.index:
+                    if by_unit or p % r.count == r.index:
                         yield sid, j, sample
             except Exception as e:
                 if path not in self._bad_shards:
                     self._bad_shards.add(path)
                     self.skips.skip(path, f"unreadable shard after {j + 1} samples ({type(e).__name__}: {e})"[:200])
+        exhausted[0] = True
 
     def _clip(self, epoch: int, sid: int, j: int, sample: dict[str, Any]) -> Clip | None:
         name = f"{self.shards[sid]}:{sample['__key__']}"
@@ -173,14 +198,28 @@ class ShardClipSource(SlotSource):
         self._setup()
         empty_epochs = 0
         while True:
-            counter = [0]
+            if self.epoch_base is None:  # a new epoch: every shard in force takes part from its start
+                self.epoch_base, self.joins = len(self.shards), []
+            by_unit = self.reader.by_unit(self.epoch_base)
+            queue = epoch_order(self.seed, self.epoch, self.reader, self.epoch_base)
+            counter, exhausted = [0], [False]
             rng = np.random.default_rng([self.seed, self.epoch, self.reader.index, 3])
-            produced = 0
-            for n, (sid, j, sample) in enumerate(_shuffled(self._raw(self.epoch, counter), self.shuffle_buffer, rng)):
-                if n < self.pos:  # replaying after a restore
+            stream = _shuffled(self._raw(self.epoch, queue, by_unit, counter, exhausted), self.shuffle_buffer, rng)
+            produced, n, applied, known = 0, 0, 0, self.epoch_base
+            while True:
+                while applied < len(self.joins) and self.joins[applied][0] <= n:  # refreshes before item n
+                    hi = self.joins[applied][1]
+                    if by_unit and not exhausted[0]:  # else they take part from the next epoch
+                        queue += joined_order(self.seed, self.epoch, self.reader, applied, known, hi)
+                    known, applied = max(known, hi), applied + 1
+                item = next(stream, None)
+                if item is None:
+                    break
+                n += 1
+                if n <= self.pos:  # replaying after a restore
                     continue
-                self.pos = n + 1
-                clip = self._clip(self.epoch, sid, j, sample)
+                self.pos = n
+                clip = self._clip(self.epoch, *item)
                 if clip is not None:
                     produced += 1
                     yield clip
@@ -188,16 +227,27 @@ class ShardClipSource(SlotSource):
             if counter[0] == 0 or empty_epochs > self.reader.count:
                 raise NoUsableData(f"no usable clip in {', '.join(self.inputs)} ({counter[0]} samples read): "
                                    f"{self.skips.summary()}")
-            self.offset += counter[0] if not self.by_unit else 0
-            self.epoch, self.pos = self.epoch + 1, 0
+            self.offset += counter[0] if not by_unit else 0
+            self.epoch, self.pos, self.epoch_base = self.epoch + 1, 0, None
 
     def state_dict(self) -> dict[str, Any]:
         return {"epoch": self.epoch, "pos": self.pos, "offset": self.offset, "seed": self.seed,
-                "skips": self.skips.state_dict()}
+                "skips": self.skips.state_dict(), "shards": None if self.shards is None else list(self.shards),
+                "versions": dict(self.versions), "epoch_base": self.epoch_base,
+                "joins": [list(j) for j in self.joins]}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.epoch, self.pos, self.offset = int(state["epoch"]), int(state["pos"]), int(state.get("offset", 0))
         self.skips.load_state_dict(state.get("skips", {}))
+        if state.get("shards") is not None:  # the list in force then (older states: listed again)
+            self.shards = list(state["shards"])
+            self.versions = {k: int(v) for k, v in state.get("versions", {}).items()}
+            self.epoch_base = state.get("epoch_base")
+            self.joins = [list(map(int, j)) for j in state.get("joins", [])]
+
+
+def _versions(v: dict[str, int]) -> str:
+    return ",".join(str(x) for x in v.values()) if v else "-"
 
 
 class ShardWriter:

@@ -67,6 +67,12 @@ class RoundRobin:
             merged.items.extend(s.skips.items)
         return merged
 
+    def set_step(self, step: int) -> None:
+        """Passes the step to the sources that act on it (shard refresh)."""
+        for s in self.sources:
+            if hasattr(s, "set_step"):
+                s.set_step(step)
+
     def state_dict(self) -> dict:
         return {"turn": self.turn, "sources": [s.state_dict() for s in self.sources]}
 
@@ -79,10 +85,12 @@ class RoundRobin:
 
 def build_clip_source(specs: Iterable[str | os.PathLike], sampling: ClipSampling, *, topics: Sequence[str] | None = None,
                       seed: int = 0, rank: int = 0, world_size: int = 1, image_fps: float = 30.0,
-                      one_pass: bool = False, what: str = "data.real") -> Any:
+                      one_pass: bool = False, what: str = "data.real", refresh_every: int = 0) -> Any:
     """The clip stream of the user's specs; `inputs.InputError` names a spec that matches nothing.
 
-    One kind of input gives its source itself (its state_dict is the source's), several a `RoundRobin`."""
+    One kind of input gives its source itself (its state_dict is the source's), several a `RoundRobin`.
+    ``refresh_every`` > 0: the shard source keeps the specs that hold shards and re-reads them (`set_step`)."""
+    specs = list(specs)
     groups = by_kind(classify(specs, what=what))
     kw = dict(seed=seed, rank=rank, world_size=world_size)
     sources: list[Any] = []
@@ -94,7 +102,10 @@ def build_clip_source(specs: Iterable[str | os.PathLike], sampling: ClipSampling
     if "shards" in groups:
         from bootstap.data.shards import ShardClipSource
 
-        sources.append(ShardClipSource(groups["shards"], sampling=sampling, **kw))
+        shard_specs = groups["shards"]
+        if refresh_every > 0:  # globs and folders are expanded again at each refresh
+            shard_specs = [os.fspath(s) for s in specs if any(i.kind == "shards" for i in classify([s], what=what))]
+        sources.append(ShardClipSource(shard_specs, sampling=sampling, refresh_every=refresh_every, **kw))
     if "mcap" in groups:
         from bootstap.data.mcap_source import McapClipSource
 

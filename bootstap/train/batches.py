@@ -37,7 +37,7 @@ def build_real_source(d: DataConf, image_size: tuple[int, int], seed: int, rank:
         return SyntheticRealSource(cfg, **kw)
     sampling = ClipSampling(length=d.clip_len, stride=d.stride, fps=d.fps, pad_short=d.pad_short,
                             max_side=d.max_side)
-    return build_clip_source(specs, sampling, topics=d.topics, **kw)
+    return build_clip_source(specs, sampling, topics=d.topics, refresh_every=d.refresh_every, **kw)
 
 
 def generator_config(d: DataConf, image_size: tuple[int, int], num_points: int) -> SyntheticConfig:
@@ -125,7 +125,10 @@ class BatchMaker:
         self.stage = None
 
     def set_step(self, step: int) -> None:
-        """Apply the curriculum stage of `step` to the generator (a pure function of the step)."""
+        """Apply the curriculum stage of `step` to the generator and pass the step to the real source
+        (shard refresh, `data.refresh_every`); both pure functions of the step."""
+        if self.real is not None and hasattr(self.real, "set_step"):
+            self.real.set_step(step)
         if not self.curriculum or self.base_syn_cfg is None:
             return
         stage = next((i for i, s in enumerate(self.curriculum) if step < int(s["until"])), len(self.curriculum) - 1)

@@ -59,6 +59,9 @@ class DataConf:
     max_side: Optional[int] = 480  # decode cap for real video (longer side)
     pad_short: bool = False
     prefetch: int = 0  # steps of batches prepared ahead in a background thread (0 = inline); resume stays exact
+    # re-read shard manifests / folders / globs in data.real every N steps (0 = off): new shards join
+    # (`bootstap ingest --watch`; rules in bootstap/data/shard_order.py); resume stays exact
+    refresh_every: int = 0
     seed: int = 0
     generator: Dict[str, Any] = field(default_factory=dict)  # SyntheticConfig overrides
     # synthetic-stream curriculum: [{until: STEP, <SyntheticConfig overrides, e.g. length, motion_scale>}, ...];
@@ -193,6 +196,11 @@ def validate(cfg: TrainConf, world_size: int = 1) -> None:
         raise ConfigError("data.clip_len and data.syn_clip_len must be >= 2 frames")
     if d.prefetch < 0:
         raise ConfigError(f"data.prefetch must be >= 0, got {d.prefetch}")
+    if d.refresh_every < 0:
+        raise ConfigError(f"data.refresh_every must be >= 0 (0 = off), got {d.refresh_every}")
+    if d.refresh_every and not any(i.kind == "shards" for i in classify(d.real, what="data.real")):
+        raise ConfigError("data.refresh_every re-reads tar shards (an ingest folder, its manifest.json or a *.tar glob); "
+                          "data.real has none (set data.refresh_every=0)")
     if d.num_queries < 1:
         raise ConfigError(f"data.num_queries must be >= 1, got {d.num_queries}")
     n_points = d.generator.get("num_points")

@@ -18,6 +18,7 @@ from bootstap.data.manifest import read_manifest, stamp
 from bootstap.data.shards import ShardClipSource
 from bootstap.data.types import ClipSampling
 from bootstap.data.watch import Watcher
+from bootstap.train.train_config import ConfigError, DataConf, ModelConf, TrainConf, validate
 
 from media_files import NS, pattern, ros2_rgb_stream, write_mp4, write_ros2
 from train_runs import REPO, TINY_OVERRIDES, cli_env, run_cli
@@ -268,5 +269,12 @@ def test_train_run_refreshes(shard_dir, tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     text = r.stdout + r.stderr
     assert "shards: refresh at step 2: manifest version 1 -> 2, 2 new shards (5 in force)" in text, text[-3000:]
-    bad = run_cli(["train", *TINY_OVERRIDES, "data.real=[]", "data.refresh_every=2"], cwd=tmp_path)
-    assert bad.returncode == 2 and "data.refresh_every re-reads tar shards" in bad.stderr
+
+
+def test_refresh_every_needs_shards(tmp_path):
+    write_mp4(tmp_path / "v.mp4", [pattern(48, 64, i) for i in range(8)], fps=10)
+    for real, refresh, msg in (([str(tmp_path / "v.mp4")], 2, "data.refresh_every re-reads tar shards"),
+                               ([], -1, "data.refresh_every must be >= 0")):
+        cfg = TrainConf(data=DataConf(real=real, refresh_every=refresh), model=ModelConf(checkpoint=None))
+        with pytest.raises(ConfigError, match=msg):
+            validate(cfg)

@@ -147,8 +147,9 @@ class ShardClipSource(SlotSource):
         if new:
             self.shards += new
             self.joins.append([self.pos, len(self.shards)])
-        log.info("shards: refresh at step %s: manifest version %s -> %s, %d new shards (%d in force)", step,
-                 _versions(before), _versions(self.versions), len(new), len(self.shards))
+        log.log(logging.INFO if new else logging.DEBUG,
+                "shards: refresh at step %s: manifest version %s -> %s, %d new shards (%d in force)", step,
+                _versions(before), _versions(self.versions), len(new), len(self.shards))
         return len(new)
 
     def _raw(self, epoch: int, queue: list[int], by_unit: bool, counter: list[int],

@@ -1,7 +1,6 @@
 """Live ingestion: `bootstap ingest --watch` (watch.py) and shard sources that refresh (`data.refresh_every`)."""
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -11,17 +10,23 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from media_files import NS, pattern, ros2_rgb_stream, write_mp4, write_ros2
+from train_runs import REPO, TINY_OVERRIDES, cli_env, run_cli
 
 from bootstap.data import av_io
 from bootstap.data.ingest import main as ingest_main
+from bootstap.data.inputs import Input, classify
 from bootstap.data.manifest import read_manifest, stamp
 from bootstap.data.shards import ShardClipSource
-from bootstap.data.types import ClipSampling
+from bootstap.data.types import ClipSampling, NoUsableData
 from bootstap.data.watch import Watcher
-from bootstap.train.train_config import ConfigError, DataConf, ModelConf, TrainConf, validate
-
-from media_files import NS, pattern, ros2_rgb_stream, write_mp4, write_ros2
-from train_runs import REPO, TINY_OVERRIDES, cli_env, run_cli
+from bootstap.train.train_config import (
+    ConfigError,
+    DataConf,
+    ModelConf,
+    TrainConf,
+    validate,
+)
 
 SETTINGS = {"clip_len": 8, "fps": None, "max_side": None, "topics": None, "clips_per_shard": 1,
             "encoder": av_io.encoder_name()}
@@ -278,3 +283,18 @@ def test_refresh_every_needs_shards(tmp_path):
         cfg = TrainConf(data=DataConf(real=real, refresh_every=refresh), model=ModelConf(checkpoint=None))
         with pytest.raises(ConfigError, match=msg):
             validate(cfg)
+
+
+def test_manifest_is_the_folder_input(shard_dir, tmp_path):
+    out, _ = shard_dir
+    assert classify([str(out)]) == [Input("shards", str(out / "manifest.json"))]  # not its tar files
+    m = manifest(out)
+    by_file = draw(source(out / "manifest.json"), range(3))
+    assert sorted(n for n, _, _ in by_file) == sorted(s["name"] for s in m["shards"])
+    (out / "stray.tar").write_bytes((out / m["shards"][0]["name"]).read_bytes())  # not in the manifest: not read
+    assert "stray.tar" not in {n for n, _, _ in draw(source(out), range(6))}
+    bad = tmp_path / "bad" / "manifest.json"
+    bad.parent.mkdir()
+    bad.write_text("{")
+    with pytest.raises(NoUsableData, match=r"no tar shard in .*bad.*unreadable manifest"):
+        next(iter(source(bad.parent)))

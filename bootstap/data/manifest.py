@@ -17,7 +17,6 @@ A spec names a manifest when it is a file called ``manifest.json`` or a folder h
 
 from __future__ import annotations
 
-import copy
 import json
 import os
 from pathlib import Path

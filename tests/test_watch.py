@@ -20,6 +20,7 @@ from bootstap.data.manifest import read_manifest, stamp
 from bootstap.data.shards import ShardClipSource
 from bootstap.data.types import ClipSampling, NoUsableData
 from bootstap.data.watch import Watcher
+from bootstap.train import checkpointing as ckpt
 from bootstap.train.train_config import (
     ConfigError,
     DataConf,
@@ -274,6 +275,11 @@ def test_train_run_refreshes(shard_dir, tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     text = r.stdout + r.stderr
     assert "shards: refresh at step 2: manifest version 1 -> 2, 2 new shards (5 in force)" in text, text[-3000:]
+    real = ckpt.load(ckpt.latest(run_dir / "checkpoints"))["data"][0]["real"]  # the data state after step 3
+    assert real["versions"] == {str(out / "manifest.json"): 2} and len(real["shards"]) == 5
+    # epoch 0 (A's 3 clips, all in the shuffle buffer when the refresh came) ended at step 2; step 3 drew from
+    # epoch 1, which holds all 5 shards
+    assert (real["epoch"], real["pos"], real["epoch_base"]) == (1, 1, 5)
 
 
 def test_refresh_every_needs_shards(tmp_path):

@@ -19,6 +19,10 @@ come in (added, name) order, `manifest.shard_list`), so a shard's id never chang
   its refreshes as (emitted position, shard count) pairs; a restore replays the epoch with the
   refreshes applied at the same positions, so resuming gives the uninterrupted run's clips.
   Refreshes after the restore read the manifest as it is then.
+* Readers read the manifest at slightly different wall times, so one may adopt a version one
+  refresh later than another; ids still agree, so by-unit readers stay disjoint. Only the one
+  epoch in which a reader's list first reaches R shards (by item -> by unit) can overlap with a
+  reader that is still by item.
 * Shards that leave a manifest (an input ingested again) stay in the list; a missing file is
   skipped and counted like any unreadable shard.
 """

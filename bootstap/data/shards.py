@@ -6,7 +6,7 @@ Members are grouped into samples by key (the member name up to the first dot of 
 as WebDataset does.
 
 * Split across readers (`partition.py`, R = world_size * num_workers readers): with at least R
-  shards, shard ``i`` (sorted by path) belongs to reader ``i % R``, which reads its shards in an
+  shards, shard ``i`` (sorted by path; by index in the list in force) belongs to reader ``i % R``, which reads its shards in an
   order shuffled per epoch. With fewer shards, every reader reads every shard (same per-epoch
   order) and keeps the sample at global position ``p`` when ``p % R == r``; positions keep
   counting across epochs so that every reader gets samples even when there are fewer than R.
@@ -14,6 +14,9 @@ as WebDataset does.
   stream; decoding happens after the buffer, only for samples that are yielded.
 * Epochs repeat forever; shard order, buffer and random clip starts are seeded by
   (seed, epoch, reader), so an epoch is a deterministic sequence.
+* A manifest (``manifest.json``, or a folder holding one) gives its shards in (added, name) order.
+  ``refresh_every=N``: `set_step` re-reads the inputs at steps that are multiples of N and new shards
+  join (current epoch or next: `shard_order.py`).
 * Resume (exact, by replay): the state is (epoch, samples emitted so far in the epoch, global
   position at the epoch start). `load_state_dict` + iteration re-reads the epoch from its start
   and discards the first ``pos`` emitted samples without decoding them, so the next clips are

@@ -1,6 +1,7 @@
 """Live ingestion: `bootstap ingest --watch` (watch.py) and shard sources that refresh (`data.refresh_every`)."""
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -107,7 +108,8 @@ def test_watcher_thread_files_appearing_restart_and_stop(tmp_path):
     th.start()
     try:
         write_ros2(src / "a.mcap", {"/cam/a": ros2_rgb_stream(16, dt_ns=NS // 10)})
-        write_mp4(src / "v.mp4", [pattern(48, 64, i) for i in range(24)], fps=10)
+        # the video appears whole (a pause of the busy test machine mid-write would pass the 0.1 s settle time)
+        os.replace(write_mp4(side / "v.mp4", [pattern(48, 64, i) for i in range(24)], fps=10), src / "v.mp4")
         wait_until(lambda: len(w.ingested) == 2)
         halves = mcap_bytes(side, "b.mcap", 8)
         (src / "b.mcap").write_bytes(halves[: len(halves) // 2])
@@ -152,7 +154,7 @@ def test_cli_watch_max_polls_and_sigterm(tmp_path):
                          cwd=REPO, env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert "watching" in p.stdout.readline()
-        write_mp4(src / "w.mp4", [pattern(48, 64, i) for i in range(8)], fps=10)
+        os.replace(write_mp4(tmp_path / "w.mp4", [pattern(48, 64, i) for i in range(8)], fps=10), src / "w.mp4")
         wait_until(lambda: manifest(out)["total_clips"] == 3)
         p.send_signal(signal.SIGTERM)
         rest, err = p.communicate(timeout=60)

@@ -119,7 +119,9 @@ def _walk(folder: str) -> list[Input]:
         if listed:
             found.append(Input("shards", os.path.join(root, MANIFEST_NAME)))
         for name, ext in sorted(zip(files, exts)):
-            kind = None if listed and ext in SHARD_EXTS else "shards" if ext in SHARD_EXTS else "mcap" if ext in MCAP_EXTS else "video" if ext in VIDEO_EXTS else None
+            if listed and ext in SHARD_EXTS:
+                continue
+            kind = "shards" if ext in SHARD_EXTS else "mcap" if ext in MCAP_EXTS else "video" if ext in VIDEO_EXTS else None
             if kind:
                 found.append(Input(kind, os.path.join(root, name)))
     return found

@@ -13,8 +13,10 @@ shard written by `bootstap ingest`), ``mcap`` (an MCAP log), ``bag`` (a ROS 1 ``
   (MCAP magic, tar header), else it is handed to the video reader, which says what it is not.
 * A folder is searched recursively: tar shards, MCAP logs, bags and video files in it are inputs of
   their kinds, and every folder that holds images is one ``frames`` input. A ROS 2 bag folder is
-  one ``bag`` input (its files are not searched). Symlinked folders are
-  not followed (no loops).
+  one ``bag`` input (its files are not searched). Symlinked folders are not followed (no loops).
+  A folder made by `bootstap ingest` (one holding ``manifest.json``) gives
+  its manifest as its ``shards`` input instead of its tar files (the manifest lists the complete
+  shards, and a source re-reading it sees new ones: `manifest.py`, ``data.refresh_every``).
 
 Training, pretraining, eval-unlabeled, ingest and inspect all go through `classify`; the sources
 (`sources.build_clip_source`) are built from its output.
@@ -37,6 +39,7 @@ BAG_EXTS = (".bag", ".db3")
 BAG_STORAGE_EXTS = (".db3", ".mcap", ".db3.zstd", ".mcap.zstd")  # files of a ROS 2 bag folder
 KINDS = ("video", "frames", "shards", "mcap", "bag")
 MCAP_MAGIC = b"\x89MCAP"
+MANIFEST_NAME = "manifest.json"  # the shard list `bootstap ingest` writes (bootstap/data/manifest.py)
 
 _BRACE = re.compile(r"\{([^{}]*)\}")
 
@@ -102,6 +105,8 @@ def is_bag_dir(path: str | os.PathLike) -> bool:
 def sniff(path: str) -> str:
     """The kind of a file from its extension, else from its first bytes (default: video); 'bag' for a
     ROS 2 bag folder."""
+    if Path(path).name == MANIFEST_NAME:
+        return "shards"
     ext = Path(path).suffix.lower()
     if ext in BAG_EXTS or is_bag_dir(path):
         return "bag"
@@ -134,7 +139,12 @@ def _walk(folder: str) -> list[Input]:
         exts = [Path(f).suffix.lower() for f in files]
         if any(e in IMAGE_EXTS for e in exts):
             found.append(Input("frames", root))
+        listed = MANIFEST_NAME in files  # its tar files come through the manifest
+        if listed:
+            found.append(Input("shards", os.path.join(root, MANIFEST_NAME)))
         for name, ext in sorted(zip(files, exts)):
+            if listed and ext in SHARD_EXTS:
+                continue
             kind = ("shards" if ext in SHARD_EXTS else "mcap" if ext in MCAP_EXTS else "bag" if ext in BAG_EXTS
                     else "video" if ext in VIDEO_EXTS else None)
             if kind:

@@ -1,9 +1,9 @@
 """`bootstap inspect FILE [--json]`: the camera topics of an MCAP file or ROS bag, or a video's stream.
 
-MCAP and bags (ROS 1 .bag, ROS 2 .db3 or bag folder; same columns): per camera topic its schema, message encoding, pixel encoding/format, message count,
-frame size, rate (median spacing of the chosen clock), time span and which clock was used;
-topics that cannot be used (depth, unsupported) with the reason; and any damage (truncated
-recording). Video: codec, size, fps, frames, duration. A missing or unreadable file prints one
+MCAP and bags (ROS 1 .bag, ROS 2 .db3 or bag folder; the same columns): per camera topic its
+schema, message encoding, pixel encoding/format, message count, frame size, rate (median spacing
+of the chosen clock), time span and which clock was used; topics that cannot be used (depth,
+unsupported) with the reason; and any damage (truncated recording). Video: codec, size, fps, frames, duration. A missing or unreadable file prints one
 line naming it and exits with code 2.
 """
 

@@ -372,7 +372,7 @@ def test_track_errors_name_the_file(tmp_path, tiny_ckpt, capsys):
     cases = {audio_only_mp4(tmp_path / "audio.mp4"): "no video stream (streams: audio)",
              tmp_path / "zero.mp4": "empty file (0 bytes)",
              tmp_path / "junk.mp4": "not a decodable video",
-             tmp_path / "folder": "is a folder, not a video file or MCAP log"}
+             tmp_path / "folder": "is a folder, not a video file, MCAP log or ROS bag"}
     for path, why in cases.items():
         assert cli(["track", str(path), "--checkpoint", str(tiny_ckpt), "--out", str(tmp_path / "o")]) == 2
         (line,) = capsys.readouterr().err.strip().splitlines()
@@ -404,7 +404,7 @@ def test_an_empty_folder_among_the_inputs_is_a_warning_once(tmp_path, caplog):
         src = build_clip_source([str(video), str(tmp_path / "empty")], ClipSampling(length=8), seed=0)
         assert next(iter(src)).frames.shape == (8, H, W, 3)
     lines = [r.getMessage() for r in caplog.records if "empty" in r.getMessage()]
-    assert lines == [(f"data.real: {tmp_path / 'empty'} is a folder with no video, image, tar or MCAP file in it; "
+    assert lines == [(f"data.real: {tmp_path / 'empty'} is a folder with no video, image, tar, MCAP or bag file in it; "
                       "reading the other inputs")]
     with pytest.raises(InputError, match="is a folder with no video"):  # nothing else: still an error
         build_clip_source([str(tmp_path / "empty")], ClipSampling(length=8))
@@ -443,7 +443,7 @@ def test_argparse_commands_explain_bad_input_in_one_line(tmp_path, capsys):
         (["inspect", str(tmp_path)], f"bootstap inspect: error: {tmp_path}: is a folder (inspect takes one file)"),
         (["inspect", str(tmp_path / "zero.mp4")], f"bootstap inspect: error: {tmp_path / 'zero.mp4'}: empty file (0 bytes)"),
         (["inspect", str(tmp_path / "s.tar")], f"bootstap inspect: error: {tmp_path / 's.tar'}: a tar shard (inspect reads "
-                                               "MCAP logs and videos; the shard's clips are listed in its ingest manifest)"),
+                                               "MCAP logs, bags and videos; the shard's clips are listed in its ingest manifest)"),
         (["track", str(video), "--out", str(tmp_path / "afile")], f"bootstap track: error: --out {tmp_path / 'afile'} is a file, not a folder"),
         (["track", str(video), "--max-frames", "0"], "bootstap track: error: --max-frames must be >= 1, got 0"),
         (["track", str(video), "--grid", "0"], "bootstap track: error: --grid must be >= 1, got 0"),

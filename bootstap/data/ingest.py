@@ -1,9 +1,9 @@
-"""`bootstap ingest INPUTS... --out DIR`: MCAP files and videos -> tar shards of fixed-length clips.
+"""`bootstap ingest INPUTS... --out DIR`: MCAP files, ROS bags and videos -> tar shards of fixed-length clips.
 
 Each input (file, or every .mcap/video file under a folder) is one task in a process pool. A
 task cuts consecutive, non-overlapping clips of ``--clip-len`` frames from every camera stream
-(MCAP: each camera topic; video: the first video stream; an image folder: its frames in natural
-order at 30 fps), optionally resampled to ``--fps`` and
+(MCAP and bags: each camera topic; video: the first video stream; an image folder: its frames in
+natural order at 30 fps), optionally resampled to ``--fps`` and
 capped to ``--max-side``, encodes each as an H.264 mp4 and writes it with a JSON record
 (source, topic, start time, fps, size, frame count, per-frame timestamps) into shards named
 ``<input>-<hash>-NNNNNN.tar`` (`shards.ShardWriter`: a shard appears only once complete).
@@ -14,6 +14,8 @@ Frames that do not decode are dropped and clips are cut from the runs of good fr
 counts, total duration, per-input topics and every skipped input or stream with its reason. An
 input whose path, size and mtime are recorded there is not processed again, so a rerun is a
 no-op; an input interrupted mid-way is redone from scratch (its partial shards are removed first).
+The manifest's ``version`` grows with every change (`manifest.py`). ``--watch DIR`` keeps running and
+ingests each new, completely written recording under DIR (`watch.py`).
 """
 
 from __future__ import annotations
@@ -34,14 +36,13 @@ import numpy as np
 
 from bootstap.data import av_io
 from bootstap.data.inputs import InputError, classify_one
+from bootstap.data.manifest import MANIFEST, write_manifest
 from bootstap.data.sampling import clip_starts, cut_clip, estimate_fps, select_indices
 from bootstap.data.shards import ShardWriter
-from model.files import atomic_write_json
 from bootstap.data.types import Clip, ClipSampling
 
 log = logging.getLogger(__name__)
 
-MANIFEST = "manifest.json"
 BATCH_FRAMES = 256  # frames decoded at once from an MCAP stream
 
 
@@ -83,10 +84,11 @@ def _batches(sels: list) -> Any:
 
 
 def _ingest_mcap(path: str, s: dict[str, Any], writer: ShardWriter, res: dict[str, Any]) -> None:
-    from bootstap.data.mcap_reader import McapFile, build_indexes, discover, read_frames
+    from bootstap.data.mcap_reader import build_indexes, discover, read_frames
+    from bootstap.data.recording import open_recording
 
     sampling = _sampling(s)
-    with McapFile(path) as mf:
+    with open_recording(path) as mf:  # an MCAP file or a ROS bag
         streams, skipped, built = discover(mf, s["topics"])
         res["skipped"] += [{"item": f"{path}:{t}", "reason": r} for t, r in skipped]
         if not streams:
@@ -220,7 +222,7 @@ def ingest_one(path: str, kind: str, out: str, settings: dict[str, Any]) -> dict
         old.unlink()
     writer = ShardWriter(out, prefix, settings["clips_per_shard"])
     try:
-        (_ingest_mcap if kind == "mcap" else _ingest_video)(path, settings, writer, res)
+        (_ingest_mcap if kind in ("mcap", "bag") else _ingest_video)(path, settings, writer, res)
         res["shards"] = writer.finish()
     except Exception as e:
         writer.abort()
@@ -260,15 +262,28 @@ def dropped_frames(inputs: dict[str, dict]) -> int:
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="bootstap ingest", description=__doc__.split("\n\n")[0])
-    p.add_argument("inputs", nargs="+", help="MCAP files, video files (mp4/mov/mkv/webm/avi), image folders or folders of these")
+    p.add_argument("inputs", nargs="*", help="MCAP files, ROS bags (.bag, .db3, ROS 2 bag folders), video files "
+                                             "(mp4/mov/mkv/webm/avi), image folders or folders of these")
     p.add_argument("--out", required=True, help="output folder for shards and manifest.json")
     p.add_argument("--clip-len", type=int, default=48, help="frames per clip (default 48)")
     p.add_argument("--fps", type=float, default=None, help="resample to this rate (default: source rate)")
     p.add_argument("--max-side", type=int, default=None, help="cap the longer image side (default: source size)")
-    p.add_argument("--topics", nargs="+", default=None, help="MCAP topics, names or globs (default: every camera topic)")
+    p.add_argument("--topics", nargs="+", default=None, help="MCAP / bag topics, names or globs (default: every camera topic)")
     p.add_argument("--clips-per-shard", type=int, default=64, help="clips per tar shard (default 64)")
     p.add_argument("--workers", type=int, default=min(4, os.cpu_count() or 1), help="worker processes")
+    p.add_argument("--watch", metavar="DIR", default=None,
+                   help="keep running: ingest every new, completely written recording under DIR (bootstap/data/watch.py)")
+    p.add_argument("--poll-seconds", type=float, default=5.0, help="--watch: seconds between scans (default 5)")
+    p.add_argument("--settle-seconds", type=float, default=None,
+                   help="--watch: a file must keep its size and mtime this long (default: one poll)")
+    p.add_argument("--max-polls", type=int, default=None, help="--watch: stop after this many scans (default: never)")
     return p
+
+
+def up_to_date(old: dict[str, Any] | None, st: os.stat_result, out: Path) -> bool:
+    """Whether the manifest entry `old` still describes the input with stat `st` (its shards all present)."""
+    return bool(old) and old["status"] in ("done", "skipped") and old["size"] == st.st_size and \
+        old["mtime_ns"] == st.st_mtime_ns and all((out / s["name"]).exists() for s in old["shards"])
 
 
 def settings_diff(old: dict[str, Any], new: dict[str, Any]) -> str:
@@ -282,6 +297,9 @@ def settings_diff(old: dict[str, Any], new: dict[str, Any]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    if bool(args.inputs) == bool(args.watch):
+        print("bootstap ingest: error: give INPUTS or --watch DIR (not both)", file=sys.stderr)
+        return 2
     if not logging.getLogger().handlers:
         logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(message)s")
     try:
@@ -301,6 +319,7 @@ def main(argv: list[str] | None = None) -> int:
                 "clips_per_shard": args.clips_per_shard, "encoder": av_io.encoder_name()}
     mpath = out / MANIFEST
     inputs: dict[str, dict] = {}
+    prev = None
     if mpath.exists():
         try:
             prev = json.loads(mpath.read_text())
@@ -314,6 +333,10 @@ def main(argv: list[str] | None = None) -> int:
         inputs = prev.get("inputs", {})
     for tmp in out.glob("*.tmp"):  # an interrupted shard or manifest write
         tmp.unlink()
+    if args.watch:
+        from bootstap.data.watch import watch_main
+
+        return watch_main(args, out, settings, inputs, prev)
     found, missing = [], []
     for spec in args.inputs:
         try:
@@ -326,9 +349,7 @@ def main(argv: list[str] | None = None) -> int:
     todo = []
     for f in files:
         key, st = os.path.abspath(f), os.stat(f)
-        old = inputs.get(key)
-        if old and old["status"] in ("done", "skipped") and old["size"] == st.st_size and old["mtime_ns"] == st.st_mtime_ns and all(
-                (out / s["name"]).exists() for s in old["shards"]):
+        if up_to_date(inputs.get(key), st, out):
             continue
         kind = kinds[f]
         if kind == "shards":
@@ -339,10 +360,11 @@ def main(argv: list[str] | None = None) -> int:
         todo.append((f, kind))
 
     def record(res: dict[str, Any]) -> None:
+        nonlocal prev
         inputs[res["input"]] = res
         if res["status"] != "done":
             log.warning("ingest: skipped %s: %s", res["input"], res.get("reason"))
-        atomic_write_json(mpath, build_manifest(settings, inputs, missing), indent=1, sort_keys=True)
+        prev = write_manifest(mpath, build_manifest(settings, inputs, missing), prev)
 
     from tqdm import tqdm
 
@@ -366,8 +388,7 @@ def main(argv: list[str] | None = None) -> int:
                                 "status": "failed", "reason": f"worker failed: {type(e).__name__}", "shards": [],
                                 "clips": 0, "duration_s": 0.0, "topics": {}, "skipped": []})
                     bar.update()
-    manifest = build_manifest(settings, inputs, missing)
-    atomic_write_json(mpath, manifest, indent=1, sort_keys=True)
+    manifest = write_manifest(mpath, build_manifest(settings, inputs, missing), prev)
     n_ok = sum(r["status"] == "done" for r in inputs.values())
     print(f"ingest: {manifest['total_clips']} clips in {len(manifest['shards'])} shards from {n_ok} inputs "
           f"({len(manifest['skipped'])} skipped, {manifest['dropped_frames']} frames dropped) -> {out}")

@@ -270,7 +270,7 @@ def test_probe_cached_and_decode_stops_early(tmp_path, monkeypatch):
                 decoded.append(f.pts)
                 yield f
 
-    monkeypatch.setattr(video_mod.av, "open", lambda *a, **k: Counting(real_open(*a, **k)))
+    monkeypatch.setattr(av, "open", lambda *a, **k: Counting(real_open(*a, **k)))
     src = VideoClipSource(path, ClipSampling(length=4, random_start=False))
     clip = src.read_clip(str(path), 170)
     assert indices(clip) == [170, 171, 172, 173]

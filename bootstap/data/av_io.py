@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import io
 import logging
 import os
@@ -13,6 +14,8 @@ from typing import Any, Iterator
 
 import av
 import numpy as np
+
+from bootstap.data import remote
 
 log = logging.getLogger(__name__)
 
@@ -45,8 +48,22 @@ def describe_error(e: BaseException, limit: int = 300) -> str:
     return (str(e) if isinstance(e, ValueError) and str(e) else f"{type(e).__name__}: {e}")[:limit]
 
 
-def _open(src: str | os.PathLike | bytes) -> Any:
-    return av.open(io.BytesIO(src) if isinstance(src, (bytes, bytearray)) else os.fspath(src))
+@contextlib.contextmanager
+def open_input(src: str | os.PathLike | bytes) -> Iterator[Any]:
+    """``with open_input(src) as container``: a PyAV input container of a path, a URL (read as a stream,
+    `remote.open_read`) or bytes."""
+    if isinstance(src, (bytes, bytearray)):
+        with av.open(io.BytesIO(src)) as c:
+            yield c
+    elif remote.is_url(src):
+        with remote.open_read(src) as f, av.open(f) as c:
+            yield c
+    else:
+        with av.open(os.fspath(src)) as c:
+            yield c
+
+
+_open = open_input
 
 
 def probe(src: str | os.PathLike | bytes) -> dict[str, Any]:

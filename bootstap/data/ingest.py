@@ -29,11 +29,10 @@ from typing import Any
 
 import numpy as np
 
-from bootstap.data import av_io
+from bootstap.data import av_io, remote
 from bootstap.data.inputs import InputError, classify_one
 from bootstap.data.sampling import clip_starts, cut_clip, estimate_fps, nearest_indices, select_indices
 from bootstap.data.shards import ShardWriter
-from model.files import atomic_write_json
 from bootstap.data.types import Clip, ClipSampling
 
 log = logging.getLogger(__name__)
@@ -47,7 +46,7 @@ def _slug(s: str) -> str:
 
 
 def shard_prefix(path: str) -> str:
-    p = os.path.abspath(path)
+    p = remote.abspath(path)
     return f"{_slug(Path(p).stem)[:40]}-{hashlib.sha1(p.encode()).hexdigest()[:8]}"
 
 
@@ -184,12 +183,12 @@ def _ingest_video(path: str, s: dict[str, Any], writer: ShardWriter, res: dict[s
 
 def ingest_one(path: str, kind: str, out: str, settings: dict[str, Any]) -> dict[str, Any]:
     """One input -> its shards; never raises (failures come back as status 'skipped')."""
-    st = os.stat(path)
-    res: dict[str, Any] = {"input": os.path.abspath(path), "kind": kind, "size": st.st_size, "mtime_ns": st.st_mtime_ns,
+    size, mtime_ns = remote.stat(path)
+    res: dict[str, Any] = {"input": remote.abspath(path), "kind": kind, "size": size, "mtime_ns": mtime_ns,
                            "status": "done", "shards": [], "clips": 0, "duration_s": 0.0, "topics": {}, "skipped": []}
     prefix = shard_prefix(path)
-    for old in Path(out).glob(f"{prefix}-*.tar*"):  # leftovers of an interrupted earlier attempt
-        old.unlink()
+    for old in remote.glob(remote.join(out, f"{prefix}-*.tar*")):  # leftovers of an interrupted earlier attempt
+        remote.remove(old)
     writer = ShardWriter(out, prefix, settings["clips_per_shard"])
     try:
         (_ingest_mcap if kind == "mcap" else _ingest_video)(path, settings, writer, res)
@@ -197,7 +196,7 @@ def ingest_one(path: str, kind: str, out: str, settings: dict[str, Any]) -> dict
     except Exception as e:
         writer.abort()
         for sh in writer.written:
-            (Path(out) / sh["name"]).unlink(missing_ok=True)
+            remote.remove(remote.join(out, sh["name"]))
         res.update(status="skipped", reason=av_io.describe_error(e),
                    shards=[], clips=0, duration_s=0.0)
     res["duration_s"] = round(res["duration_s"], 6)
@@ -226,13 +225,16 @@ def build_manifest(settings: dict[str, Any], inputs: dict[str, dict], missing: l
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="bootstap ingest", description=__doc__.split("\n\n")[0])
     p.add_argument("inputs", nargs="+", help="MCAP files, video files (mp4/mov/mkv/webm/avi) or folders")
-    p.add_argument("--out", required=True, help="output folder for shards and manifest.json")
+    p.add_argument("--out", required=True, help="output folder or URL (s3://bucket/prefix) for shards and manifest.json")
     p.add_argument("--clip-len", type=int, default=48, help="frames per clip (default 48)")
     p.add_argument("--fps", type=float, default=None, help="resample to this rate (default: source rate)")
     p.add_argument("--max-side", type=int, default=None, help="cap the longer image side (default: source size)")
     p.add_argument("--topics", nargs="+", default=None, help="MCAP topics, names or globs (default: every camera topic)")
     p.add_argument("--clips-per-shard", type=int, default=64, help="clips per tar shard (default 64)")
     p.add_argument("--workers", type=int, default=min(4, os.cpu_count() or 1), help="worker processes")
+    p.add_argument("--storage-option", action="append", default=[], metavar="KEY=VALUE",
+                   help="object-storage option (endpoint_url, anon, region, or an fsspec keyword; repeatable); "
+                        "credentials only from the environment")
     return p
 
 
@@ -254,15 +256,20 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         print(f"bootstap ingest: {e}", file=sys.stderr)
         return 2
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        remote.configure(remote.conf_from_pairs(args.storage_option))
+    except ValueError as e:
+        print(f"bootstap ingest: error: {e}", file=sys.stderr)
+        return 2
+    out = args.out
+    remote.makedirs(out)
     settings = {"clip_len": args.clip_len, "fps": args.fps, "max_side": args.max_side, "topics": args.topics,
                 "clips_per_shard": args.clips_per_shard, "encoder": av_io.encoder_name()}
-    mpath = out / MANIFEST
+    mpath = remote.join(out, MANIFEST)
     inputs: dict[str, dict] = {}
-    if mpath.exists():
+    if remote.exists(mpath):
         try:
-            prev = json.loads(mpath.read_text())
+            prev = json.loads(remote.read_text(mpath))
         except Exception as e:
             print(f"bootstap ingest: {mpath}: unreadable manifest ({e})", file=sys.stderr)
             return 2
@@ -271,8 +278,8 @@ def main(argv: list[str] | None = None) -> int:
                   "use another --out, or the same settings", file=sys.stderr)
             return 2
         inputs = prev.get("inputs", {})
-    for tmp in out.glob("*.tmp"):  # an interrupted shard or manifest write
-        tmp.unlink()
+    for tmp in remote.glob(remote.join(out, "*.tmp")):  # an interrupted shard or manifest write
+        remote.remove(tmp)
     found, missing = [], []
     for spec in args.inputs:
         try:
@@ -284,16 +291,16 @@ def main(argv: list[str] | None = None) -> int:
     kinds = {i.path: i.kind for i in found}
     todo = []
     for f in files:
-        key, st = os.path.abspath(f), os.stat(f)
+        key, (size, mtime_ns) = remote.abspath(f), remote.stat(f)
         old = inputs.get(key)
-        if old and old["status"] in ("done", "skipped") and old["size"] == st.st_size and old["mtime_ns"] == st.st_mtime_ns and all(
-                (out / s["name"]).exists() for s in old["shards"]):
+        if old and old["status"] in ("done", "skipped") and old["size"] == size and old["mtime_ns"] == mtime_ns and all(
+                remote.exists(remote.join(out, s["name"])) for s in old["shards"]):
             continue
         kind = kinds[f]
         if kind not in ("mcap", "video"):
             why = {"shards": "already a tar shard (train on it directly)",
                    "frames": "an image folder (not ingested; train on the folder directly)"}[kind]
-            inputs[key] = {"input": key, "kind": kind, "size": st.st_size, "mtime_ns": st.st_mtime_ns, "status": "skipped",
+            inputs[key] = {"input": key, "kind": kind, "size": size, "mtime_ns": mtime_ns, "status": "skipped",
                            "reason": why, "shards": [], "clips": 0, "duration_s": 0.0, "topics": {}, "skipped": []}
             continue
         todo.append((f, kind))
@@ -302,7 +309,7 @@ def main(argv: list[str] | None = None) -> int:
         inputs[res["input"]] = res
         if res["status"] != "done":
             log.warning("ingest: skipped %s: %s", res["input"], res.get("reason"))
-        atomic_write_json(mpath, build_manifest(settings, inputs, missing), indent=1, sort_keys=True)
+        remote.write_json(mpath, build_manifest(settings, inputs, missing), indent=1, sort_keys=True)
 
     from tqdm import tqdm
 
@@ -321,13 +328,13 @@ def main(argv: list[str] | None = None) -> int:
                         record(fut.result())
                     except Exception as e:  # the worker process died (e.g. a decoder crash)
                         f = futs[fut]
-                        st = os.stat(f)
-                        record({"input": os.path.abspath(f), "kind": kinds[f], "size": st.st_size, "mtime_ns": st.st_mtime_ns,
+                        size, mtime_ns = remote.stat(f)
+                        record({"input": remote.abspath(f), "kind": kinds[f], "size": size, "mtime_ns": mtime_ns,
                                 "status": "failed", "reason": f"worker failed: {type(e).__name__}", "shards": [],
                                 "clips": 0, "duration_s": 0.0, "topics": {}, "skipped": []})
                     bar.update()
     manifest = build_manifest(settings, inputs, missing)
-    atomic_write_json(mpath, manifest, indent=1, sort_keys=True)
+    remote.write_json(mpath, manifest, indent=1, sort_keys=True)
     n_ok = sum(r["status"] == "done" for r in inputs.values())
     print(f"ingest: {manifest['total_clips']} clips in {len(manifest['shards'])} shards from {n_ok} inputs "
           f"({len(manifest['skipped'])} skipped) -> {out}")

@@ -13,6 +13,9 @@ shard written by `bootstap ingest`), ``mcap`` (an MCAP log). Rules:
 * A folder is searched recursively: tar shards, MCAP logs and video files in it are inputs of
   their kinds, and every folder that holds images is one ``frames`` input. Symlinked folders are
   not followed (no loops).
+* A spec may be an fsspec URL (``s3://bucket/shards/*.tar``, ``gs://``, ``https://``, ``memory://``,
+  ``file://``): expanded by the store's listing, classified the same way over a stream
+  (`bootstap.data.remote`); image folders are local only.
 
 Training, pretraining, eval-unlabeled, ingest and inspect all go through `classify`; the sources
 (`sources.build_clip_source`) are built from its output.
@@ -26,6 +29,8 @@ import os
 import re
 from pathlib import Path
 from typing import Iterable, Sequence
+
+from bootstap.data import remote
 
 MCAP_EXTS = (".mcap",)
 VIDEO_EXTS = (".mp4", ".mov", ".mkv", ".webm", ".avi")
@@ -76,8 +81,8 @@ def expand(spec: str | os.PathLike) -> list[str]:
     hits: list[str] = []
     for pat in expand_braces(os.fspath(spec)):
         if glob.has_magic(pat):
-            hits += sorted(glob.glob(pat, recursive=True))
-        elif os.path.exists(pat):
+            hits += remote.glob(pat)  # local paths: glob.glob(recursive=True); URLs: the store's listing
+        elif remote.exists(pat):
             hits.append(pat)
     return list(dict.fromkeys(hits))
 
@@ -92,7 +97,7 @@ def sniff(path: str) -> str:
     if ext in VIDEO_EXTS:
         return "video"
     try:
-        with open(path, "rb") as f:
+        with remote.open_read(path) as f:
             head = f.read(512)
     except OSError:
         return "video"
@@ -105,10 +110,10 @@ def sniff(path: str) -> str:
 
 def _walk(folder: str) -> list[Input]:
     found: list[Input] = []
-    for root, dirs, files in os.walk(folder):  # followlinks=False: a symlink loop cannot recurse
+    for root, dirs, files in remote.walk(folder):  # followlinks=False: a symlink loop cannot recurse
         dirs.sort()
         exts = [Path(f).suffix.lower() for f in files]
-        if any(e in IMAGE_EXTS for e in exts):
+        if any(e in IMAGE_EXTS for e in exts) and not remote.is_url(root):  # image folders: local only
             found.append(Input("frames", root))
         for name, ext in sorted(zip(files, exts)):
             kind = "shards" if ext in SHARD_EXTS else "mcap" if ext in MCAP_EXTS else "video" if ext in VIDEO_EXTS else None
@@ -120,16 +125,19 @@ def _walk(folder: str) -> list[Input]:
 def classify_one(spec: str | os.PathLike, kinds: Sequence[str] = KINDS, what: str = "input") -> list[Input]:
     """The inputs of one spec, restricted to ``kinds``; `InputError` if there are none."""
     spec = os.fspath(spec)
-    hits = expand(spec)
-    if not hits:
-        plain = not glob.has_magic(spec) and expand_braces(spec) == [spec]
-        raise InputError(what, spec, "does not exist" if plain else "matches no file")
-    found: list[Input] = []
-    for hit in hits:
-        found += _walk(hit) if os.path.isdir(hit) else [Input(sniff(hit), hit)]
+    try:
+        hits = expand(spec)
+        if not hits:
+            plain = not glob.has_magic(spec) and expand_braces(spec) == [spec]
+            raise InputError(what, spec, "does not exist" if plain else "matches no file")
+        found: list[Input] = []
+        for hit in hits:
+            found += _walk(hit) if remote.isdir(hit) else [Input(sniff(hit), hit)]
+    except remote.RemoteError as e:  # no permission, unreachable endpoint, ...: one line naming the URL
+        raise InputError(what, spec, f"cannot be read ({str(e).removeprefix(spec + ': ')})") from None
     kept = [i for i in found if i.kind in kinds]
     if not kept:
-        if os.path.isdir(hits[0]) and not found:
+        if remote.isdir(hits[0]) and not found:
             raise InputError(what, spec, "is a folder with no video, image, tar or MCAP file in it")
         got = sorted({i.kind for i in found})
         raise InputError(what, spec, f"holds {'/'.join(got) or 'nothing'}, expected {' or '.join(kinds)}")

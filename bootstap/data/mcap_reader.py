@@ -31,6 +31,7 @@ from mcap_protobuf.decoder import DecoderFactory as PbDecoderFactory
 from mcap_ros1.decoder import DecoderFactory as Ros1DecoderFactory
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
+from bootstap.data import remote
 from bootstap.data.mcap_messages import CameraMessage, camera_kind, make_decoder, unsupported_reason
 from bootstap.data.mcap_video import PacketDecoder, codec_name, is_keyframe
 from bootstap.data.sampling import order_frames
@@ -133,7 +134,7 @@ class McapFile:
 
     def __init__(self, path: str | Path) -> None:
         self.path = str(path)
-        self._f = open(self.path, "rb")
+        self._f = remote.open_read(self.path)  # a local file, or an object read by range requests
         self.damage: str | None = None
         self._decoders: dict[int, Any] = {}
         self._factories = _factories()

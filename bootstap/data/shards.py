@@ -20,7 +20,9 @@ as WebDataset does.
   identical to an uninterrupted run. Cost: re-reading (not decoding) that part of the epoch.
 
 Writing (`ShardWriter`): samples go to a temporary ``.NAME.tar.<random>.tmp`` (`model.files.AtomicFile`), renamed to
-``NAME.tar`` only when the shard is complete, so a crash never leaves a partial ``.tar``.
+``NAME.tar`` only when the shard is complete, so a crash never leaves a partial ``.tar``. An output URL
+(``s3://bucket/prefix``) gets each shard as one complete upload (`remote.atomic_writer`); shards are read
+from URLs as streams (`remote.open_read`).
 """
 
 from __future__ import annotations
@@ -35,9 +37,8 @@ from typing import Any, Iterator, Sequence
 
 import numpy as np
 
-from bootstap.data import av_io
+from bootstap.data import av_io, remote
 from bootstap.data.inputs import paths_of
-from model.files import AtomicFile
 from bootstap.data.partition import SlotSource
 from bootstap.data.sampling import cut_clip
 from bootstap.data.types import Clip, ClipSampling, NoUsableData
@@ -59,7 +60,7 @@ def iter_samples(path: str) -> Iterator[dict[str, Any]]:
     the sample in progress (its members read so far) and then raises."""
     cur: dict[str, Any] | None = None
     try:
-        with open(path, "rb") as f, tarfile.open(fileobj=f, mode="r|*") as tf:
+        with remote.open_read(path) as f, tarfile.open(fileobj=f, mode="r|*") as tf:
             for m in tf:
                 if not m.isfile():
                     continue
@@ -75,7 +76,7 @@ def iter_samples(path: str) -> Iterator[dict[str, Any]]:
                 cur[ext] = data
             # tarfile reads a header cut short as the end of the archive; a size that is not
             # whole 512-byte blocks gives such a cut away
-            if os.fstat(f.fileno()).st_size % 512:
+            if f.seek(0, os.SEEK_END) % 512:  # the size, for local files and objects alike
                 raise tarfile.ReadError("file cut short (size is not a whole number of 512-byte blocks)")
     except Exception:
         if cur is not None:
@@ -205,8 +206,8 @@ class ShardWriter:
     appearing atomically (`model.files.AtomicFile`). `finish()` closes the last one."""
 
     def __init__(self, out_dir: str | Path, prefix: str, max_samples: int) -> None:
-        self.out_dir, self.prefix, self.max_samples = Path(out_dir), prefix, max(1, int(max_samples))
-        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.out_dir, self.prefix, self.max_samples = os.fspath(out_dir), prefix, max(1, int(max_samples))
+        remote.makedirs(self.out_dir)
         self.written: list[dict[str, Any]] = []  # {"name", "clips"} per finished shard
         self._tar: tarfile.TarFile | None = None
         self._f = None
@@ -215,7 +216,7 @@ class ShardWriter:
     def _open(self) -> None:
         name = f"{self.prefix}-{len(self.written):06d}.tar"
         self._name = name
-        self._f = AtomicFile(self.out_dir / name)
+        self._f = remote.atomic_writer(remote.join(self.out_dir, name))
         self._tar = tarfile.open(fileobj=self._f.file, mode="w", format=tarfile.USTAR_FORMAT)
         self._count = 0
 

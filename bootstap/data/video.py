@@ -38,11 +38,10 @@ import re
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Sequence
 
-import av
 import cv2
 import numpy as np
 
-from bootstap.data.av_io import to_rgb
+from bootstap.data.av_io import open_input, to_rgb
 from bootstap.data.inputs import IMAGE_EXTS, paths_of
 from bootstap.data.partition import SlotSource
 from bootstap.data.sampling import clip_starts, cut_clip, resize_max_side, select_indices
@@ -86,7 +85,7 @@ class StreamInfo:
 
 def _probe_video(path: str) -> StreamInfo:
     try:
-        with av.open(path) as c:
+        with open_input(path) as c:
             if not c.streams.video:
                 raise StreamError("no video stream")
             s = c.streams.video[0]
@@ -125,7 +124,7 @@ def _probe_video(path: str) -> StreamInfo:
 def _probe_by_decoding(path: str) -> StreamInfo:
     """Fallback for streams whose packets carry no pts: decode once and count frames."""
     try:
-        with av.open(path) as c:
+        with open_input(path) as c:
             s = c.streams.video[0]
             rate = float(s.average_rate or s.guessed_rate or 30)
             n = sum(1 for _ in c.decode(s))
@@ -170,7 +169,7 @@ def _decode_video(info: StreamInfo, wanted: Sequence[int]) -> dict[int, np.ndarr
     for use_seek in ((True, False) if seekable and want[0] > 0 else (False,)):
         out.clear()
         try:
-            with av.open(info.path) as c:
+            with open_input(info.path) as c:
                 s = c.streams.video[0]
                 if use_seek:
                     c.seek(int(info.pts[want[0]]), stream=s, backward=True, any_frame=False)

@@ -17,6 +17,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
 from augment.config import AugmentConfig
+from bootstap.data import remote
 from bootstap.data.inputs import KINDS, InputError, classify, expand
 from bootstap.train.losses import LossWeights
 from bootstap.train.pseudo_labels import PseudoLabelConfig
@@ -65,6 +66,8 @@ class DataConf:
     # stage i applies while step < until_i (the last stage also after its `until`)
     curriculum: List[Dict[str, Any]] = field(default_factory=list)
     target_generator: Dict[str, Any] = field(default_factory=dict)  # stand-in real stream when data.real is empty
+    # how URL inputs (s3://, gs://, https://, ...) are opened; credentials only from the environment
+    storage: remote.StorageConf = field(default_factory=remote.StorageConf)
 
 
 @dataclass
@@ -207,6 +210,7 @@ def validate(cfg: TrainConf, world_size: int = 1) -> None:
         if "until" not in stage or int(stage["until"]) <= prev:
             raise ConfigError(f"data.curriculum[{i}] needs an increasing integer 'until' step, got {stage}")
         prev = int(stage["until"])
+    remote.configure(d.storage)  # before anything reads a URL (this process and the ones it starts)
     for key, specs in (("data.real", d.real), ("data.held_out", d.held_out), ("data.texture_videos", d.texture_videos)):
         try:
             classify(specs, kinds=("video", "frames") if key == "data.texture_videos" else KINDS, what=key)

@@ -1,0 +1,379 @@
+"""Inputs and outputs on object storage: any fsspec URL (``s3://``, ``gs://``, ``http(s)://``, ``memory://``,
+``file://``) read and written like a local path.
+
+    remote.is_url("s3://bucket/shards/a.tar")            # True ("shards/a.tar": False)
+    with remote.open_read("s3://bucket/logs/run.mcap") as f: ...   # seekable, buffered, range requests
+    remote.glob("s3://bucket/shards/*.tar")              # ['s3://bucket/shards/a.tar', ...]
+    w = remote.atomic_writer("s3://bucket/out/x.tar"); w.file.write(...); w.commit()
+
+Every function takes local paths too and then does what the standard library does, so callers need
+no branch of their own.
+
+* **Reading** is a stream: `open_read` opens the object through its fsspec filesystem with a block
+  cache (`BLOCK_SIZE` blocks fetched by range requests), so tar shards, mp4s and MCAP logs are read
+  as far as they are needed, never downloaded whole first.
+* **Writing** is atomic from a reader's point of view: a local file is written beside its target and
+  renamed (`model.files.AtomicFile`); an object is written to a local temporary file and uploaded in
+  one PUT (or one multipart upload, which also appears only when complete) on `commit`.
+* **Options** (`StorageConf`: endpoint, anonymous access, region, free-form fsspec keywords) are set
+  once per process by `configure`, which also exports them (`ENV_VAR`, JSON) so that worker
+  processes started later see the same. Credentials never come from the config: a key, secret,
+  token or password there is refused (`check_no_secrets`), because configs are saved with the run
+  and logged; the clients read them from the environment (``AWS_ACCESS_KEY_ID``,
+  ``AWS_SECRET_ACCESS_KEY``, ``AWS_SESSION_TOKEN``, ``AWS_ENDPOINT_URL``, ``AWS_PROFILE``,
+  ``GOOGLE_APPLICATION_CREDENTIALS``, ...).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import glob as _glob
+import json
+import os
+import re
+import tempfile
+from dataclasses import dataclass, field
+from typing import Any, BinaryIO, Dict, Iterator, Optional
+
+from model.files import AtomicFile, atomic_write, atomic_write_json
+
+ENV_VAR = "BOOTSTAP_STORAGE"
+BLOCK_SIZE = 4 * 1024 * 1024  # bytes per range request when reading an object
+_URL = re.compile(r"^([A-Za-z][A-Za-z0-9+.\-]+)://")
+_SECRET_PARTS = {"key", "secret", "token", "password", "passwd", "credential", "credentials", "sas"}
+_SECRET_NAMES = {"connection_string", "aws_access_key_id", "aws_secret_access_key", "aws_session_token"}
+
+
+class RemoteError(OSError):
+    """An object that cannot be read or written; the message is one line naming the URL."""
+
+
+def check_no_secrets(options: Any, where: str) -> None:
+    """Raise ValueError when ``options`` (nested dicts included) holds a credential-like key."""
+    if not isinstance(options, dict):
+        return
+    for k, v in options.items():
+        name = str(k).lower()
+        if name in _SECRET_NAMES or _SECRET_PARTS & set(re.split(r"[_\-.]", name)):
+            raise ValueError(f"{where}{' ' if where.startswith('-') else '.'}{k}: credentials are not taken from the config (it is saved with the run "
+                             "and logged); set them in the environment (AWS_ACCESS_KEY_ID / AWS_SECRET_ACCESS_KEY / "
+                             "AWS_SESSION_TOKEN, AWS_PROFILE, GOOGLE_APPLICATION_CREDENTIALS)")
+        check_no_secrets(v, f"{where}.{k}")
+
+
+@dataclass
+class StorageConf:
+    """How URLs in data specs are opened (`data.storage` in the training config)."""
+
+    endpoint_url: Optional[str] = None  # S3-compatible server (MinIO, Ceph, ...); null: AWS_ENDPOINT_URL or AWS
+    anon: bool = False  # anonymous access (public buckets)
+    region: Optional[str] = None  # S3 region; null: AWS_REGION / AWS_DEFAULT_REGION / the client's default
+    options: Dict[str, Any] = field(default_factory=dict)  # more fsspec filesystem keywords, passed as given
+
+    def __post_init__(self) -> None:
+        check_no_secrets(self.options, "data.storage.options")
+        check_endpoint(self.endpoint_url, "data.storage.endpoint_url")
+
+
+def check_endpoint(url: str | None, where: str) -> None:
+    """Refuse an endpoint URL with a user:password@ part (it would be saved and logged)."""
+    if url and re.match(r"^[A-Za-z][A-Za-z0-9+.\-]*://[^/@]*@", str(url)):
+        raise ValueError(f"{where}: credentials are not taken from the config (it is saved with the run and "
+                         "logged); drop the user:password@ part and set them in the environment")
+
+
+def conf_from_pairs(pairs: list[str], where: str = "--storage-option") -> StorageConf:
+    """``["endpoint_url=http://host:9000", "anon=true", "default_block_size=1048576"]`` -> `StorageConf`
+    (the named fields, everything else into ``options``; values read as YAML scalars)."""
+    import yaml
+
+    fields = {f.name for f in dataclasses.fields(StorageConf)} - {"options"}
+    kw: dict[str, Any] = {"options": {}}
+    for pair in pairs:
+        key, eq, text = pair.partition("=")
+        key = key.strip()
+        if not eq or not key:
+            raise ValueError(f"{where} {pair!r}: expected KEY=VALUE")
+        value = yaml.safe_load(text) if text.strip() else ""
+        check_no_secrets({key: value}, where)
+        if key == "endpoint_url":
+            check_endpoint(value, f"{where} endpoint_url")
+        if key in fields:
+            kw[key] = value
+        else:
+            kw["options"][key] = value
+    return StorageConf(**kw)
+
+
+_CONF: StorageConf | None = None
+
+
+def configure(conf: StorageConf | dict | None) -> StorageConf:
+    """Set this process's storage options (and export them to child processes through `ENV_VAR`)."""
+    global _CONF
+    if conf is None:
+        conf = StorageConf()
+    elif isinstance(conf, dict):
+        conf = StorageConf(**conf)
+    else:
+        conf = StorageConf(**dataclasses.asdict(conf))  # re-checks a config built without __post_init__
+    _CONF = conf
+    os.environ[ENV_VAR] = json.dumps(dataclasses.asdict(conf), sort_keys=True)
+    return conf
+
+
+def current() -> StorageConf:
+    """The options `configure` set, else those exported by a parent process, else the defaults."""
+    global _CONF
+    if _CONF is None:
+        raw = os.environ.get(ENV_VAR)
+        _CONF = StorageConf(**json.loads(raw)) if raw else StorageConf()
+    return _CONF
+
+
+def storage_options(protocol: str) -> dict[str, Any]:
+    """fsspec keywords for one protocol from the current `StorageConf`."""
+    c = current()
+    opts: dict[str, Any] = {}
+    if protocol in ("s3", "s3a"):
+        if c.endpoint_url:
+            opts["endpoint_url"] = c.endpoint_url
+        if c.anon:
+            opts["anon"] = True
+        if c.region:
+            opts["client_kwargs"] = {"region_name": c.region}
+    elif protocol in ("gs", "gcs") and c.anon:
+        opts["token"] = "anon"
+    for k, v in c.options.items():
+        if isinstance(v, dict) and isinstance(opts.get(k), dict):
+            opts[k] = {**opts[k], **v}
+        else:
+            opts[k] = v
+    return opts
+
+
+def is_url(path: Any) -> bool:
+    """True for 'scheme://...' specs (fsspec URLs); local paths and Windows drives are not URLs."""
+    return isinstance(path, str) and _URL.match(path) is not None
+
+
+def protocol_of(url: str) -> str:
+    return _URL.match(url).group(1).lower()
+
+
+def fs_of(url: str) -> tuple[Any, str]:
+    """(fsspec filesystem, path inside it) of a URL, with the configured options."""
+    import fsspec
+
+    try:
+        return fsspec.core.url_to_fs(url, **storage_options(protocol_of(url)))
+    except (ImportError, ValueError) as e:  # unknown protocol, or its package (s3fs, gcsfs) missing
+        raise RemoteError(f"{url}: cannot open this kind of URL ({str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
+
+
+def _url(fs: Any, protocol: str, path: str) -> str:
+    return path if is_url(path) else f"{protocol}://{path.lstrip('/') if protocol in ('s3', 's3a', 'gs', 'gcs') else path}"
+
+
+def describe(url: str, e: BaseException) -> str:
+    """One line for a failed access: what went wrong with which URL."""
+    if isinstance(e, RemoteError):
+        return str(e)
+    if isinstance(e, FileNotFoundError):
+        return f"{url}: no such object"
+    if isinstance(e, PermissionError):
+        return f"{url}: access denied (check the credentials in the environment and the bucket's policy)"
+    text = str(e).splitlines()[0] if str(e) else ""
+    return f"{url}: {type(e).__name__}: {text}"[:300]
+
+
+@contextlib.contextmanager
+def _errors(url: str) -> Iterator[None]:
+    try:
+        yield
+    except RemoteError:
+        raise
+    except Exception as e:  # the clients raise many types (botocore, aiohttp): all mean "unreadable"
+        raise RemoteError(describe(url, e)) from None
+
+
+def open_read(path: str | os.PathLike) -> BinaryIO:
+    """A seekable binary stream of a local file or an object (block-cached range requests)."""
+    if not is_url(path):
+        return open(path, "rb")
+    fs, p = fs_of(path)
+    with _errors(path):
+        return fs.open(p, "rb", block_size=BLOCK_SIZE, cache_type="blockcache")
+
+
+def read_bytes(path: str | os.PathLike) -> bytes:
+    with open_read(path) as f:
+        return f.read()
+
+
+def read_text(path: str | os.PathLike) -> str:
+    return read_bytes(path).decode("utf-8")
+
+
+def glob(pattern: str) -> list[str]:
+    """Sorted matches of a glob pattern (``**`` recursive), as URLs when the pattern is one."""
+    if not is_url(pattern):
+        return sorted(_glob.glob(pattern, recursive=True))
+    fs, p = fs_of(pattern)
+    with _errors(pattern):
+        fs.invalidate_cache()  # see objects written by other processes since the last listing
+        return sorted(_url(fs, protocol_of(pattern), h) for h in fs.glob(p))
+
+
+def exists(path: str | os.PathLike) -> bool:
+    if not is_url(path):
+        return os.path.exists(path)
+    fs, p = fs_of(path)
+    with _errors(path):
+        fs.invalidate_cache()
+        return bool(fs.exists(p))
+
+
+def isdir(path: str | os.PathLike) -> bool:
+    if not is_url(path):
+        return os.path.isdir(path)
+    fs, p = fs_of(path)
+    with _errors(path):
+        return bool(fs.isdir(p))
+
+
+def walk(folder: str) -> Iterator[tuple[str, list[str], list[str]]]:
+    """(root, folders, files) like `os.walk` (symlinks not followed); roots are URLs for a URL."""
+    if not is_url(folder):
+        yield from os.walk(folder)
+        return
+    fs, p = fs_of(folder)
+    proto = protocol_of(folder)
+    with _errors(folder):
+        for root, dirs, files in fs.walk(p):
+            yield _url(fs, proto, root), dirs, files
+
+
+def join(base: str | os.PathLike, name: str) -> str:
+    if is_url(base):
+        return f"{str(base).rstrip('/')}/{name}"
+    return os.path.join(base, name)
+
+
+def abspath(path: str | os.PathLike) -> str:
+    return path if is_url(path) else os.path.abspath(path)
+
+
+def stat(path: str | os.PathLike) -> tuple[int, int]:
+    """(size in bytes, modification time in ns; 0 where the store does not say)."""
+    if not is_url(path):
+        st = os.stat(path)
+        return st.st_size, st.st_mtime_ns
+    fs, p = fs_of(path)
+    with _errors(path):
+        info = fs.info(p)
+    when = info.get("LastModified") or info.get("mtime") or info.get("created") or info.get("updated")
+    if hasattr(when, "timestamp"):
+        ns = int(when.timestamp() * 1e9)
+    elif isinstance(when, (int, float)):
+        ns = int(when * 1e9)
+    else:
+        ns = 0
+    return int(info.get("size") or 0), ns
+
+
+def makedirs(path: str | os.PathLike) -> None:
+    """Create a local folder; object stores have none (a prefix exists once an object is under it)."""
+    if not is_url(path):
+        os.makedirs(path, exist_ok=True)
+    elif protocol_of(path) in ("file", "local", "memory"):
+        fs, p = fs_of(path)
+        fs.makedirs(p, exist_ok=True)
+
+
+def remove(path: str | os.PathLike) -> None:
+    """Delete a file or object; a missing one is fine."""
+    if not is_url(path):
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(path)
+        return
+    fs, p = fs_of(path)
+    with contextlib.suppress(FileNotFoundError), _errors(path):
+        fs.rm_file(p)
+
+
+class AtomicUpload:
+    """Like `model.files.AtomicFile` for an object: write ``.file`` (a local temporary file), then
+    `commit` uploads it as one complete object; `abort` drops it and nothing appears."""
+
+    def __init__(self, url: str) -> None:
+        self.url = url
+        fd, self.tmp = tempfile.mkstemp(prefix="bootstap-upload-", suffix=".tmp")
+        self.file: BinaryIO = os.fdopen(fd, "w+b")
+
+    def write(self, data: bytes) -> int:
+        return self.file.write(data)
+
+    def commit(self) -> str:
+        self.file.close()
+        try:
+            put_file(self.tmp, self.url)
+        finally:
+            os.unlink(self.tmp)
+        return self.url
+
+    def abort(self) -> None:
+        if not self.file.closed:
+            self.file.close()
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(self.tmp)
+
+    def __enter__(self) -> "AtomicUpload":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.commit()
+        else:
+            self.abort()
+
+
+def put_file(local: str, url: str) -> None:
+    """Upload a complete local file as the object ``url`` (one PUT, or one multipart upload)."""
+    fs, p = fs_of(url)
+    with _errors(url):
+        if protocol_of(url) in ("file", "local"):
+            fs.makedirs(os.path.dirname(p), exist_ok=True)
+            fs.put_file(local, p + ".tmp")  # same folder: the rename below is atomic
+            fs.mv(p + ".tmp", p)
+        else:
+            fs.put_file(local, p)
+
+
+def atomic_writer(path: str | os.PathLike) -> AtomicFile | AtomicUpload:
+    """A writer whose file appears at ``path`` only on ``commit()`` (``.file``, ``commit``, ``abort``)."""
+    return AtomicUpload(path) if is_url(path) else AtomicFile(path)
+
+
+def write_atomic(path: str | os.PathLike, data: bytes | str) -> None:
+    """Write a whole file or object at once (temp + rename locally, one PUT on object stores)."""
+    if not is_url(path):
+        atomic_write(path, data)
+        return
+    with AtomicUpload(path) as w:
+        w.write(data.encode() if isinstance(data, str) else data)
+
+
+def write_json(path: str | os.PathLike, obj: Any, **dumps: Any) -> None:
+    """`model.files.atomic_write_json` for a local path, one PUT of the same text for an object."""
+    if not is_url(path):
+        atomic_write_json(path, obj, **dumps)
+        return
+    write_atomic(path, json.dumps(obj, **dumps) + "\n")
+
+
+__all__ = ["ENV_VAR", "BLOCK_SIZE", "RemoteError", "StorageConf", "conf_from_pairs", "configure", "current", "storage_options",
+           "check_no_secrets", "is_url", "fs_of", "describe", "open_read", "read_bytes", "read_text", "glob",
+           "exists", "isdir", "walk", "join", "abspath", "stat", "makedirs", "remove", "AtomicUpload", "put_file",
+           "atomic_writer", "write_atomic", "write_json"]

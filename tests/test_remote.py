@@ -1,0 +1,252 @@
+"""Data on object storage: ingest to, train and resume from, and read videos / MCAP logs over a real S3 API
+(moto's threaded server on a free localhost port, reached through s3fs over HTTP), memory:// and file://.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import socket
+from pathlib import Path
+
+import numpy as np
+import pytest
+from media_files import NS, pattern, ros2_rgb_stream, write_mp4, write_ros2
+from train_runs import TINY_OVERRIDES, losses, run_cli
+
+from bootstap.data import av_io, remote
+from bootstap.data.ingest import main as ingest
+from bootstap.data.inputs import InputError, classify
+from bootstap.data.mcap_source import McapClipSource
+from bootstap.data.shards import ShardClipSource, iter_samples
+from bootstap.data.types import ClipSampling
+from bootstap.data.video import VideoClipSource, read_video
+
+boto3 = pytest.importorskip("boto3")
+s3fs = pytest.importorskip("s3fs")
+moto_server = pytest.importorskip("moto.server")
+
+SECRET = "dummy-secret-7f3a9c"  # must never appear in a run folder
+BUCKET = "bkt"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def s3_server():
+    """The endpoint of a moto S3 server holding bucket `bkt`; dummy credentials in the environment."""
+    logging.getLogger("werkzeug").setLevel(logging.ERROR)
+    port = _free_port()
+    server = moto_server.ThreadedMotoServer(ip_address="127.0.0.1", port=port, verbose=False)
+    server.start()
+    endpoint = f"http://127.0.0.1:{port}"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("AWS_ACCESS_KEY_ID", "dummy-key-id")
+        mp.setenv("AWS_SECRET_ACCESS_KEY", SECRET)
+        mp.setenv("AWS_DEFAULT_REGION", "us-east-1")
+        mp.delenv("AWS_ENDPOINT_URL", raising=False)
+        mp.delenv(remote.ENV_VAR, raising=False)
+        s3fs.S3FileSystem.clear_instance_cache()
+        boto3.client("s3", endpoint_url=endpoint).create_bucket(Bucket=BUCKET)
+        yield endpoint
+    os.environ.pop(remote.ENV_VAR, None)  # set by remote.configure, here and in the ingest runs
+    remote._CONF = None
+    s3fs.S3FileSystem.clear_instance_cache()
+    server.stop()
+
+
+@pytest.fixture
+def s3(s3_server):
+    """The server's endpoint, configured as data.storage.endpoint_url would be (ingest runs reconfigure)."""
+    remote.configure(remote.StorageConf(endpoint_url=s3_server))
+    return s3_server
+
+
+@pytest.fixture(scope="module")
+def media(tmp_path_factory):
+    d = tmp_path_factory.mktemp("media")
+    write_mp4(d / "walk.mp4", [pattern(48, 64, i) for i in range(20)], fps=10)
+    write_ros2(d / "robot.mcap", {"/cam/a": ros2_rgb_stream(20, dt_ns=NS // 10)})
+    return d
+
+
+def _ingest_args(inputs, out, *extra):
+    return [*map(str, inputs), "--out", str(out), "--clip-len", "8", "--clips-per-shard", "1", "--workers", "1", *extra]
+
+
+@pytest.fixture(scope="module")
+def shards_on_s3(s3_server, media, tmp_path_factory):
+    """The same inputs ingested to a local folder and to s3://bkt/ingest; returns (local folder, url)."""
+    local = tmp_path_factory.mktemp("ingested")
+    assert ingest(_ingest_args([media / "walk.mp4", media / "robot.mcap"], local)) == 0
+    url = f"s3://{BUCKET}/ingest"
+    assert ingest(_ingest_args([media / "walk.mp4", media / "robot.mcap"], url, "--storage-option",
+                               f"endpoint_url={s3_server}")) == 0
+    return local, url
+
+
+def _objects(prefix: str) -> list[str]:
+    return sorted(remote.glob(f"{prefix}/*"))
+
+
+def test_ingest_to_s3_equals_local_and_lists_only_complete_shards(s3, media, tmp_path, monkeypatch):
+    """Shards and manifest go to the bucket; while an input is being ingested its finished shards are in the
+    bucket but not in the manifest; the result is byte-identical to a local ingest; a rerun uploads no shard.
+    The endpoint comes from AWS_ENDPOINT_URL here (no --storage-option)."""
+    monkeypatch.setenv("AWS_ENDPOINT_URL", s3)
+    s3fs.S3FileSystem.clear_instance_cache()
+    local = tmp_path / "local"
+    assert ingest(_ingest_args([media / "walk.mp4", media / "robot.mcap"], local)) == 0
+    url = f"s3://{BUCKET}/atomic"
+    uploads, seen = [], []
+    real_put = remote.put_file
+
+    def put_and_look(src: str, dst: str) -> None:
+        real_put(src, dst)
+        uploads.append(dst.rsplit("/", 1)[1])
+        if dst.endswith(".tar") and remote.exists(f"{url}/manifest.json"):
+            listed = [s["name"] for s in json.loads(remote.read_text(f"{url}/manifest.json"))["shards"]]
+            seen.append((dst.rsplit("/", 1)[1], listed))
+            assert dst.rsplit("/", 1)[1] not in listed  # written, but the manifest is not rewritten yet
+            assert all(remote.exists(f"{url}/{n}") for n in listed)  # every listed shard is complete
+
+    monkeypatch.setattr(remote, "put_file", put_and_look)
+    assert ingest(_ingest_args([media / "walk.mp4", media / "robot.mcap"], url)) == 0
+    # 2 inputs x 2 clips, one per shard; the manifest after each input and once at the end
+    assert sorted(uploads) == sorted([n for n in uploads if n.endswith(".tar")] + ["manifest.json"] * 3)
+    assert len([n for n in uploads if n.endswith(".tar")]) == 4
+    assert [len(listed) for _, listed in seen] == [2, 2]  # the second input's shards, with the first's listed
+    m_local = json.loads((local / "manifest.json").read_text())
+    m_s3 = json.loads(remote.read_text(f"{url}/manifest.json"))
+    assert m_s3["shards"] == m_local["shards"] and m_s3["total_clips"] == 4
+    assert _objects(url) == sorted([f"{url}/manifest.json"] + [f"{url}/{s['name']}" for s in m_s3["shards"]])
+    for s in m_s3["shards"]:
+        (a,), (b,) = iter_samples(f"{url}/{s['name']}"), iter_samples(str(local / s["name"]))
+        assert a["__key__"] == b["__key__"] and a["json"] == b["json"]
+        # the same clip (x264 output is not always byte-identical from run to run, so compare the frames)
+        fa, fb = av_io.decode_all(a["mp4"])[0].astype(int), av_io.decode_all(b["mp4"])[0].astype(int)
+        assert fa.shape == fb.shape and np.abs(fa - fb).mean() < 1.0
+    uploads.clear()
+    assert ingest(_ingest_args([media / "walk.mp4", media / "robot.mcap"], url)) == 0
+    assert uploads == ["manifest.json"]  # rerun: nothing re-ingested
+
+
+def test_shards_stream_from_s3_like_local_files(shards_on_s3):
+    local, url = shards_on_s3
+    sampling = ClipSampling(length=4)
+    a = ShardClipSource(str(local / "*.tar"), sampling, seed=3)
+    b = ShardClipSource(f"{url}/*.tar", sampling, seed=3)
+    ita, itb = iter(a), iter(b)
+    for _ in range(6):  # past one epoch of 4 clips
+        ca, cb = next(ita), next(itb)
+        assert np.array_equal(ca.frames, cb.frames) and np.array_equal(ca.timestamps, cb.timestamps)
+    assert b.state_dict() == a.state_dict()
+    assert all(s.startswith(f"{url}/") for s in b.shards)
+
+
+def test_missing_object_among_good_ones_is_skipped_and_counted(s3, shards_on_s3):
+    local, url = shards_on_s3
+    names = sorted(p.name for p in local.glob("*.tar"))
+    copy = f"s3://{BUCKET}/partial"
+    for n in names:
+        remote.write_atomic(f"{copy}/{n}", (local / n).read_bytes())
+    src = ShardClipSource(f"{copy}/*.tar", ClipSampling(length=4), seed=0)
+    src._setup()  # the shard list is taken; then one object disappears
+    remote.remove(f"{copy}/{names[0]}")
+    it = iter(src)
+    clips = [next(it) for _ in range(6)]
+    assert len(clips) == 6 and all(f"{copy}/{names[0]}" not in c.source for c in clips)
+    assert src.skips.total == 1
+    assert src.skips.items[0]["item"] == f"{copy}/{names[0]}"
+    assert src.skips.items[0]["reason"] == f"unreadable shard after 0 samples (RemoteError: {copy}/{names[0]}: no such object)"
+
+
+def test_video_and_mcap_read_from_s3_give_the_local_frames(s3, media):
+    for name in ("walk.mp4", "robot.mcap"):
+        remote.write_atomic(f"s3://{BUCKET}/media/{name}", (media / name).read_bytes())
+    folder = f"s3://{BUCKET}/media/"
+    assert [(i.kind, i.path) for i in classify([folder])] == [
+        ("mcap", f"s3://{BUCKET}/media/robot.mcap"), ("video", f"s3://{BUCKET}/media/walk.mp4")]  # by name
+    frames, times = read_video(f"s3://{BUCKET}/media/walk.mp4")
+    lf, lt = read_video(media / "walk.mp4")
+    assert frames.shape == (20, 48, 64, 3) and np.array_equal(frames, lf) and np.array_equal(times, lt)
+    s = ClipSampling(length=4, random_start=True)
+    v_remote, v_local = VideoClipSource(f"s3://{BUCKET}/media/walk.mp4", s, seed=1), VideoClipSource(str(media / "walk.mp4"), s, seed=1)
+    m_remote, m_local = McapClipSource(f"s3://{BUCKET}/media/robot.mcap", sampling=s, seed=1), McapClipSource(str(media / "robot.mcap"), sampling=s, seed=1)
+    for a, b in ((v_remote, v_local), (m_remote, m_local)):
+        ia, ib = iter(a), iter(b)
+        for _ in range(5):  # random starts: the decoder seeks inside the object
+            ca, cb = next(ia), next(ib)
+            assert np.array_equal(ca.frames, cb.frames) and np.array_equal(ca.timestamps, cb.timestamps)
+        assert a.skips.total == 0
+
+
+def test_memory_and_file_urls(media, tmp_path):
+    out = "memory://bootstap-test/shards"
+    assert ingest(_ingest_args([media / "walk.mp4"], out)) == 0
+    m = json.loads(remote.read_text(f"{out}/manifest.json"))
+    assert m["total_clips"] == 2 and len(m["shards"]) == 2
+    listed = remote.glob(f"{out}/*.tar")
+    assert listed == [f"memory:///bootstap-test/shards/{s['name']}" for s in m["shards"]]
+    assert [s["__key__"] for s in iter_samples(listed[0])] == ["video_000000"]
+    clip = next(iter(ShardClipSource(f"{out}/*.tar", ClipSampling(length=8, random_start=False))))
+    frames, _ = read_video(media / "walk.mp4")
+    idx = np.rint(clip.timestamps * 10).astype(int)  # 10 fps source
+    assert clip.frames.shape == (8, 48, 64, 3) and list(np.diff(idx)) == [1] * 7
+    assert np.abs(clip.frames.astype(int) - frames[idx].astype(int)).mean() < 3  # H.264 round trip
+    url = f"file://{media / 'walk.mp4'}"
+    assert classify([url])[0].kind == "video"
+    assert np.array_equal(read_video(url)[0], frames)
+    fout = f"file://{tmp_path / 'fout'}"
+    assert ingest(_ingest_args([media / "walk.mp4"], fout)) == 0
+    assert json.loads((tmp_path / "fout" / "manifest.json").read_text())["shards"] == m["shards"]
+    assert not list((tmp_path / "fout").glob("*.tmp"))
+
+
+def test_missing_and_forbidden_objects_give_one_line(s3, shards_on_s3, tmp_path):
+    with pytest.raises(InputError) as e:
+        classify([f"s3://{BUCKET}/nope.tar"], what="data.real")
+    assert str(e.value) == f"data.real: s3://{BUCKET}/nope.tar does not exist"
+    client = boto3.client("s3", endpoint_url=s3)
+    client.create_bucket(Bucket="locked")
+    client.put_object(Bucket="locked", Key="a.tar", Body=b"\0" * 1024)
+    client.put_bucket_policy(Bucket="locked", Policy=json.dumps({"Version": "2012-10-17", "Statement": [
+        {"Effect": "Deny", "Principal": "*", "Action": "s3:*", "Resource": ["arn:aws:s3:::locked", "arn:aws:s3:::locked/*"]}]}))
+    common = [*TINY_OVERRIDES, f"data.storage.endpoint_url={s3}"]
+    for spec, why in ((f"s3://{BUCKET}/nope.tar", "does not exist"),
+                      ("s3://locked/a.tar", "cannot be read (access denied (check the credentials in the environment "
+                                            "and the bucket's policy))")):
+        run = tmp_path / spec.replace("/", "_")
+        res = run_cli(["train", *common, f"data.real=[{spec}]", f"hydra.run.dir={run}"], tmp_path)
+        assert res.returncode == 2, res.stderr[-2000:]
+        assert res.stderr.strip().splitlines()[-1] == f"bootstap train: error: data.real: {spec} {why}"
+        assert "Traceback" not in res.stderr and not run.exists()
+    res = run_cli(["train", *common, "+data.storage.options.aws_secret_access_key=abc", f"hydra.run.dir={tmp_path / 'r'}"], tmp_path)
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    assert res.stderr.strip().splitlines()[-1].startswith(
+        "bootstap train: error: data.storage.options.aws_secret_access_key: credentials are not taken from the config")
+    assert ingest(["x.mp4", "--out", str(tmp_path / "o"), "--storage-option", "secret=abc"]) == 2
+
+
+def test_train_two_steps_from_s3_and_resume_equals_uninterrupted(s3, shards_on_s3, tmp_path):
+    _, url = shards_on_s3
+    common = [*TINY_OVERRIDES, "trainer.steps=4", "trainer.checkpoint_every=100", f"data.real=[{url}/*.tar]",
+              f"data.storage.endpoint_url={s3}"]
+    full, split = tmp_path / "full", tmp_path / "split"
+    first = run_cli(["train", *common, "trainer.stop_after=2", f"hydra.run.dir={split}"], tmp_path)
+    assert first.returncode == 0, first.stderr[-3000:]
+    assert len(losses(split)) == 2
+    second = run_cli(["train", *common, f"hydra.run.dir={split}"], tmp_path)
+    assert second.returncode == 0, second.stderr[-3000:]
+    assert "resumed from" in second.stdout + second.stderr
+    assert run_cli(["train", *common, f"hydra.run.dir={full}"], tmp_path).returncode == 0
+    assert losses(split) == losses(full) and len(losses(full)) == 4  # identical floats
+    config = (split / "config.yaml").read_text()
+    assert f"endpoint_url: {s3}" in config and f"{url}/*.tar" in config
+    for p in split.rglob("*"):  # the secret is in the environment only, never in the run folder
+        assert not p.is_file() or SECRET.encode() not in p.read_bytes(), p

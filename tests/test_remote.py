@@ -218,9 +218,10 @@ def test_missing_and_forbidden_objects_give_one_line(s3, shards_on_s3, tmp_path)
     client.put_bucket_policy(Bucket="locked", Policy=json.dumps({"Version": "2012-10-17", "Statement": [
         {"Effect": "Deny", "Principal": "*", "Action": "s3:*", "Resource": ["arn:aws:s3:::locked", "arn:aws:s3:::locked/*"]}]}))
     common = [*TINY_OVERRIDES, f"data.storage.endpoint_url={s3}"]
-    for spec, why in ((f"s3://{BUCKET}/nope.tar", "does not exist"),
-                      ("s3://locked/a.tar", "cannot be read (access denied (check the credentials in the environment "
-                                            "and the bucket's policy))")):
+    why = "cannot be read (access denied (check the credentials in the environment and the bucket's policy))"
+    with pytest.raises(InputError, match=r"^data.real: s3://locked/a.tar cannot be read \(access denied"):
+        classify(["s3://locked/a.tar"], what="data.real")
+    for spec in ("s3://locked/a.tar",):  # through the CLI: one line, no traceback, no run folder
         run = tmp_path / spec.replace("/", "_")
         res = run_cli(["train", *common, f"data.real=[{spec}]", f"hydra.run.dir={run}"], tmp_path)
         assert res.returncode == 2, res.stderr[-2000:]

@@ -251,3 +251,46 @@ def test_train_two_steps_from_s3_and_resume_equals_uninterrupted(s3, shards_on_s
     assert f"endpoint_url: {s3}" in config and f"{url}/*.tar" in config
     for p in split.rglob("*"):  # the secret is in the environment only, never in the run folder
         assert not p.is_file() or SECRET.encode() not in p.read_bytes(), p
+
+
+def test_objects_are_streamed_by_range_requests(s3, monkeypatch):
+    """The first sample of a shard comes after a few blocks, not the whole object; the rest in block steps."""
+    from bootstap.data.shards import ShardWriter
+
+    rng = np.random.default_rng(0)
+    url = f"s3://{BUCKET}/stream"
+    w = ShardWriter(url, "big", max_samples=100)
+    payloads = [rng.bytes(10_000) for _ in range(20)]
+    for i, p in enumerate(payloads):
+        w.add(f"s{i:03d}", {"bin": p})
+    assert w.finish() == [{"name": "big-000000.tar", "clips": 20}]
+    size = remote.stat(f"{url}/big-000000.tar")[0]
+    assert size == 20 * (512 + 10_240) + 1024 + 9216  # tar headers + members padded to 512 + end blocks + record padding
+    monkeypatch.setattr(remote, "BLOCK_SIZE", 16_384)
+    opened = []
+    real_open = remote.open_read
+    monkeypatch.setattr(remote, "open_read", lambda p: opened.append(real_open(p)) or opened[-1])
+    it = iter_samples(f"{url}/big-000000.tar")
+    first = next(it)
+    assert first == {"__key__": "s000", "bin": payloads[0]}
+    cache = opened[0].cache
+    assert cache.total_requested_bytes <= 2 * 16_384 < size  # read as a stream, not downloaded first
+    rest = list(it)
+    assert [s["bin"] for s in rest] == payloads[1:]
+    assert cache.miss_count == -(-size // 16_384)  # each block fetched once, by one range request
+
+
+def test_ingest_from_s3_in_worker_processes(s3, media, tmp_path):
+    """Remote inputs, two spawned worker processes (they get the storage options from the environment),
+    remote output; a rerun is a no-op by size and modification time of the objects."""
+    for name in ("walk.mp4", "robot.mcap"):
+        remote.write_atomic(f"s3://{BUCKET}/in/{name}", (media / name).read_bytes())
+    out = f"s3://{BUCKET}/from-s3"
+    args = [f"s3://{BUCKET}/in/", "--out", out, "--clip-len", "8", "--workers", "2", "--storage-option", f"endpoint_url={s3}"]
+    assert ingest(args) == 0
+    m = json.loads(remote.read_text(f"{out}/manifest.json"))
+    assert sorted(m["inputs"]) == [f"s3://{BUCKET}/in/robot.mcap", f"s3://{BUCKET}/in/walk.mp4"]
+    assert m["total_clips"] == 4 and not m["skipped"]
+    assert all(r["size"] == (media / Path(k).name).stat().st_size and r["mtime_ns"] > 0 for k, r in m["inputs"].items())
+    text = remote.read_text(f"{out}/manifest.json")
+    assert ingest(args) == 0 and remote.read_text(f"{out}/manifest.json") == text

@@ -11,6 +11,10 @@ capped to ``--max-side``, encodes each as an H.264 mp4 and writes it with a JSON
 counts, total duration, per-input topics and every skipped input or stream with its reason. An
 input whose path, size and mtime are recorded there is not processed again, so a rerun is a
 no-op; an input interrupted mid-way is redone from scratch (its partial shards are removed first).
+
+Inputs and ``--out`` may be URLs (``s3://bucket/prefix``, `remote.py`): inputs are read as streams, each
+shard is uploaded whole once complete and the manifest after it, so the manifest lists only complete
+shards; ``--storage-option KEY=VALUE`` sets `remote.StorageConf` (credentials only from the environment).
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ Every function takes local paths too and then does what the standard library doe
 no branch of their own.
 
 * **Reading** is a stream: `open_read` opens the object through its fsspec filesystem with a block
-  cache (`BLOCK_SIZE` blocks fetched by range requests), so tar shards, mp4s and MCAP logs are read
+  cache (`BLOCK_SIZE` blocks, or the ``default_block_size`` option, fetched by range requests), so tar shards, mp4s and MCAP logs are read
   as far as they are needed, never downloaded whole first.
 * **Writing** is atomic from a reader's point of view: a local file is written beside its target and
   renamed (`model.files.AtomicFile`); an object is written to a local temporary file and uploaded in
@@ -204,7 +204,8 @@ def open_read(path: str | os.PathLike) -> BinaryIO:
         return open(path, "rb")
     fs, p = fs_of(path)
     with _errors(path):
-        return fs.open(p, "rb", block_size=BLOCK_SIZE, cache_type="blockcache")
+        block = int(current().options.get("default_block_size") or BLOCK_SIZE)
+        return fs.open(p, "rb", block_size=block, cache_type="blockcache")
 
 
 def read_bytes(path: str | os.PathLike) -> bytes:

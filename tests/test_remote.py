@@ -294,3 +294,11 @@ def test_ingest_from_s3_in_worker_processes(s3, media, tmp_path):
     assert all(r["size"] == (media / Path(k).name).stat().st_size and r["mtime_ns"] > 0 for k, r in m["inputs"].items())
     text = remote.read_text(f"{out}/manifest.json")
     assert ingest(args) == 0 and remote.read_text(f"{out}/manifest.json") == text
+
+
+def test_ingest_cleans_hidden_temp_files_of_a_killed_write(media, tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / ".walk-0000.tar.abc123.tmp").write_bytes(b"half a shard")  # what a killed AtomicFile leaves
+    assert ingest(_ingest_args([media / "walk.mp4"], out)) == 0
+    assert not list(out.glob("*.tmp")) and len(list(out.glob("*.tar"))) == 2

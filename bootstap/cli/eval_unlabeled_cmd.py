@@ -22,6 +22,7 @@ from typing import Any
 
 from bootstap.data.inputs import InputError
 from bootstap.data.sources import build_clip_source
+from bootstap.data import remote
 from bootstap.data.types import Clip, ClipSampling
 from bootstap.cli.app import UserError, run_app, typed
 from bootstap.cli.eval_cmd import config_dict, load_eval_model, write_json
@@ -35,6 +36,7 @@ def collect_clips(cfg: EvalUnlabeledAppConfig) -> list[Clip]:
     data, seed = cfg.data, cfg.eval.seed
     sampling = ClipSampling(length=data.clip_len, stride=data.stride, fps=data.fps, max_side=data.max_side,
                             random_start=False)
+    remote.configure(data.storage)
     try:
         source = build_clip_source(list(data.real), sampling, topics=data.topics, seed=seed, image_fps=data.image_fps,
                                    one_pass=True)

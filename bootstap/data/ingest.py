@@ -282,7 +282,7 @@ def main(argv: list[str] | None = None) -> int:
                   "use another --out, or the same settings", file=sys.stderr)
             return 2
         inputs = prev.get("inputs", {})
-    for tmp in remote.glob(remote.join(out, "*.tmp")):  # an interrupted shard or manifest write
+    for tmp in remote.glob(remote.join(out, "*.tmp"), hidden=True):  # an interrupted shard or manifest write
         remote.remove(tmp)
     found, missing = [], []
     for spec in args.inputs:

@@ -217,10 +217,11 @@ def read_text(path: str | os.PathLike) -> str:
     return read_bytes(path).decode("utf-8")
 
 
-def glob(pattern: str) -> list[str]:
-    """Sorted matches of a glob pattern (``**`` recursive), as URLs when the pattern is one."""
+def glob(pattern: str, hidden: bool = False) -> list[str]:
+    """Sorted matches of a glob pattern (``**`` recursive), as URLs when the pattern is one; ``hidden``:
+    local wildcards also match names starting with a dot."""
     if not is_url(pattern):
-        return sorted(_glob.glob(pattern, recursive=True))
+        return sorted(_glob.glob(pattern, recursive=True, include_hidden=hidden))
     fs, p = fs_of(pattern)
     with _errors(pattern):
         fs.invalidate_cache()  # see objects written by other processes since the last listing
@@ -239,6 +240,8 @@ def exists(path: str | os.PathLike) -> bool:
 def isdir(path: str | os.PathLike) -> bool:
     if not is_url(path):
         return os.path.isdir(path)
+    if protocol_of(path) in ("http", "https"):  # listing a page would fetch it whole: folders end in '/'
+        return str(path).endswith("/")
     fs, p = fs_of(path)
     with _errors(path):
         return bool(fs.isdir(p))
@@ -344,23 +347,27 @@ def put_file(local: str, url: str) -> None:
     """Upload a complete local file as the object ``url`` (one PUT, or one multipart upload)."""
     fs, p = fs_of(url)
     with _errors(url):
-        if protocol_of(url) in ("file", "local"):
-            fs.makedirs(os.path.dirname(p), exist_ok=True)
-            fs.put_file(local, p + ".tmp")  # same folder: the rename below is atomic
-            fs.mv(p + ".tmp", p)
-        else:
-            fs.put_file(local, p)
+        fs.put_file(local, p)
+
+
+def _local(path: str | os.PathLike) -> str | None:
+    """The local path of a plain path or a file:// URL; None for other URLs."""
+    if not is_url(path):
+        return os.fspath(path)
+    return fs_of(path)[1] if protocol_of(path) in ("file", "local") else None
 
 
 def atomic_writer(path: str | os.PathLike) -> AtomicFile | AtomicUpload:
     """A writer whose file appears at ``path`` only on ``commit()`` (``.file``, ``commit``, ``abort``)."""
-    return AtomicUpload(path) if is_url(path) else AtomicFile(path)
+    local = _local(path)
+    return AtomicFile(local) if local is not None else AtomicUpload(path)
 
 
 def write_atomic(path: str | os.PathLike, data: bytes | str) -> None:
     """Write a whole file or object at once (temp + rename locally, one PUT on object stores)."""
-    if not is_url(path):
-        atomic_write(path, data)
+    local = _local(path)
+    if local is not None:
+        atomic_write(local, data)
         return
     with AtomicUpload(path) as w:
         w.write(data.encode() if isinstance(data, str) else data)
@@ -368,8 +375,9 @@ def write_atomic(path: str | os.PathLike, data: bytes | str) -> None:
 
 def write_json(path: str | os.PathLike, obj: Any, **dumps: Any) -> None:
     """`model.files.atomic_write_json` for a local path, one PUT of the same text for an object."""
-    if not is_url(path):
-        atomic_write_json(path, obj, **dumps)
+    local = _local(path)
+    if local is not None:
+        atomic_write_json(local, obj, **dumps)
         return
     write_atomic(path, json.dumps(obj, **dumps) + "\n")
 

@@ -15,6 +15,7 @@ from typing import Any, Dict, List, Optional
 from omegaconf import MISSING
 
 from augment import AugmentConfig
+from bootstap.data.remote import StorageConf
 
 
 class DataFormat(enum.Enum):
@@ -112,6 +113,7 @@ class RealDataSection:
     max_clips: Optional[int] = 8  # in total, spread over the inputs; null: one pass over everything
     max_side: Optional[int] = 256  # cap the longer side (area downscale); null: source resolution
     image_fps: float = 30.0  # frame rate assumed for image folders
+    storage: StorageConf = dataclasses.field(default_factory=StorageConf)  # URL inputs; credentials: environment only
 
 
 @dataclasses.dataclass

@@ -147,6 +147,12 @@ def test_shards_stream_from_s3_like_local_files(shards_on_s3):
         assert np.array_equal(ca.frames, cb.frames) and np.array_equal(ca.timestamps, cb.timestamps)
     assert b.state_dict() == a.state_dict()
     assert all(s.startswith(f"{url}/") for s in b.shards)
+    names = sorted(p.name for p in local.glob("*.tar"))[:2]
+    braces = f"{url}/{{{','.join(names)}}}"  # brace patterns expand before the store is asked
+    assert [(i.kind, i.path) for i in classify([braces])] == [("shards", f"{url}/{n}") for n in names]
+    with pytest.raises(InputError) as e:
+        classify(["foo://x/a.tar"], what="data.real")
+    assert str(e.value) == "data.real: foo://x/a.tar cannot be read (cannot open this kind of URL (Protocol not known: foo))"
 
 
 def test_missing_object_among_good_ones_is_skipped_and_counted(s3, shards_on_s3):

@@ -145,8 +145,16 @@ def test_shards_stream_from_s3_like_local_files(shards_on_s3):
     for _ in range(6):  # past one epoch of 4 clips
         ca, cb = next(ita), next(itb)
         assert np.array_equal(ca.frames, cb.frames) and np.array_equal(ca.timestamps, cb.timestamps)
-    assert b.state_dict() == a.state_dict()
-    assert all(s.startswith(f"{url}/") for s in b.shards)
+    sa, sb = a.state_dict(), b.state_dict()
+    assert sb.pop("shards") == [f"{url}/{Path(p).name}" for p in sa.pop("shards")]  # the state names the URLs
+    assert sb == sa
+    # the ingest folder as a spec: its manifest (read from the bucket) lists the shards
+    assert [(i.kind, i.path) for i in classify([f"{url}/"])] == [("shards", f"{url}/manifest.json")]
+    c = ShardClipSource(f"{url}/", sampling, seed=3)
+    clips = [clip for _, clip in zip(range(4), c)]
+    version = json.loads(remote.read_text(f"{url}/manifest.json"))["version"]
+    assert sorted(c.shards) == b.shards and c.versions == {f"{url}/manifest.json": version}
+    assert sorted(x.source.rsplit(":", 1)[0] for x in clips) == b.shards  # one epoch: each shard's one clip
     names = sorted(p.name for p in local.glob("*.tar"))[:2]
     braces = f"{url}/{{{','.join(names)}}}"  # brace patterns expand before the store is asked
     assert [(i.kind, i.path) for i in classify([braces])] == [("shards", f"{url}/{n}") for n in names]

@@ -15,6 +15,8 @@ no-op; an input interrupted mid-way is redone from scratch (its partial shards a
 Inputs and ``--out`` may be URLs (``s3://bucket/prefix``, `remote.py`): inputs are read as streams, each
 shard is uploaded whole once complete and the manifest after it, so the manifest lists only complete
 shards; ``--storage-option KEY=VALUE`` sets `remote.StorageConf` (credentials only from the environment).
+The manifest's ``version`` grows with every change (`manifest.py`). ``--watch DIR`` keeps running and
+ingests each new, completely written recording under DIR (`watch.py`).
 """
 
 from __future__ import annotations
@@ -35,13 +37,13 @@ import numpy as np
 
 from bootstap.data import av_io, remote
 from bootstap.data.inputs import InputError, classify_one
+from bootstap.data.manifest import MANIFEST, write_manifest
 from bootstap.data.sampling import clip_starts, cut_clip, estimate_fps, nearest_indices, select_indices
 from bootstap.data.shards import ShardWriter
 from bootstap.data.types import Clip, ClipSampling
 
 log = logging.getLogger(__name__)
 
-MANIFEST = "manifest.json"
 BATCH_FRAMES = 256  # frames decoded at once from an MCAP stream
 
 
@@ -228,7 +230,7 @@ def build_manifest(settings: dict[str, Any], inputs: dict[str, dict], missing: l
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="bootstap ingest", description=__doc__.split("\n\n")[0])
-    p.add_argument("inputs", nargs="+", help="MCAP files, video files (mp4/mov/mkv/webm/avi) or folders")
+    p.add_argument("inputs", nargs="*", help="MCAP files, video files (mp4/mov/mkv/webm/avi) or folders")
     p.add_argument("--out", required=True, help="output folder or URL (s3://bucket/prefix) for shards and manifest.json")
     p.add_argument("--clip-len", type=int, default=48, help="frames per clip (default 48)")
     p.add_argument("--fps", type=float, default=None, help="resample to this rate (default: source rate)")
@@ -239,7 +241,19 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--storage-option", action="append", default=[], metavar="KEY=VALUE",
                    help="object-storage option (endpoint_url, anon, region, or an fsspec keyword; repeatable); "
                         "credentials only from the environment")
+    p.add_argument("--watch", metavar="DIR", default=None,
+                   help="keep running: ingest every new, completely written recording under DIR (bootstap/data/watch.py)")
+    p.add_argument("--poll-seconds", type=float, default=5.0, help="--watch: seconds between scans (default 5)")
+    p.add_argument("--settle-seconds", type=float, default=None,
+                   help="--watch: a file must keep its size and mtime this long (default: one poll)")
+    p.add_argument("--max-polls", type=int, default=None, help="--watch: stop after this many scans (default: never)")
     return p
+
+
+def up_to_date(old: dict[str, Any] | None, size: int, mtime_ns: int, out: str | os.PathLike) -> bool:
+    """Whether the manifest entry `old` still describes the input of this size and mtime (its shards all present)."""
+    return bool(old) and old["status"] in ("done", "skipped") and old["size"] == size and \
+        old["mtime_ns"] == mtime_ns and all(remote.exists(remote.join(out, s["name"])) for s in old["shards"])
 
 
 def settings_diff(old: dict[str, Any], new: dict[str, Any]) -> str:
@@ -253,6 +267,9 @@ def settings_diff(old: dict[str, Any], new: dict[str, Any]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    if bool(args.inputs) == bool(args.watch):
+        print("bootstap ingest: error: give INPUTS or --watch DIR (not both)", file=sys.stderr)
+        return 2
     if not logging.getLogger().handlers:
         logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(message)s")
     try:
@@ -271,6 +288,7 @@ def main(argv: list[str] | None = None) -> int:
                 "clips_per_shard": args.clips_per_shard, "encoder": av_io.encoder_name()}
     mpath = remote.join(out, MANIFEST)
     inputs: dict[str, dict] = {}
+    prev = None
     if remote.exists(mpath):
         try:
             prev = json.loads(remote.read_text(mpath))
@@ -284,6 +302,13 @@ def main(argv: list[str] | None = None) -> int:
         inputs = prev.get("inputs", {})
     for tmp in remote.glob(remote.join(out, "*.tmp"), hidden=True):  # an interrupted shard or manifest write
         remote.remove(tmp)
+    if args.watch:
+        from bootstap.data.watch import watch_main
+
+        if remote.is_url(out):
+            print(f"bootstap ingest: error: --watch needs a local --out folder, got {out}", file=sys.stderr)
+            return 2
+        return watch_main(args, Path(out), settings, inputs, prev)
     found, missing = [], []
     for spec in args.inputs:
         try:
@@ -296,9 +321,7 @@ def main(argv: list[str] | None = None) -> int:
     todo = []
     for f in files:
         key, (size, mtime_ns) = remote.abspath(f), remote.stat(f)
-        old = inputs.get(key)
-        if old and old["status"] in ("done", "skipped") and old["size"] == size and old["mtime_ns"] == mtime_ns and all(
-                remote.exists(remote.join(out, s["name"])) for s in old["shards"]):
+        if up_to_date(inputs.get(key), size, mtime_ns, out):
             continue
         kind = kinds[f]
         if kind not in ("mcap", "video"):
@@ -310,10 +333,11 @@ def main(argv: list[str] | None = None) -> int:
         todo.append((f, kind))
 
     def record(res: dict[str, Any]) -> None:
+        nonlocal prev
         inputs[res["input"]] = res
         if res["status"] != "done":
             log.warning("ingest: skipped %s: %s", res["input"], res.get("reason"))
-        remote.write_json(mpath, build_manifest(settings, inputs, missing), indent=1, sort_keys=True)
+        prev = write_manifest(mpath, build_manifest(settings, inputs, missing), prev)
 
     from tqdm import tqdm
 
@@ -337,8 +361,7 @@ def main(argv: list[str] | None = None) -> int:
                                 "status": "failed", "reason": f"worker failed: {type(e).__name__}", "shards": [],
                                 "clips": 0, "duration_s": 0.0, "topics": {}, "skipped": []})
                     bar.update()
-    manifest = build_manifest(settings, inputs, missing)
-    remote.write_json(mpath, manifest, indent=1, sort_keys=True)
+    manifest = write_manifest(mpath, build_manifest(settings, inputs, missing), prev)
     n_ok = sum(r["status"] == "done" for r in inputs.values())
     print(f"ingest: {manifest['total_clips']} clips in {len(manifest['shards'])} shards from {n_ok} inputs "
           f"({len(manifest['skipped'])} skipped) -> {out}")

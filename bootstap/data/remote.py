@@ -265,6 +265,11 @@ def join(base: str | os.PathLike, name: str) -> str:
     return os.path.join(base, name)
 
 
+def parent(path: str | os.PathLike) -> str:
+    """The folder (or prefix) holding ``path``."""
+    return str(path).rsplit("/", 1)[0] if is_url(path) else os.path.dirname(os.fspath(path))
+
+
 def abspath(path: str | os.PathLike) -> str:
     return path if is_url(path) else os.path.abspath(path)
 
@@ -384,5 +389,5 @@ def write_json(path: str | os.PathLike, obj: Any, **dumps: Any) -> None:
 
 __all__ = ["ENV_VAR", "BLOCK_SIZE", "RemoteError", "StorageConf", "conf_from_pairs", "configure", "current", "storage_options",
            "check_no_secrets", "is_url", "fs_of", "describe", "open_read", "read_bytes", "read_text", "glob",
-           "exists", "isdir", "walk", "join", "abspath", "stat", "makedirs", "remove", "AtomicUpload", "put_file",
+           "exists", "isdir", "walk", "join", "parent", "abspath", "stat", "makedirs", "remove", "AtomicUpload", "put_file",
            "atomic_writer", "write_atomic", "write_json"]

@@ -250,7 +250,7 @@ def test_missing_and_forbidden_objects_give_one_line(s3, shards_on_s3, tmp_path)
 
 def test_train_two_steps_from_s3_and_resume_equals_uninterrupted(s3, shards_on_s3, tmp_path):
     _, url = shards_on_s3
-    common = [*TINY_OVERRIDES, "trainer.steps=4", "trainer.checkpoint_every=100", f"data.real=[{url}/*.tar]",
+    common = [*TINY_OVERRIDES, "trainer.steps=4", "trainer.checkpoint_every=100", f"data.real=[{url}/]",
               f"data.storage.endpoint_url={s3}"]
     full, split = tmp_path / "full", tmp_path / "split"
     first = run_cli(["train", *common, "trainer.stop_after=2", f"hydra.run.dir={split}"], tmp_path)
@@ -261,8 +261,12 @@ def test_train_two_steps_from_s3_and_resume_equals_uninterrupted(s3, shards_on_s
     assert "resumed from" in second.stdout + second.stderr
     assert run_cli(["train", *common, f"hydra.run.dir={full}"], tmp_path).returncode == 0
     assert losses(split) == losses(full) and len(losses(full)) == 4  # identical floats
+    from bootstap.train import checkpointing as ckpt
+
+    real = ckpt.load(ckpt.latest(split / "checkpoints"))["data"][0]["real"]  # the resumed run's data state
+    assert sorted(real["shards"]) == sorted(remote.glob(f"{url}/*.tar")) and list(real["versions"]) == [f"{url}/manifest.json"]
     config = (split / "config.yaml").read_text()
-    assert f"endpoint_url: {s3}" in config and f"{url}/*.tar" in config
+    assert f"endpoint_url: {s3}" in config and f"{url}/" in config  # the folder: read through its manifest
     for p in split.rglob("*"):  # the secret is in the environment only, never in the run folder
         assert not p.is_file() or SECRET.encode() not in p.read_bytes(), p
 

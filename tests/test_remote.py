@@ -213,6 +213,11 @@ def test_memory_and_file_urls(media, tmp_path):
     idx = np.rint(clip.timestamps * 10).astype(int)  # 10 fps source
     assert clip.frames.shape == (8, 48, 64, 3) and list(np.diff(idx)) == [1] * 7
     assert np.abs(clip.frames.astype(int) - frames[idx].astype(int)).mean() < 3  # H.264 round trip
+    remote.write_atomic("memory://bootstap-test/logs/run.bag", b"\0" * 64)
+    with pytest.raises(InputError) as e:
+        classify(["memory://bootstap-test/logs/"], what="data.real")
+    assert str(e.value) == ("data.real: memory://bootstap-test/logs/ is or holds a ROS bag; bags are read from local "
+                            "files only (copy it, or `bootstap ingest` it to shards)")
     url = f"file://{media / 'walk.mp4'}"
     assert classify([url])[0].kind == "video"
     assert np.array_equal(read_video(url)[0], frames)

@@ -1,4 +1,4 @@
-"""One camera topic of one MCAP recording as a video: `bootstap track LOG.mcap --topic T` reads it here.
+"""One camera topic of one recording (MCAP or ROS bag) as a video: `bootstap track LOG --topic T` reads it here.
 
     with McapTopic("run1.mcap", "/camera/image_raw") as cam:   # topic None: the file's only camera topic
         cam.frames, cam.width, cam.height, cam.fps                # known before any image is decoded
@@ -20,7 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from bootstap.data.mcap_reader import McapFile, StreamIndex, build_indexes, discover, match_topics, read_frames
+from bootstap.data.mcap_reader import StreamIndex, build_indexes, discover, match_topics, read_frames
+from bootstap.data.recording import open_recording
 from bootstap.data.sampling import estimate_fps
 
 
@@ -28,7 +29,7 @@ class McapTopic:
     def __init__(self, path: str | Path, topic: str | None = None) -> None:
         self.path = str(path)
         try:
-            self._mf = McapFile(self.path)
+            self._mf = open_recording(self.path)
         except (OSError, ValueError) as e:
             raise ValueError(f"{self.path}: {e}") from None
         try:
@@ -58,6 +59,9 @@ class McapTopic:
                 why = dict(skipped).get(topic)
                 if why:
                     raise ValueError(f"{self.path}: topic {topic} cannot be tracked: {why}")
+                types = _types_of(self._mf, topic)
+                if types:
+                    raise ValueError(f"{self.path}: topic {topic} holds {types} messages, not images (camera topics: {names})")
                 what = "matches several" if hits else "is not one of the"
                 raise ValueError(f"{self.path}: --topic {topic} {what} camera topics ({names})")
             chosen = hits[0]
@@ -107,3 +111,12 @@ class McapTopic:
 
     def __exit__(self, *exc: Any) -> None:
         self.close()
+
+
+def _types_of(mf: Any, topic: str) -> str | None:
+    """The message types of a (non-camera) topic from the file's summary, or None when it has no such topic."""
+    s = mf.summary
+    if s is None:
+        return None
+    types = sorted({getattr(s.schemas.get(ch.schema_id), "name", "unknown") for ch in s.channels.values() if ch.topic == topic})
+    return ", ".join(types) or None

@@ -180,7 +180,7 @@ def test_missing_object_among_good_ones_is_skipped_and_counted(s3, shards_on_s3)
     assert src.skips.items[0]["reason"] == f"unreadable shard after 0 samples (RemoteError: {copy}/{names[0]}: no such object)"
 
 
-def test_video_and_mcap_read_from_s3_give_the_local_frames(s3, media):
+def test_video_and_mcap_read_from_s3_give_the_local_frames(s3, media, capsys):
     for name in ("walk.mp4", "robot.mcap"):
         remote.write_atomic(f"s3://{BUCKET}/media/{name}", (media / name).read_bytes())
     folder = f"s3://{BUCKET}/media/"
@@ -198,6 +198,16 @@ def test_video_and_mcap_read_from_s3_give_the_local_frames(s3, media):
             ca, cb = next(ia), next(ib)
             assert np.array_equal(ca.frames, cb.frames) and np.array_equal(ca.timestamps, cb.timestamps)
         assert a.skips.total == 0
+    from bootstap.data.inspect import main as inspect
+
+    for name in ("walk.mp4", "robot.mcap"):  # `bootstap inspect URL` describes the object as it does the file
+        outs = []
+        for path in (f"s3://{BUCKET}/media/{name}", str(media / name)):
+            assert inspect([path, "--json"]) == 0
+            outs.append(capsys.readouterr().out.replace(path, "PATH"))
+        assert outs[0] == outs[1] and "PATH" in outs[0]
+    assert inspect([f"s3://{BUCKET}/media/none.mp4"]) == 2
+    assert capsys.readouterr().err.strip() == f"bootstap inspect: s3://{BUCKET}/media/none.mp4: no such file"
 
 
 def test_memory_and_file_urls(media, tmp_path):

@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from bootstap.data import remote
 from bootstap.data.inputs import sniff
 from bootstap.data.sampling import estimate_fps
 
@@ -113,14 +114,19 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     path = args.file
     is_bag = sniff(path) == "bag"
-    if not Path(path).is_file() and not (is_bag and Path(path).is_dir()):  # a ROS 2 bag is a folder
+    try:
+        exists = remote.exists(path) if remote.is_url(path) else Path(path).is_file()
+    except remote.RemoteError as e:
+        print(f"bootstap inspect: {e}", file=sys.stderr)
+        return 2
+    if not exists and not (is_bag and Path(path).is_dir()):  # a ROS 2 bag is a folder
         print(f"bootstap inspect: {path}: no such file", file=sys.stderr)
         return 2
     try:
         if is_bag:
             d = describe_recording(path, "bag")
         else:
-            with open(path, "rb") as f:
+            with remote.open_read(path) as f:
                 magic = f.read(8)
             is_mcap = magic == MCAP_MAGIC or Path(path).suffix.lower() == ".mcap"
             d = describe_recording(path) if is_mcap else describe_video(path)

@@ -4,10 +4,13 @@
 
 from __future__ import annotations
 
+import http.server
+import io
 import json
 import logging
 import os
 import socket
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -335,3 +338,56 @@ def test_ingest_cleans_hidden_temp_files_of_a_killed_write(media, tmp_path):
     (out / ".walk-0000.tar.abc123.tmp").write_bytes(b"half a shard")  # what a killed AtomicFile leaves
     assert ingest(_ingest_args([media / "walk.mp4"], out)) == 0
     assert not list(out.glob("*.tmp")) and len(list(out.glob("*.tar"))) == 2
+
+
+def test_https_style_urls_read_by_range_requests(media):
+    """An http:// URL (a tiny server with Range support on localhost) reads like the local file."""
+
+    ranges = []
+
+    class Ranged(http.server.SimpleHTTPRequestHandler):
+        def __init__(self, *a, **k):
+            super().__init__(*a, directory=str(media), **k)
+
+        def log_message(self, *a):
+            pass
+
+        def send_head(self):
+            path = Path(self.translate_path(self.path))
+            if not path.is_file():
+                self.send_error(404)
+                return None
+            data = path.read_bytes()
+            rng = self.headers.get("Range")
+            if rng:
+                lo, hi = rng.removeprefix("bytes=").split("-")
+                lo, hi = int(lo), min(int(hi) if hi else len(data) - 1, len(data) - 1)
+                ranges.append((lo, hi))
+                self.send_response(206)
+                self.send_header("Content-Range", f"bytes {lo}-{hi}/{len(data)}")
+                data = data[lo:hi + 1]
+            else:
+                self.send_response(200)
+            self.send_header("Content-Length", str(len(data)))
+            self.send_header("Accept-Ranges", "bytes")
+            self.end_headers()
+            return io.BytesIO(data)
+
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Ranged)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        url = f"http://127.0.0.1:{server.server_address[1]}"
+        assert [(i.kind, i.path) for i in classify([f"{url}/walk.mp4", f"{url}/robot.mcap"])] == [
+            ("video", f"{url}/walk.mp4"), ("mcap", f"{url}/robot.mcap")]
+        frames, times = read_video(f"{url}/walk.mp4")
+        lf, lt = read_video(media / "walk.mp4")
+        assert np.array_equal(frames, lf) and np.array_equal(times, lt)
+        assert ranges  # read by range requests, not one plain GET
+        clip = next(iter(McapClipSource(f"{url}/robot.mcap", sampling=ClipSampling(length=4, random_start=False))))
+        ref = next(iter(McapClipSource(str(media / "robot.mcap"), sampling=ClipSampling(length=4, random_start=False))))
+        assert np.array_equal(clip.frames, ref.frames)
+        with pytest.raises(InputError) as e:
+            classify([f"{url}/none.mp4"], what="data.real")
+        assert str(e.value) == f"data.real: {url}/none.mp4 does not exist"
+    finally:
+        server.shutdown()

@@ -117,7 +117,7 @@ class Watcher:
                 st = os.stat(inp.path)
             except OSError:
                 continue
-            if up_to_date(self.inputs.get(key), st, self.out):
+            if up_to_date(self.inputs.get(key), st.st_size, st.st_mtime_ns, self.out):
                 self._seen.pop(inp.path, None)
                 continue
             if not self.ready(inp, self.clock()):

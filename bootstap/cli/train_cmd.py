@@ -11,6 +11,7 @@ from omegaconf import DictConfig, OmegaConf
 from bootstap.cli import help_text
 from bootstap.cli.app import UserError, run_app, typed
 from bootstap.train.train_config import ConfigError, register, validate
+from model.files import atomic_write
 
 log = logging.getLogger("bootstap")
 register()
@@ -47,7 +48,7 @@ def run(dcfg: DictConfig, run_dir: Path) -> None:
     cfg = _checked(dcfg)
     run_dir.mkdir(parents=True, exist_ok=True)
     text = OmegaConf.to_yaml(dcfg, resolve=True)
-    (run_dir / "config.yaml").write_text(text)  # the resolved config, saved with the run
+    atomic_write(run_dir / "config.yaml", text)  # the resolved config, saved with the run
     try:
         train(cfg, run_dir, text)
     except (ConfigError, CheckpointError, ResumeError) as e:

@@ -48,6 +48,10 @@ class AugmentConfig:
     brightness: Tuple[float, float] = (-0.1, 0.1)  # additive shift, fraction of 255
     contrast: Tuple[float, float] = (0.75, 1.33)  # factor about the clip's mean intensity
 
+    # where the student view is rendered (augment.device_view): cpu = numpy/cv2 in the data path;
+    # cuda = the batch carries the source crop + parameters, warp and JPEG run in torch on the GPU
+    device: str = "cpu"
+
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
@@ -98,6 +102,12 @@ class AugmentConfig:
         lo, _ = _range(self, "contrast")
         if lo <= 0:
             _fail("contrast", f"must be > 0, got {self.contrast}")
+        if self.device not in ("cpu", "cuda"):
+            _fail("device", f"must be cpu or cuda, got {self.device!r}")
+        on = [n for n in ("blur_p", "noise_p", "color_p", "brightness_p") if getattr(self, n) > 0]
+        if self.device != "cpu" and on:
+            _fail("device", f"device={self.device} renders the warp and JPEG only; set {', '.join(on)} to 0 "
+                            "or use device=cpu")
 
     def affine_ranges(self) -> dict:
         """Keyword ranges for affine.sample_affine / sample_affine_path."""

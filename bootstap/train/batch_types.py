@@ -12,12 +12,27 @@ import torch
 
 
 @dataclasses.dataclass
+class StudentSource:
+    """What the device renders the student views from (augment.device != cpu)."""
+
+    crops: list  # per clip: uint8 [T, h_i, w_i, 3], the part of the source clip the view reads
+    matrices: torch.Tensor  # float64 [B, T, 3, 3]: crop raster (x, y) -> student raster (x, y)
+    quality: torch.Tensor  # int64 [B, T]: JPEG quality per frame, -1 = no JPEG
+    out_size: tuple  # (h, w) of the view
+    antialias: bool = True
+
+    def to(self, device: torch.device, non_blocking: bool = False) -> "StudentSource":
+        return dataclasses.replace(self, crops=[c.to(device, non_blocking=non_blocking) for c in self.crops])
+
+
+@dataclasses.dataclass
 class RealBatch:
     teacher_video: torch.Tensor  # [B, T, h, w, 3] in [-1, 1]: clean full frame at model size
-    student_video: torch.Tensor  # [B, T, h, w, 3] in [-1, 1]: warped + corrupted view
+    student_video: torch.Tensor | None  # [B, T, h, w, 3] in [-1, 1]: warped + corrupted view (None until rendered)
     matrices: torch.Tensor  # [B, T, 3, 3]: teacher raster (x, y) -> student raster (x, y)
     weight: torch.Tensor  # [B]: 0 for a bad clip (kept in the batch so ranks stay in step)
     frame_valid: torch.Tensor  # bool [B, T]: False on padded frames (data.pad_short), never supervised
+    student_source: StudentSource | None = None  # set instead of student_video when the device renders it
 
 
 @dataclasses.dataclass
@@ -38,6 +53,8 @@ class Batch:
         def move(x):
             if x is None:
                 return None
-            return type(x)(**{k: v.to(device, non_blocking=True) for k, v in dataclasses.asdict(x).items()})
+            # shallow (dataclasses.asdict would deep-copy every tensor first)
+            return type(x)(**{f.name: None if getattr(x, f.name) is None else getattr(x, f.name).to(device, non_blocking=True)
+                              for f in dataclasses.fields(x)})
 
         return Batch(move(self.real), move(self.syn))

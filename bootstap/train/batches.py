@@ -21,6 +21,7 @@ from bootstap.data.synthetic import SyntheticConfig, SyntheticRealSource, Synthe
 from bootstap.data.sources import build_clip_source
 from bootstap.data.types import ClipSampling, LabeledClip
 from bootstap.train.batch_types import Batch, RealBatch, SynBatch
+from bootstap.train.device_views import deferred_real_batch, prepare_real_deferred
 from model.frames import queries_to_model, resize_frames, to_model_range, tracks_to_model
 
 log = logging.getLogger(__name__)
@@ -115,6 +116,7 @@ class BatchMaker:
         self.image_size, self.n_real, self.n_syn = tuple(image_size), n_real, n_syn
         self.num_queries = d.num_queries
         self.pipeline = ViewPipeline(dataclasses.replace(aug, out_size=tuple(image_size)))
+        self.defer_views = aug.device != "cpu"  # the training process renders them (train.device_views)
         self.real = build_real_source(d, image_size, seed, rank, world) if n_real else None
         self.syn = build_syn_source(d, image_size, seed, rank, world) if n_syn else None
         self._real_it = self._syn_it = None
@@ -146,9 +148,10 @@ class BatchMaker:
         real = syn = None
         if self.n_real:
             clips = [self._next("real") for _ in range(self.n_real)]
-            items = [prepare_real(c.frames, self.image_size, self.pipeline, self.rng, c.valid) for c in clips]
+            prep = prepare_real_deferred if self.defer_views else prepare_real
+            items = [prep(c.frames, self.image_size, self.pipeline, self.rng, c.valid) for c in clips]
             self.bad_clips += sum(1 for i in items if i["weight"] == 0)
-            real = RealBatch(
+            real = deferred_real_batch(items, self.image_size) if self.defer_views else RealBatch(
                 teacher_video=to_model_range(np.stack([i["teacher"] for i in items])),
                 student_video=to_model_range(np.stack([i["student"] for i in items])),
                 matrices=torch.from_numpy(np.stack([i["matrices"] for i in items])),

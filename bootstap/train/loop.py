@@ -27,6 +27,7 @@ from bootstap.runtime.metric_log import MetricLogger
 from bootstap.train import checkpointing as ckpt
 from bootstap.train.batches import BatchMaker, Feed
 from bootstap.train.build import autocast_dtype, build_state, pick_device
+from bootstap.train.device_views import render_student_views
 from bootstap.train.state import RngState, digest
 from bootstap.train.step import StepConfig, train_step
 from bootstap.train.train_config import TrainConf, validate
@@ -133,7 +134,7 @@ def _train(cfg: TrainConf, run_dir: Path, config_yaml: str, device: torch.device
                 break
             t0 = time.perf_counter()
             micro, skipped = feed.next(state.step)
-            micro = [b.to(device) for b in micro]
+            micro = [render_student_views(b.to(device), cfg.augment.device) for b in micro]  # no-op on augment.device=cpu
             t_data = time.perf_counter() - t0
             metrics = train_step(state, micro, scfg)
             metrics["data_skipped"] = float(skipped)

@@ -32,3 +32,5 @@ channel_gain: [0.9, 1.1]
 brightness_p: 0.0
 brightness: [-0.1, 0.1]
 contrast: [0.75, 1.33]
+
+device: cpu  # cpu | cuda: render warp + JPEG on the GPU just before the step (no blur/noise/colour then)

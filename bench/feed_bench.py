@@ -1,12 +1,14 @@
 """Feeding a GPU (issue 15 §5): the data path's clips/s against what one GPU consumes at TAPNext-B.
 
-    python bench/feed_bench.py                 # FLOPs, real stream x {T24, T48} x {0, 1, 2 workers} x augment.device, generator
+    python bench/feed_bench.py                 # FLOPs; real stream x {T24, T48} x {0, 1, 2 workers} x augment.device
     python bench/feed_bench.py --short         # the same, fewer clips (a few minutes on a busy 2-core machine)
     python bench/feed_bench.py --gpu-render    # CUDA only: the student-view render on the GPU (bench/gpu_feed.sh)
     python bench/feed_bench.py --json out.json --videos DIR --workers 0 1 2 4
 
 FLOPs: `torch.utils.flop_counter.FlopCounterMode` over a TAPNext-B built under `FakeTensorMode` (no
-memory, no arithmetic: shapes only), batch 1, 256x256, Q=256, bf16 autocast, at each T: the teacher
+memory, no arithmetic: shapes only; attention through the math SDPA backend so that its matmuls are
+counted, which makes the forward equal bench/costs.forward_flops exactly), batch 1, 256x256, Q=256,
+bf16 autocast, at each T: the teacher
 forward (no_grad; the recipe's cycle filter runs it twice) and the student forward + backward with
 the per-layer loss heads and activation checkpointing (conf/model/tapnext_b.yaml), so the backward
 recomputes the forward. T=2, 4, 8 are counted too to show the count is linear in T.
@@ -55,6 +57,7 @@ IMAGE = (256, 256)
 def count_flops(ts: list[int]) -> dict[int, dict[str, float]]:
     """{T: {teacher_fwd, student_train}} FLOPs of one clip, counted on fake tensors."""
     from torch._subclasses.fake_tensor import FakeTensorMode
+    from torch.nn.attention import SDPBackend, sdpa_kernel
     from torch.utils.flop_counter import FlopCounterMode
 
     from model.tapnext import TAPNextConfig
@@ -63,8 +66,8 @@ def count_flops(ts: list[int]) -> dict[int, dict[str, float]]:
     with mode:
         model = TAPNextConfig(use_checkpointing=True).build()
     out = {}
-    for t in ts:
-        with mode:
+    for t in ts:  # the math SDPA backend: the counter sees attention's matmuls (it skips the fused CPU kernel)
+        with mode, sdpa_kernel([SDPBackend.MATH]):
             video, q = torch.zeros(1, t, *IMAGE, 3), torch.zeros(1, B["Q"], 3)
             with FlopCounterMode(display=False) as fc:
                 with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
@@ -205,7 +208,8 @@ def main(argv: list[str] | None = None) -> int:
             out["flops"] = {t: {**v, **gpu_figures(v)} for t, v in fl.items()}
             lin = {t: v["student_train"] / t for t, v in fl.items()}
             out["flops_linear_in_T"] = max(lin.values()) / min(lin.values()) - 1  # 0 = exactly linear
-            out["analytic_forward"] = {t: forward_flops({**B}, t) for t in args.frames}
+            out["analytic_forward"] = {t: forward_flops({**B}, t) for t in fl}
+            out["counted_vs_analytic_forward"] = max(abs(fl[t]["teacher_fwd"] / out["analytic_forward"][t] - 1) for t in fl)
         rows = []
         for t in args.frames:
             for w in args.workers:
@@ -225,7 +229,8 @@ def report(out: dict, frames: list[int]) -> None:
     m = out["machine"]
     print(f"{m['date']}, nproc {m['nproc']}, loadavg {tuple(round(x, 1) for x in m['loadavg'])}, torch {m['torch']}")
     if "flops" in out:
-        print(f"FLOPs per clip, TAPNext-B 256x256 Q256 (linear in T within {out['flops_linear_in_T']:.1e}):")
+        print(f"FLOPs per clip, TAPNext-B 256x256 Q256 (linear in T within {out['flops_linear_in_T']:.1e}; counted "
+              f"forward = analytic within {out['counted_vs_analytic_forward']:.1e}):")
         print("| T | teacher fwd TF | student fwd+bwd TF | teacher+student TF | GPU clips/s at 40% of 989 | "
               "recipe (2 teacher passes) TF, clips/s | real clips/s with 1:1 synthetic |")
         print("|---|---|---|---|---|---|---|")

@@ -54,7 +54,7 @@ class Batch:
             if x is None:
                 return None
             # shallow (dataclasses.asdict would deep-copy every tensor first)
-            return type(x)(**{f.name: None if getattr(x, f.name) is None else getattr(x, f.name).to(device, non_blocking=True)
-                              for f in dataclasses.fields(x)})
+            vals = {f.name: getattr(x, f.name) for f in dataclasses.fields(x)}
+            return type(x)(**{k: None if v is None else v.to(device, non_blocking=True) for k, v in vals.items()})
 
         return Batch(move(self.real), move(self.syn))

@@ -134,7 +134,7 @@ def _train(cfg: TrainConf, run_dir: Path, config_yaml: str, device: torch.device
                 break
             t0 = time.perf_counter()
             micro, skipped = feed.next(state.step)
-            micro = [render_student_views(b.to(device), cfg.augment.device) for b in micro]  # no-op on augment.device=cpu
+            micro = [render_student_views(b.to(device), cfg.augment.device) for b in micro]  # augment.device=cpu: as is
             t_data = time.perf_counter() - t0
             metrics = train_step(state, micro, scfg)
             metrics["data_skipped"] = float(skipped)

@@ -147,3 +147,20 @@ def test_device_view_on_cuda_matches_cpu(video):
         gpu = render_views([c], [mats], [p.jpeg_quality], OUT, device="cuda")
         assert gpu.device.type == "cuda"
         assert psnr(gpu[0].cpu().numpy(), cpu) > 30  # nvjpeg vs libjpeg, float resize vs uint8 resize
+
+
+def test_train_cli_with_device_views(tmp_path):
+    """The real CLI on the tiny debug run: augment.device=cuda renders in the loop (here on the CPU)."""
+    import math
+
+    from train_runs import TINY_OVERRIDES, losses, run_cli
+
+    run = tmp_path / "run"
+    p = run_cli(["train", *TINY_OVERRIDES, "augment.device=cuda", f"hydra.run.dir={run}"], cwd=tmp_path)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert losses(run) and all(math.isfinite(v) for v in losses(run))
+    if not torch.cuda.is_available():
+        assert (p.stdout + p.stderr).count("no CUDA device; student views are rendered in torch on the CPU") == 1
+    bad = run_cli(["train", *TINY_OVERRIDES, "augment=strong", "augment.device=cuda",
+                   f"hydra.run.dir={tmp_path / 'bad'}"], cwd=tmp_path)
+    assert bad.returncode != 0 and "blur_p" in bad.stderr + bad.stdout

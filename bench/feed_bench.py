@@ -156,25 +156,26 @@ def measure(videos, t: int, device: str, real: bool, workers: int, clips: int) -
             "clips_per_core_s": clips / cpu, "shape": "x".join(map(str, shape))}
 
 
-def gpu_render(videos, clips: int) -> list[dict]:
-    """The device share of augment.device=cuda: render_student_views on CUDA, per real clip."""
+def gpu_render(videos, clips: int, device: str = "cuda") -> list[dict]:
+    """The device share of augment.device=cuda: render_student_views on `device`, per real clip."""
     from bootstap.train.device_views import render_student_views
 
-    dev = torch.device("cuda")
+    dev = torch.device(device)
+    sync = torch.cuda.synchronize if dev.type == "cuda" else (lambda: None)
     rows = []
     for t in (24, 48):
         maker = _maker(videos, t, "cuda", True)
         batches = [maker.next_batch() for _ in range(clips)]
         for b in batches[:2]:
-            render_student_views(b.to(dev), "cuda")
-        torch.cuda.synchronize()
+            render_student_views(b.to(dev), device)
+        sync()
         t0 = time.perf_counter()
         for b in batches:
-            render_student_views(b.to(dev), "cuda")
-        torch.cuda.synchronize()
+            render_student_views(b.to(dev), device)
+        sync()
         dt = time.perf_counter() - t0
         rows.append({"T": t, "gpu_render_clips_per_s": clips / dt, "ms_per_clip": 1e3 * dt / clips,
-                     "gpu": torch.cuda.get_device_name()})
+                     "device": torch.cuda.get_device_name() if dev.type == "cuda" else "cpu"})
     return rows
 
 
@@ -188,6 +189,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--skip-flops", action="store_true")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
+    if args.gpu_render and not torch.cuda.is_available():
+        print("feed_bench --gpu-render: no CUDA device here", file=sys.stderr)
+        return 2
     _one_thread()
     clips = 4 if args.short else 12
     out: dict = {"machine": {"nproc": os.cpu_count(), "loadavg": os.getloadavg(),
@@ -197,9 +201,6 @@ def main(argv: list[str] | None = None) -> int:
         vids = data_bench.make_videos(Path(tmp))
         folder = vids[0].parent
         if args.gpu_render:
-            if not torch.cuda.is_available():
-                print("feed_bench --gpu-render: no CUDA device here", file=sys.stderr)
-                return 2
             out["gpu_render"] = gpu_render(folder, clips)
             print(json.dumps(out["gpu_render"], indent=1))
             return 0

@@ -19,6 +19,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from bootstap.data import remote
 from bootstap.data.inputs import sniff
 from bootstap.data.sampling import estimate_fps
 
@@ -150,7 +151,13 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     path = args.file
     is_bag = sniff(path) == "bag"
-    problem = ("no such file" if not Path(path).exists() else None if is_bag else
+    try:
+        exists = remote.exists(path) if remote.is_url(path) else Path(path).exists()
+    except remote.RemoteError as e:
+        print(f"bootstap inspect: error: {e}", file=sys.stderr)
+        return 2
+    local = not remote.is_url(path)
+    problem = ("no such file" if not exists else None if is_bag or not local else
                "is a folder (inspect takes one file)" if Path(path).is_dir() else
                "empty file (0 bytes)" if Path(path).stat().st_size == 0 else
                "a tar shard (inspect reads MCAP logs, bags and videos; the shard's clips are listed in its ingest manifest)"
@@ -162,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
         if is_bag:
             d = describe_recording(path, "bag")
         else:
-            with open(path, "rb") as f:
+            with remote.open_read(path) as f:
                 magic = f.read(8)
             is_mcap = magic == MCAP_MAGIC or Path(path).suffix.lower() == ".mcap"
             d = describe_recording(path) if is_mcap else describe_video(path)

@@ -24,7 +24,7 @@ from typing import Any
 
 from bootstap.data.inputs import MANIFEST_NAME as MANIFEST
 from bootstap.data.inputs import paths_of
-from model.files import atomic_write_json
+from bootstap.data import remote
 
 
 def is_manifest(path: str | os.PathLike) -> bool:
@@ -47,14 +47,14 @@ def stamp(manifest: dict[str, Any], prev: dict[str, Any] | None) -> dict[str, An
 def write_manifest(path: str | os.PathLike, manifest: dict[str, Any], prev: dict[str, Any] | None) -> dict[str, Any]:
     """Stamp (`stamp`) and write atomically; returns what was written (the next call's `prev`)."""
     out = stamp(manifest, prev)
-    atomic_write_json(path, out, indent=1, sort_keys=True)
+    remote.write_json(path, out, indent=1, sort_keys=True)  # a local temp + rename, or one PUT
     return out
 
 
 def read_manifest(path: str | os.PathLike) -> dict[str, Any]:
     """The manifest at `path`; `ValueError` naming the file when it is not a readable manifest."""
     try:
-        m = json.loads(Path(path).read_text())
+        m = json.loads(remote.read_text(path))
     except (OSError, ValueError) as e:
         raise ValueError(f"{path}: unreadable manifest ({type(e).__name__}: {e})"[:300]) from None
     if not isinstance(m, dict) or not isinstance(m.get("shards"), list):
@@ -65,10 +65,10 @@ def read_manifest(path: str | os.PathLike) -> dict[str, Any]:
 def shard_list(path: str | os.PathLike) -> tuple[int, list[str]]:
     """(version, shard paths in (added, name) order) of the manifest at `path`; names are relative to its folder."""
     m = read_manifest(path)
-    folder = Path(path).parent
+    folder = remote.parent(path)
     version = int(m.get("version", 1))
     shards = sorted(m["shards"], key=lambda s: (int(s.get("added", 1)), s["name"]))
-    return version, [str(folder / s["name"]) for s in shards]
+    return version, [remote.join(folder, s["name"]) for s in shards]
 
 
 def list_shards(specs: list[str], on_missing) -> tuple[dict[str, int], list[str]]:

@@ -26,7 +26,8 @@ from typing import Callable, Iterator
 import av
 import numpy as np
 
-from bootstap.data.av_io import to_rgb
+from bootstap.data import remote
+from bootstap.data.av_io import open_input, to_rgb
 from bootstap.data.sampling import select_indices
 from bootstap.data.types import ClipSampling
 
@@ -97,7 +98,7 @@ class Packets:
 
 def packets(path: str | os.PathLike) -> Packets:
     """Demux the first video stream (no decoding); raises ValueError without a video stream."""
-    with av.open(os.fspath(path)) as c:
+    with open_input(path) as c:
         if not c.streams.video:
             raise ValueError("no video stream")
         s = c.streams.video[0]
@@ -168,7 +169,7 @@ def good_frames(path: str | os.PathLike, index: Packets | None = None,
         good[j] = True
         return j
 
-    with av.open(path) as c:
+    with open_input(path) as c:
         s = c.streams.video[0]
         try:
             for pkt in c.demux(s):
@@ -223,7 +224,7 @@ INSPECT_DECODE_BYTES = 512 << 20  # `inspect` decodes files up to this size in f
 def decode_summary(path: str | os.PathLike, max_bytes: int = INSPECT_DECODE_BYTES) -> dict:
     """For `inspect`: how many frames really decode. Files over ``max_bytes`` are not decoded (cost); the
     result then says so and the frame count stays the container's claim."""
-    size = os.path.getsize(path)
+    size = remote.stat(path)[0]
     if size > max_bytes:
         return {"decoded": False, "decode_note": f"frames as the container claims: not decoded (the file is "
                                                   f"{size / 2**20:.0f} MB, over the {max_bytes >> 20} MB inspect decodes)"}

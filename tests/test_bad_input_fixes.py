@@ -376,7 +376,7 @@ def test_track_errors_name_the_file(tmp_path, tiny_ckpt, capsys):
     for path, why in cases.items():
         assert cli(["track", str(path), "--checkpoint", str(tiny_ckpt), "--out", str(tmp_path / "o")]) == 2
         (line,) = capsys.readouterr().err.strip().splitlines()
-        assert line == f"bootstap track: error: {path}: {why}" or line.startswith(f"bootstap track: error: {path}: {why}"), line
+        assert line.startswith(f"bootstap track: error: {path}: {why}"), line
 
 
 @pytest.mark.parametrize("name, stop", [("cut40", "the file ends early"), ("middle", "does not decode")])

@@ -125,6 +125,9 @@ def test_run_starts_cut_only_good_runs():
     ts = np.arange(30) / 10
     assert run_starts(ts, good, ClipSampling(length=4)) == [0, 6, 10, 18, 22, 26]
     assert run_starts(ts, good, ClipSampling(length=4, stride=2)) == [6, 18]  # 6..12, 18..24 (0..6 holds 5)
+    short = np.array([False, True, True, True, True])  # 4 good frames, no full 8-frame clip
+    assert run_starts(ts[:5], short, ClipSampling(length=8)) == []
+    assert run_starts(ts[:5], short, ClipSampling(length=8, pad_short=True)) == [1]  # padded, as clip_starts does
 
 
 def test_ingest_cuts_clips_around_the_damage_and_reports_it(mp4s, tmp_path, capsys):

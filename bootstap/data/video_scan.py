@@ -202,9 +202,13 @@ def run_starts(timestamps: np.ndarray, good: np.ndarray, sampling: ClipSampling)
     i = _next_good(good, 0)
     while i is not None:
         sel = select_indices(ts, sampling, start_index=i)
-        if sel is None or not sel.valid.all():
+        if sel is None:
             break
         hi = int(sel.indices.max())
+        if not sel.valid.all():  # the stream ends inside this clip: padded only when no full clip fits (`clip_starts`)
+            if sampling.pad_short and not out and good[i:hi + 1].all():
+                out.append(i)
+            break
         bad = np.flatnonzero(~good[i:hi + 1])
         if len(bad):
             i = _next_good(good, i + int(bad[0]) + 1)

@@ -5,7 +5,7 @@ schema, message encoding, pixel encoding/format, message count, frame size, rate
 of the chosen clock), time span and which clock was used; topics that cannot be used (depth,
 unsupported, or whose first frames do not decode) with the reason; and any damage (truncated
 recording). Video: codec, size, fps, frames, duration. The frame count of a video is the number
-of frames that really decode: files up to 512 MB are decoded in full (`video_scan.decode_summary`;
+of frames that really decode: files up to 128 MB are decoded in full (`video_scan.decode_summary`;
 a truncated or damaged file shows "24 (claims 64)" and a line on the damage); larger files show
 the container's claim and say that they were not decoded. A missing or unreadable file prints one
 line naming it and exits with code 2.
@@ -69,7 +69,7 @@ def describe_recording(path: str, kind: str = "mcap") -> dict[str, Any]:
 
 
 DECODE_PROBE = 3  # frames decoded per topic before it is listed as usable
-INSPECT_DECODE_MB = 512  # = video_scan.INSPECT_DECODE_BYTES, kept here so that rendering imports no decoder
+INSPECT_DECODE_MB = 128  # = video_scan.INSPECT_DECODE_BYTES, kept here so that rendering imports no decoder
 
 
 def _decode_problem(mf: Any, idx: Any, read_frames: Any) -> str | None:

@@ -222,7 +222,9 @@ def run_starts(timestamps: np.ndarray, good: np.ndarray, sampling: ClipSampling)
     return out
 
 
-INSPECT_DECODE_BYTES = 512 << 20  # `inspect` decodes files up to this size in full (about 10 s of CPU per 100 MB of H.264)
+# `inspect` decodes files up to this size in full: H.264 decoded at 3.4 MB/s here (the five shared videos, 368x480 to
+# 1296x720, on the shared 2-core CPU at load 2.7), so the largest file decoded costs about 40 s
+INSPECT_DECODE_BYTES = 128 << 20
 
 
 def decode_summary(path: str | os.PathLike, max_bytes: int = INSPECT_DECODE_BYTES) -> dict:

@@ -298,17 +298,18 @@ def test_damaged_bags_give_one_line_and_training_skips_them(tmp_path, capsys):
     for p, why in ((zero, "not a readable ROS 1 bag: File"), (cut, "not a readable ROS 1 bag: "),
                    (cut2, "not a readable ROS 2 bag (sqlite3): ")):
         assert inspect_main([str(p)]) == 2
-        assert _one_line(capsys).startswith(f"bootstap inspect: {p}: cannot read ({why}")
+        assert _one_line(capsys).startswith(f"bootstap inspect: error: {p}: cannot read ({why}")
         assert cli(["track", str(p), "0,5,5"]) == 2
-        assert _one_line(capsys).startswith(f"bootstap track: {p}: {why}")
+        assert _one_line(capsys).startswith(f"bootstap track: error: {p}: {why}")
     assert inspect_main([str(chatter)]) == 0  # a bag without images: listed, with nothing to use
     out = capsys.readouterr().out
     assert "no usable camera topics" in out and "1 other (non-camera) topics" in out
     assert cli(["track", str(chatter), "0,5,5", "--topic", "/chatter"]) == 2
-    assert _one_line(capsys) == f"bootstap track: {chatter}: topic /chatter holds std_msgs/String messages, not images (camera topics: none)"
-    assert cli(["track", str(frame), "0,5,5", "--topic", "/cam/jpeg"]) == 2  # a corrupt frame: file, topic, message
-    line = _one_line(capsys)
-    assert line.startswith(f"bootstap track: {frame}: topic /cam/jpeg: ") and "message 3" in line
+    assert _one_line(capsys) == f"bootstap track: error: {chatter}: topic /chatter holds std_msgs/String messages, not images (camera topics: none)"
+    # a corrupt frame: tracked up to it (issue 16), with a note naming the file, topic and message
+    assert cli(["track", str(frame), "0,5,5", "--topic", "/cam/jpeg", "--out", str(tmp_path / "t")]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if "does not decode" in x)
+    assert line.startswith(f"bootstap track: {frame}: topic /cam/jpeg: frame 3 (message 3) does not decode"), line
 
     s = ClipSampling(length=4, random_start=False)
     src = build_clip_source([str(p) for p in (zero, cut, cut2, chatter, frame)], s)

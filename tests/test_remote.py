@@ -210,7 +210,7 @@ def test_video_and_mcap_read_from_s3_give_the_local_frames(s3, media, capsys):
             outs.append(capsys.readouterr().out.replace(path, "PATH"))
         assert outs[0] == outs[1] and "PATH" in outs[0]
     assert inspect([f"s3://{BUCKET}/media/none.mp4"]) == 2
-    assert capsys.readouterr().err.strip() == f"bootstap inspect: s3://{BUCKET}/media/none.mp4: no such file"
+    assert capsys.readouterr().err.strip() == f"bootstap inspect: error: s3://{BUCKET}/media/none.mp4: no such file"
 
 
 def test_memory_and_file_urls(media, tmp_path):

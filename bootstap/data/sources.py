@@ -15,10 +15,11 @@ import logging
 import os
 from typing import Any, Iterable, Iterator, Sequence
 
-from bootstap.data.inputs import by_kind, classify
+from bootstap.data.inputs import by_kind, classify, classify_lenient
 from bootstap.data.types import ClipSampling, NoUsableData, SkipLog
 
 log = logging.getLogger(__name__)
+_WARNED: set[str] = set()  # empty-folder warnings already given
 
 
 class RoundRobin:
@@ -90,9 +91,15 @@ def build_clip_source(specs: Iterable[str | os.PathLike], sampling: ClipSampling
     """The clip stream of the user's specs; `inputs.InputError` names a spec that matches nothing.
 
     One kind of input gives its source itself (its state_dict is the source's), several a `RoundRobin`.
-    ``refresh_every`` > 0: the shard source keeps the specs that hold shards and re-reads them (`set_step`)."""
+    ``refresh_every`` > 0: the shard source keeps the specs that hold shards and re-reads them (`set_step`).
+    A folder with nothing in it among other inputs is one warning, not an error."""
     specs = list(specs)
-    groups = by_kind(classify(specs, what=what))
+    found, empty = classify_lenient(specs, what=what)
+    for e in empty:  # said once per process (the source is built for training and for held-out data)
+        if str(e) not in _WARNED:
+            _WARNED.add(str(e))
+            log.warning("%s; reading the other inputs", e)
+    groups = by_kind(found)
     kw = dict(seed=seed, rank=rank, world_size=world_size)
     sources: list[Any] = []
     videos = groups.get("video", []) + groups.get("frames", [])
@@ -105,7 +112,9 @@ def build_clip_source(specs: Iterable[str | os.PathLike], sampling: ClipSampling
 
         shard_specs = groups["shards"]
         if refresh_every > 0:  # globs and folders are expanded again at each refresh
-            shard_specs = [os.fspath(s) for s in specs if any(i.kind == "shards" for i in classify([s], what=what))]
+            empty_specs = {e.spec for e in empty}
+            shard_specs = [os.fspath(s) for s in specs if os.fspath(s) not in empty_specs
+                           and any(i.kind == "shards" for i in classify([s], what=what))]
         sources.append(ShardClipSource(shard_specs, sampling=sampling, refresh_every=refresh_every, **kw))
     recordings = groups.get("mcap", []) + groups.get("bag", [])  # MCAP logs and ROS bags: one source
     if recordings:

@@ -20,9 +20,15 @@ stream (frames in natural sorted order, ``frame_2`` before ``frame_10``; timesta
   is cached per stream. A clip decodes from the keyframe before its first frame up to its
   last frame, converting only the frames it uses.
 * Cutting (stride / fps resampling / padding / max_side) is `bootstap.data.sampling`.
-* Bad streams (unreadable, empty, no video stream, too short, decode errors) are skipped
-  through `SkipLog`, one warning each; no usable stream at all raises a ValueError naming
-  the inputs at the first iteration.
+* Bad streams (unreadable, empty, no video stream, too short) are skipped through `SkipLog`,
+  one warning each; no usable stream at all raises a ValueError naming the inputs at the first
+  iteration.
+* Damaged streams cost only their bad frames: the first clip that fails to decode (or a probe
+  that finds fewer packets than the container claims: a truncated file) makes the source decode
+  the whole stream once (`video_scan.scan`; image folders: every image), with one SkipLog line
+  saying how many frames were dropped and where. From the next epoch on, the stream's clips are
+  cut from its runs of good consecutive frames; in the epoch of the discovery, planned clips
+  that hold a bad frame are passed over (`stream_damage.DamageBook`, part of the state).
 
 Not handled: display-matrix rotation (phone videos come out as stored), non-first video
 streams, and audio.
@@ -38,14 +44,17 @@ import re
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Sequence
 
-import cv2
 import numpy as np
 
-from bootstap.data.av_io import open_input, to_rgb
+from bootstap.data import remote
+from bootstap.data.av_io import describe_error, open_input, to_rgb
+from bootstap.data.image_decode import decode_compressed
 from bootstap.data.inputs import IMAGE_EXTS, paths_of
 from bootstap.data.partition import SlotSource
-from bootstap.data.sampling import clip_starts, cut_clip, resize_max_side, select_indices
+from bootstap.data.sampling import cut_clip, resize_max_side, select_indices
 from bootstap.data.types import Clip, ClipSampling, NoUsableData
+from bootstap.data.stream_damage import DamageBook
+from bootstap.data.video_scan import VideoScan, scan
 
 log = logging.getLogger(__name__)
 
@@ -77,6 +86,7 @@ class StreamInfo:
     timestamps: np.ndarray  # float64 [N] seconds, ascending
     pts: np.ndarray | None = None  # int64 [N] container pts (video files with packet pts)
     images: list[str] | None = None  # frame files (image folders)
+    claimed: int | None = None  # frame count the container header states, less edit-list cuts (video files)
 
     @property
     def num_frames(self) -> int:
@@ -84,12 +94,15 @@ class StreamInfo:
 
 
 def _probe_video(path: str) -> StreamInfo:
+    if not remote.is_url(path) and os.path.getsize(path) == 0:
+        raise StreamError("empty file (0 bytes)")
     try:
         with open_input(path) as c:
             if not c.streams.video:
                 raise StreamError("no video stream")
             s = c.streams.video[0]
             tb = s.time_base
+            claimed = int(s.frames) or None
             pts: list[int] = []
             no_pts = False
             first = False
@@ -97,6 +110,7 @@ def _probe_video(path: str) -> StreamInfo:
                 # flush packets carry nothing; "discard" packets are cut by an edit list (mp4/mov)
                 # and never come out of the decoder
                 if pkt.size == 0 or getattr(pkt, "is_discard", False):
+                    claimed = claimed - 1 if claimed and pkt.size else claimed  # the claim counts edit-list cuts
                     continue
                 if pkt.pts is None:
                     no_pts = True
@@ -109,7 +123,7 @@ def _probe_video(path: str) -> StreamInfo:
     except StreamError:
         raise
     except Exception as e:  # PyAV raises many types for damaged files: all mean "unreadable"
-        raise StreamError(f"unreadable: {type(e).__name__}: {e}") from None
+        raise StreamError(f"unreadable: {describe_error(e)}") from None
     if not pts and not no_pts:
         raise StreamError("no frames")
     if not first:
@@ -118,7 +132,7 @@ def _probe_video(path: str) -> StreamInfo:
         return _probe_by_decoding(path)
     uniq = np.unique(np.asarray(pts, dtype=np.int64))
     ts = uniq.astype(np.float64) * (tb.numerator / tb.denominator)
-    return StreamInfo(path=path, timestamps=ts, pts=uniq)
+    return StreamInfo(path=path, timestamps=ts, pts=uniq, claimed=claimed)
 
 
 def _probe_by_decoding(path: str) -> StreamInfo:
@@ -135,12 +149,22 @@ def _probe_by_decoding(path: str) -> StreamInfo:
     return StreamInfo(path=path, timestamps=np.arange(n, dtype=np.float64) / rate, pts=None)
 
 
+PROBE_IMAGES = 8
+
+
 def _probe_images(path: str, fps: float) -> StreamInfo:
     files = [str(p) for p in _image_files(Path(path))]
     if not files:
         raise StreamError("no image files")
-    if _read_image(files[0]) is None:
-        raise StreamError(f"unreadable image {Path(files[0]).name}")
+    errors = []
+    for f in files[:PROBE_IMAGES]:  # one bad first image does not refuse the folder (its frame is dropped later)
+        try:
+            read_image(f)
+            break
+        except StreamError as e:
+            errors.append(str(e))
+    else:
+        raise StreamError(errors[0] if len(files) == 1 else f"none of the first {len(errors)} images decodes ({errors[0]})")
     return StreamInfo(path=path, timestamps=np.arange(len(files), dtype=np.float64) / fps, images=files)
 
 
@@ -151,9 +175,31 @@ def probe(path: str, image_fps: float = 30.0) -> StreamInfo:
     return _probe_video(path)
 
 
-def _read_image(path: str) -> np.ndarray | None:
-    img = cv2.imread(path, cv2.IMREAD_COLOR)
-    return None if img is None else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+def read_image(path: str) -> np.ndarray:
+    """RGB uint8 of one frame file; its header size is checked before decoding. Raises `StreamError`."""
+    try:
+        with open(path, "rb") as f:
+            return decode_compressed(f.read())
+    except (OSError, ValueError) as e:
+        raise StreamError(f"unreadable image {Path(path).name}: {e}") from None
+
+
+def scan_stream(info: StreamInfo) -> VideoScan:
+    """Which frames of a stream decode: every frame of a video (`video_scan.scan`), every image of a folder."""
+    if info.images is None:
+        try:
+            return scan(info.path)
+        except Exception as e:
+            raise StreamError(f"unreadable: {type(e).__name__}: {e}") from None
+    good, errors = np.zeros(len(info.images), bool), []
+    for i, f in enumerate(info.images):
+        try:
+            read_image(f)
+            good[i] = True
+        except StreamError as e:
+            if len(errors) < 3:
+                errors.append(str(e))
+    return VideoScan(info.path, None, None, good, errors)
 
 
 def _decode_video(info: StreamInfo, wanted: Sequence[int]) -> dict[int, np.ndarray]:
@@ -173,9 +219,12 @@ def _decode_video(info: StreamInfo, wanted: Sequence[int]) -> dict[int, np.ndarr
                 s = c.streams.video[0]
                 if use_seek:
                     c.seek(int(info.pts[want[0]]), stream=s, backward=True, any_frame=False)
-                count = -1
+                count, started = -1, False
                 for fr in c.decode(s):
                     count += 1
+                    started = started or fr.key_frame  # frames before it (open-GOP leading B-frames) may lack refs
+                    if fr.is_corrupt and started:  # concealed damage: the frame is not what was recorded
+                        raise StreamError(f"decode error: corrupt frame at pts {fr.pts}")
                     if seekable:
                         if fr.pts is None:
                             continue
@@ -188,6 +237,8 @@ def _decode_video(info: StreamInfo, wanted: Sequence[int]) -> dict[int, np.ndarr
                         out[j] = to_rgb(fr)
                     if j >= hi:
                         break
+        except StreamError:
+            raise
         except Exception as e:
             raise StreamError(f"decode error: {type(e).__name__}: {e}") from None
         if len(out) == len(want):
@@ -200,13 +251,7 @@ def decode_frames(info: StreamInfo, wanted: Sequence[int]) -> dict[int, np.ndarr
     """Source frames by index (RGB uint8 [H,W,3]); raises `StreamError`."""
     if info.images is None:
         return _decode_video(info, wanted)
-    out = {}
-    for i in sorted(set(int(i) for i in wanted)):
-        img = _read_image(info.images[i])
-        if img is None:
-            raise StreamError(f"unreadable image {Path(info.images[i]).name}")
-        out[i] = img
-    return out
+    return {i: read_image(info.images[i]) for i in sorted(set(int(i) for i in wanted))}
 
 
 def read_video(path: str | os.PathLike, max_side: int | None = None, image_fps: float = 30.0) -> tuple[np.ndarray, np.ndarray]:
@@ -240,7 +285,8 @@ class VideoClipSource(SlotSource):
         self.seed, self.image_fps = int(seed), float(image_fps)
         self._all: list[str] | None = None
         self._probes: dict[str, StreamInfo | None] = {}  # None = failed probe / too short
-        self._bad: set[str] = set()  # failed while decoding a clip
+        self._bad: set[str] = set()  # failed while decoding a clip, and no frame of it decodes
+        self._damage = DamageBook(self.sampling, self._scan)  # streams with bad frames (stream_damage.py)
         self._plan: tuple[int, list[tuple[int, int]]] | None = None
 
     # ---- items, probes, plan --------------------------------------------------------
@@ -266,13 +312,25 @@ class VideoClipSource(SlotSource):
         if item not in self._probes:
             try:
                 info = probe(item, self.image_fps)
-                if not clip_starts(info.timestamps, self.sampling):
-                    raise StreamError(f"too short: {info.num_frames} frames for a {self.sampling.length}-frame clip")
+                if info.claimed is not None and info.claimed > info.num_frames:  # truncated: known before any epoch
+                    self._damage.add(item, -1)
+                    self._probes[item] = info
+                    self._skip(item, self._damage.reason(item))
+                if not self._damage.starts(item, info.timestamps, 0):
+                    good = f" ({self._damage.scan(item).decoded} decode)" if item in self._damage else ""
+                    raise StreamError(f"too short: {info.num_frames} frames{good} for a {self.sampling.length}-frame clip")
             except StreamError as e:
                 self._skip(item, str(e))
                 info = None
             self._probes[item] = info
         return self._probes[item]
+
+    def _scan(self, item: str) -> VideoScan:
+        info = self._probes[item]
+        try:
+            return scan_stream(info)
+        except StreamError as e:  # gone unreadable since its probe: no frame of it is good
+            return VideoScan(item, None, None, np.zeros(info.num_frames, bool), [str(e)])
 
     def plan(self, epoch: int) -> list[tuple[int, int]]:
         """(index into `items`, start frame) of this reader's clips of an epoch, in reading order."""
@@ -288,9 +346,11 @@ class VideoClipSource(SlotSource):
                 info = self.info(item)
                 if info is None:
                     continue
-                starts = clip_starts(info.timestamps, self.sampling)
+                shared = not self.by_unit
                 if self.sampling.random_start:
-                    starts = [select_indices(info.timestamps, self.sampling, rng).start for _ in starts]
+                    starts = self._damage.random_starts(item, info.timestamps, epoch, rng, shared)
+                else:
+                    starts = self._damage.starts(item, info.timestamps, epoch, shared)
                 out.extend((i, s) for s in starts)
             return out
 
@@ -316,6 +376,8 @@ class VideoClipSource(SlotSource):
         sel = select_indices(info.timestamps, self.sampling, start_index=start)
         if sel is None:
             raise StreamError(f"no clip at start {start}")
+        if self._damage.holds_bad(item, sel.indices):
+            raise StreamError("holds damaged frames")  # planned before the damage was known; said once already
         frames = decode_frames(info, sel.indices)
         try:
             clip = cut_clip(frames, info.timestamps, self.sampling, start_index=start, source=item)
@@ -341,10 +403,21 @@ class VideoClipSource(SlotSource):
             try:
                 clip = self.read_clip(item, start)
             except StreamError as e:
-                self._bad.add(item)
-                self._skip(item, str(e))
+                self._on_bad_clip(item, e)
                 continue
             yield clip
+
+    def _on_bad_clip(self, item: str, e: StreamError) -> None:
+        """A clip failed: find out once which frames of the stream decode; a stream with none is dropped."""
+        if item in self._damage:
+            return
+        sc = self._damage.scan(item)
+        if sc.decoded == 0 or sc.note() is None:  # nothing decodes, or a full decode sees no damage
+            self._bad.add(item)
+            self._skip(item, str(e) if sc.decoded == 0 else f"{e} (a full decode finds no damage)")
+            return
+        self._damage.add(item, self.epoch)
+        self._skip(item, self._damage.reason(item))
 
     def _skip(self, item: str, reason: str) -> None:
         # after a restore the skip log already holds this item: do not count or warn twice
@@ -356,12 +429,14 @@ class VideoClipSource(SlotSource):
 
     def state_dict(self) -> dict[str, Any]:
         return {"epoch": self.epoch, "pos": self.pos, "bad": sorted(self._bad), "skips": self.skips.state_dict(),
-                "items": self._fingerprint()}
+                "damaged": self._damage.state_dict(), "items": self._fingerprint()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         if state.get("items") not in (None, self._fingerprint()):
             log.warning("VideoClipSource: the file set differs from the checkpoint's; resume is not exact")
         self.epoch, self.pos = int(state["epoch"]), int(state["pos"])
         self._bad = set(state.get("bad", []))
+        self._damage.load_state_dict(state.get("damaged", {}))
+        self._plan = None
         if "skips" in state:
             self.skips.load_state_dict(state["skips"])

@@ -18,7 +18,7 @@ from omegaconf import MISSING
 
 from augment.config import AugmentConfig
 from bootstap.data import remote
-from bootstap.data.inputs import KINDS, InputError, classify, expand
+from bootstap.data.inputs import KINDS, InputError, classify, classify_lenient, expand
 from bootstap.train.losses import LossWeights
 from bootstap.train.pseudo_labels import PseudoLabelConfig
 
@@ -221,7 +221,7 @@ def validate(cfg: TrainConf, world_size: int = 1) -> None:
     remote.configure(d.storage)  # before anything reads a URL (this process and the ones it starts)
     for key, specs in (("data.real", d.real), ("data.held_out", d.held_out), ("data.texture_videos", d.texture_videos)):
         try:
-            classify(specs, kinds=("video", "frames") if key == "data.texture_videos" else KINDS, what=key)
+            classify_lenient(specs, kinds=("video", "frames") if key == "data.texture_videos" else KINDS, what=key)
         except InputError as e:
             raise ConfigError(str(e)) from None
     if d.synthetic == "realtex":

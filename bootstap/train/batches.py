@@ -21,6 +21,7 @@ from bootstap.data.synthetic import SyntheticConfig, SyntheticRealSource, Synthe
 from bootstap.data.sources import build_clip_source
 from bootstap.data.types import ClipSampling, LabeledClip
 from bootstap.train.batch_types import Batch, RealBatch, SynBatch
+from bootstap.train.checkpointing import ResumeError
 from model.frames import queries_to_model, resize_frames, to_model_range, tracks_to_model
 
 log = logging.getLogger(__name__)
@@ -111,14 +112,16 @@ class BatchMaker:
     """Draws per-rank batches: `real` real clips + `syn` synthetic clips each step."""
 
     def __init__(self, d: DataConf, aug: AugmentConfig, image_size: tuple[int, int], n_real: int, n_syn: int,
-                 seed: int, rank: int = 0, world: int = 1):
+                 seed: int, rank: int = 0, world: int = 1, worker: int | None = None):
         self.image_size, self.n_real, self.n_syn = tuple(image_size), n_real, n_syn
         self.num_queries = d.num_queries
         self.pipeline = ViewPipeline(dataclasses.replace(aug, out_size=tuple(image_size)))
         self.real = build_real_source(d, image_size, seed, rank, world) if n_real else None
         self.syn = build_syn_source(d, image_size, seed, rank, world) if n_syn else None
         self._real_it = self._syn_it = None
-        self.rng = np.random.default_rng([seed, rank, 17])
+        # augmentation stream; a DataLoader worker (bootstap/train/loader.py) gets its own
+        self.rng = np.random.default_rng([seed, rank, 17] if worker is None else [seed, rank, 17, worker])
+        self.last_clips: list[str] = []  # "source@start" of the last batch's real clips
         self.bad_clips = 0
         self.curriculum = [dict(stage) for stage in d.curriculum]
         self.base_syn_cfg = getattr(self.syn, "cfg", None)
@@ -146,6 +149,7 @@ class BatchMaker:
         real = syn = None
         if self.n_real:
             clips = [self._next("real") for _ in range(self.n_real)]
+            self.last_clips = [f"{c.source}@{c.start:g}" for c in clips]
             items = [prepare_real(c.frames, self.image_size, self.pipeline, self.rng, c.valid) for c in clips]
             self.bad_clips += sum(1 for i in items if i["weight"] == 0)
             real = RealBatch(
@@ -186,6 +190,15 @@ class BatchMaker:
         self._real_it = self._syn_it = None
 
 
+def check_num_workers(state: dict, num_workers: int) -> None:
+    """Refuse a data state taken with another `data.num_workers` (the split, hence the stream, depends on it)."""
+    saved = int(state.get("num_workers", 0))  # a Feed's state (the maker's) has no such key
+    if saved != num_workers:
+        raise ResumeError(f"data.num_workers={num_workers}, but the checkpoint's data state was written with "
+                          f"data.num_workers={saved}: resume with data.num_workers={saved}, or start a new "
+                          "hydra.run.dir")
+
+
 class Feed:
     """Batches for consecutive steps, optionally prepared `prefetch` steps ahead in a thread.
 
@@ -206,6 +219,7 @@ class Feed:
     def load_state_dict(self, state: dict) -> None:
         if self.next_step is not None:
             raise RuntimeError("Feed.load_state_dict after the first batch")
+        check_num_workers(state, 0)
         self.maker.load_state_dict(state)
 
     def _start(self, step: int) -> None:

@@ -25,8 +25,8 @@ from bootstap.runtime import dist, sharding, threads
 from bootstap.runtime.faults import kill_point
 from bootstap.runtime.metric_log import MetricLogger
 from bootstap.train import checkpointing as ckpt
-from bootstap.train.batches import BatchMaker, Feed
 from bootstap.train.build import autocast_dtype, build_state, pick_device
+from bootstap.train.loader import build_feed
 from bootstap.train.state import RngState, digest
 from bootstap.train.step import StepConfig, train_step
 from bootstap.train.train_config import TrainConf, validate
@@ -93,9 +93,8 @@ def _train(cfg: TrainConf, run_dir: Path, config_yaml: str, device: torch.device
     n_real = round(per_rank * cfg.data.real_ratio) if cfg.mode == "finetune" else 0
     # every rank gets the same data seed: the sources split their items by (rank, worker) index,
     # and the BatchMaker mixes the rank into its own augmentation generator
-    maker = BatchMaker(cfg.data, cfg.augment, core.image_size, n_real, per_rank - n_real, cfg.data.seed,
-                       info.rank, info.world_size)
-    feed = Feed(maker, cfg.optim.accum_steps, cfg.data.prefetch)
+    feed = build_feed(cfg.data, cfg.augment, core.image_size, n_real, per_rank - n_real, cfg.data.seed,
+                      info.rank, info.world_size, cfg.optim.accum_steps)  # in this process or data.num_workers
     rank_parts = {"data": feed, "rng": RngState(state.generator)}
 
     if info.is_main:

@@ -59,6 +59,10 @@ class DataConf:
     max_side: Optional[int] = 480  # decode cap for real video (longer side)
     pad_short: bool = False
     prefetch: int = 0  # steps of batches prepared ahead in a background thread (0 = inline); resume stays exact
+    # worker processes making the batches (bootstap/train/loader.py; 0 = in the training process); each worker
+    # reads its own share of the inputs and prepares max(1, prefetch) steps ahead; a checkpoint resumes only
+    # with the same value (the data split depends on it)
+    num_workers: int = 0
     seed: int = 0
     generator: Dict[str, Any] = field(default_factory=dict)  # SyntheticConfig overrides
     # synthetic-stream curriculum: [{until: STEP, <SyntheticConfig overrides, e.g. length, motion_scale>}, ...];
@@ -193,6 +197,8 @@ def validate(cfg: TrainConf, world_size: int = 1) -> None:
         raise ConfigError("data.clip_len and data.syn_clip_len must be >= 2 frames")
     if d.prefetch < 0:
         raise ConfigError(f"data.prefetch must be >= 0, got {d.prefetch}")
+    if d.num_workers < 0:
+        raise ConfigError(f"data.num_workers must be >= 0, got {d.num_workers}")
     if d.num_queries < 1:
         raise ConfigError(f"data.num_queries must be >= 1, got {d.num_queries}")
     n_points = d.generator.get("num_points")

@@ -1,0 +1,264 @@
+"""Batches made in DataLoader worker processes, resumable exactly (`data.num_workers` > 0).
+
+Each of a rank's N workers owns a `BatchMaker` whose sources resolve their reader slot
+``rank * N + worker`` inside the worker (`partition.py`, through ``get_worker_info``), and
+makes the steps ``start + w, start + w + N, ...``; torchdata's `StatefulDataLoader` hands them
+out round-robin, in order. A step's micro-batches are thus a function of (seed, rank, N, step,
+that worker's data state), whatever the other workers do.
+
+Resume: the loader runs with ``snapshot_every_n_steps=1``, so every batch comes with its
+worker's state (the dataset's `state_dict` after making it), and the loader's `state_dict` is
+taken on the consumer side: the state of the last batch handed out per worker and which
+worker is next. A checkpoint after step s therefore resumes at s + 1 however far the workers
+had prepared ahead. The data stream depends on N (the split does), so a checkpoint resumes
+only with the same `data.num_workers`.
+
+Skipped items: each batch carries its worker's running skip count and the skip entries
+(item, reason) new since its previous batch; the worker also logs them itself. An error in a
+worker (e.g. `NoUsableData`) travels as an item and is raised again, unchanged, in the
+training process, so a user error stays one line.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import multiprocessing
+import pickle
+import traceback
+from typing import Any
+
+import torch
+from torch.utils.data import IterableDataset, get_worker_info
+from torchdata.stateful_dataloader import StatefulDataLoader
+
+from augment import AugmentConfig
+from bootstap.data.types import SkipLog
+from bootstap.train.batch_types import Batch
+from bootstap.train.batches import BatchMaker, Feed, check_num_workers
+from bootstap.train.train_config import DataConf
+
+log = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass
+class MakerSpec:
+    """What a worker needs to build its own `BatchMaker` (picklable)."""
+
+    data: DataConf
+    augment: AugmentConfig
+    image_size: tuple[int, int]
+    n_real: int
+    n_syn: int
+    seed: int
+    rank: int = 0
+    world: int = 1
+
+    def build(self, worker: int | None = None) -> BatchMaker:
+        return BatchMaker(self.data, self.augment, self.image_size, self.n_real, self.n_syn, self.seed, self.rank,
+                          self.world, worker=worker)
+
+
+@dataclasses.dataclass
+class StepItem:
+    """One step's micro-batches as a worker sends them."""
+
+    step: int
+    worker: int
+    micro: list[Batch]
+    skipped: int  # the worker's running total of skipped items (BatchMaker.skipped)
+    new_skips: list[dict[str, str]]  # skip entries {item, reason} since the worker's previous item
+    clips: list[str]  # the real clips of the step, "source@start" (diagnostics and tests)
+
+
+@dataclasses.dataclass
+class WorkerFailure:
+    """An exception raised in a worker, sent as an item and raised again by the consumer."""
+
+    error: BaseException
+    worker: int
+    trace: str
+
+
+def skip_logs(maker: BatchMaker) -> list[SkipLog]:
+    """The skip log of every source of a maker (each source of a RoundRobin separately)."""
+    logs = []
+    for source in (maker.real, maker.syn):
+        for part in getattr(source, "sources", [source]) if source is not None else []:
+            if getattr(part, "skips", None) is not None:
+                logs.append(part.skips)
+    return logs
+
+
+def _portable(e: BaseException) -> BaseException:
+    """`e` if it survives pickling (it crosses a process boundary), else a RuntimeError with its text."""
+    try:
+        pickle.loads(pickle.dumps(e))
+        return e
+    except Exception:
+        return RuntimeError(f"{type(e).__name__}: {e}")
+
+
+class StepDataset(IterableDataset):
+    """The endless stream of steps of one worker; stateful (`state_dict` / `load_state_dict`).
+
+    `start` (the first step of the run's first loader) must be set before the workers start.
+    A worker state is ``{"fresh": True}`` until the worker has built its maker."""
+
+    def __init__(self, spec: MakerSpec, accum: int):
+        self.spec, self.accum = spec, accum
+        self.start: int | None = None
+        self.maker: BatchMaker | None = None
+        self.pending: dict | None = None  # a loaded state, applied when the worker builds its maker
+        self.next_step: int | None = None
+        self.reported: list[int] = []  # skip entries already sent, per skip log
+
+    def state_dict(self) -> dict:
+        if self.maker is None:
+            return self.pending or {"fresh": True}
+        return {"maker": self.maker.state_dict(), "next_step": self.next_step, "reported": list(self.reported)}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.pending = None if state.get("fresh") else state
+
+    def _new_skips(self) -> list[dict[str, str]]:
+        logs = skip_logs(self.maker)
+        self.reported += [0] * (len(logs) - len(self.reported))
+        new = []
+        for i, sl in enumerate(logs):
+            done = min(self.reported[i], len(sl.items))
+            new += sl.items[done:]
+            self.reported[i] = len(sl.items)
+        return new
+
+    def __iter__(self):
+        info = get_worker_info()
+        worker, count = (info.id, info.num_workers) if info is not None else (0, 1)
+        try:
+            if self.maker is None:
+                self.maker = self.spec.build(worker)
+                if self.pending is not None:
+                    self.maker.load_state_dict(self.pending["maker"])
+                    self.next_step, self.reported = int(self.pending["next_step"]), list(self.pending["reported"])
+                else:
+                    if self.start is None:
+                        raise RuntimeError("StepDataset.start is not set")
+                    self.next_step = self.start + worker  # skips while building go with the first item
+                self.pending = None
+            while True:
+                step = self.next_step
+                self.maker.set_step(step)
+                micro = [self.maker.next_batch() for _ in range(self.accum)]
+                self.next_step = step + count
+                yield StepItem(step, worker, micro, self.maker.skipped(), self._new_skips(),
+                               list(self.maker.last_clips))
+        except Exception as e:
+            yield WorkerFailure(_portable(e), worker, traceback.format_exc())
+
+
+def _as_is(item: Any) -> Any:
+    return item
+
+
+def _init_worker(worker_id: int) -> None:
+    try:
+        import cv2
+
+        cv2.setNumThreads(1)
+    except ImportError:  # OpenCV is optional for synthetic-only runs
+        pass
+
+
+def _context():
+    """fork where the platform has it: a worker starts in milliseconds and inherits the logging set-up."""
+    return multiprocessing.get_context("fork") if "fork" in multiprocessing.get_all_start_methods() else None
+
+
+class WorkerFeed:
+    """`Feed`'s contract (`next(step)`, `state_dict`, `load_state_dict`, `close`) over N worker processes."""
+
+    def __init__(self, spec: MakerSpec, accum: int, num_workers: int, prefetch: int = 0):
+        if num_workers < 1:
+            raise ValueError(f"WorkerFeed needs num_workers >= 1, got {num_workers}")
+        self.num_workers = num_workers
+        self.dataset = StepDataset(spec, accum)
+        # the loader draws its base seed from this generator, not from the global torch RNG (which
+        # a resumed run restores from its checkpoint: a draw there would change the training stream)
+        gen = torch.Generator().manual_seed(spec.seed * 1000 + spec.rank)
+        self.loader = StatefulDataLoader(self.dataset, batch_size=None, num_workers=num_workers, collate_fn=_as_is,
+                                         prefetch_factor=max(1, prefetch), snapshot_every_n_steps=1,
+                                         multiprocessing_context=_context(), worker_init_fn=_init_worker,
+                                         generator=gen)
+        self._it = None
+        self.next_step: int | None = None
+        self.worker_skipped = [0] * num_workers
+        self.skips = SkipLog("data workers")  # every worker's skip entries, as relayed with the batches
+        self._loaded: dict | None = None
+        self._final: dict | None = None  # the state at close
+
+    def state_dict(self) -> dict:
+        if self._final is not None:
+            return self._final
+        if self._it is None:
+            return self._loaded or {"num_workers": self.num_workers, "start": None, "loader": None,
+                                    "skipped": list(self.worker_skipped), "skips": self.skips.state_dict()}
+        return {"num_workers": self.num_workers, "start": self.dataset.start, "loader": self.loader.state_dict(),
+                "skipped": list(self.worker_skipped), "skips": self.skips.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        if self.next_step is not None:
+            raise RuntimeError("WorkerFeed.load_state_dict after the first batch")
+        check_num_workers(state, self.num_workers)
+        self._loaded = state
+        self.worker_skipped = [int(n) for n in state["skipped"]]
+        self.skips.load_state_dict(state["skips"])
+
+    def _start(self, step: int) -> None:
+        loaded = self._loaded
+        if loaded is not None and loaded["start"] is not None:
+            self.dataset.start = int(loaded["start"])
+            self.loader.load_state_dict(loaded["loader"])
+        else:
+            self.dataset.start = step
+        self.next_step = step
+        self._it = iter(self.loader)
+
+    def next(self, step: int):
+        """(micro-batches, skipped-item count of every worker together) for `step`."""
+        if self.next_step is None:
+            self._start(step)
+        if step != self.next_step:
+            raise RuntimeError(f"WorkerFeed: asked for step {step}, the next one is {self.next_step}")
+        item = next(self._it)
+        if isinstance(item, WorkerFailure):
+            log.debug("data worker %d failed:\n%s", item.worker, item.trace)
+            item.error.add_note(f"(in data worker {item.worker}; its traceback:\n{item.trace})")
+            raise item.error
+        if item.step != step:
+            raise RuntimeError(f"data worker {item.worker} made step {item.step}, the run is at step {step}")
+        self.worker_skipped[item.worker] = item.skipped
+        for entry in item.new_skips:  # the worker has logged them; here they are counted
+            self.skips.counts[entry["reason"]] += 1
+            self.skips.items.append(entry)
+        self.last_clips = item.clips
+        self.next_step += 1
+        return item.micro, sum(self.worker_skipped)
+
+    def close(self) -> None:
+        if self._it is None or self._final is not None:
+            return
+        self._final = self.state_dict()
+        self._it._shutdown_workers()
+        self._it = None
+
+
+def build_feed(d: DataConf, aug: AugmentConfig, image_size: tuple[int, int], n_real: int, n_syn: int, seed: int,
+               rank: int, world: int, accum: int):
+    """`Feed` (in this process, `data.num_workers=0`) or `WorkerFeed` (`data.num_workers` processes)."""
+    if d.num_workers == 0:
+        return Feed(BatchMaker(d, aug, image_size, n_real, n_syn, seed, rank, world), accum, d.prefetch)
+    spec = MakerSpec(d, aug, tuple(image_size), n_real, n_syn, seed, rank, world)
+    return WorkerFeed(spec, accum, d.num_workers, d.prefetch)
+
+
+__all__ = ["MakerSpec", "StepDataset", "WorkerFeed", "build_feed"]

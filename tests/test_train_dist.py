@@ -7,7 +7,7 @@ import subprocess
 import sys
 
 import numpy as np
-from train_runs import TINY_OVERRIDES, cli_env, losses, torchrun
+from train_runs import TINY_OVERRIDES, cli_env, free_port, losses, torchrun
 
 from bootstap.train import checkpointing as ckpt
 
@@ -54,3 +54,19 @@ def test_fsdp_two_ranks_resume_equals_uninterrupted_and_exports(tmp_path):
     assert res.returncode == 0, res.stderr[-4000:]
     assert losses(split) == losses(full) and len(losses(full)) == 4
     assert load_checkpoint(full / "export" / "teacher.pt").config.width == 32
+
+
+def test_two_ranks_with_two_workers_each_resume_equals_uninterrupted(tmp_path):
+    """DDP over gloo, every rank a loader of 2 worker processes (data.num_workers=2): 2 + 2 steps == 4."""
+    common = [*TINY_OVERRIDES, "trainer.steps=4", "data.batch_size=4", "data.real_ratio=0.5", "data.num_workers=2",
+              "trainer.checkpoint_every=100"]
+    full, split = tmp_path / "full", tmp_path / "split"
+    res = torchrun([*common, f"hydra.run.dir={full}"], tmp_path, free_port())
+    assert res.returncode == 0, res.stderr[-4000:]
+    res = torchrun([*common, "trainer.stop_after=2", f"hydra.run.dir={split}"], tmp_path, free_port())
+    assert res.returncode == 0, res.stderr[-4000:]
+    res = torchrun([*common, f"hydra.run.dir={split}"], tmp_path, free_port())
+    assert res.returncode == 0, res.stderr[-4000:]
+    assert losses(split) == losses(full) and len(losses(full)) == 4
+    data = [ckpt.load(ckpt.latest(run / "checkpoints"))["data"] for run in (full, split)]
+    assert data[0] == data[1] and [d["num_workers"] for d in data[0]] == [2, 2]  # per rank, equal at the end

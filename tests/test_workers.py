@@ -9,7 +9,7 @@ import json
 
 import pytest
 import torch
-from media_files import T0, NS, pattern, ros2_rgb_stream, write_mp4, write_ros2
+from media_files import NS, T0, pattern, ros2_rgb_stream, write_mp4, write_ros2
 from torch.utils.data import IterableDataset, get_worker_info
 from torchdata.stateful_dataloader import StatefulDataLoader
 from train_runs import TINY_OVERRIDES, losses, run_cli
@@ -17,7 +17,7 @@ from train_runs import TINY_OVERRIDES, losses, run_cli
 from augment import AugmentConfig
 from bootstap.data.types import ClipSampling, NoUsableData
 from bootstap.train import checkpointing as ckpt
-from bootstap.train.batches import BatchMaker, Feed
+from bootstap.train.batches import Feed
 from bootstap.train.loader import MakerSpec, WorkerFeed
 from bootstap.train.train_config import DataConf
 
@@ -66,14 +66,14 @@ def test_two_ranks_two_workers_read_every_clip_once(tmp_path, kind, n_units):
         from bootstap.data.video import VideoClipSource
 
         _videos(tmp_path, n_units)
-        make = lambda rank, world=2: VideoClipSource([str(tmp_path)], sampling=s, rank=rank, world_size=world)  # noqa: E731
+        make = lambda rank, world=2: VideoClipSource([str(tmp_path)], sampling=s, rank=rank, world_size=world)
     elif kind == "shards":
         from test_shards import make_shards
 
         from bootstap.data.shards import ShardClipSource
 
         make_shards(tmp_path, n_units, 2)
-        make = lambda rank, world=2: ShardClipSource(str(tmp_path / "*.tar"), sampling=s, rank=rank,  # noqa: E731
+        make = lambda rank, world=2: ShardClipSource(str(tmp_path / "*.tar"), sampling=s, rank=rank,
                                                      world_size=world, shuffle_buffer=2)
     else:
         from bootstap.data.mcap_source import McapClipSource
@@ -81,7 +81,7 @@ def test_two_ranks_two_workers_read_every_clip_once(tmp_path, kind, n_units):
         for k in range(n_units):  # two camera topics per file: 2 or 4 streams
             write_ros2(tmp_path / f"f{k}.mcap", {"/cam/a": ros2_rgb_stream(12, t0=T0 + k * NS),
                                                 "/cam/b": ros2_rgb_stream(12, t0=T0 + k * NS)})
-        make = lambda rank, world=2: McapClipSource([str(tmp_path)], sampling=s, rank=rank, world_size=world)  # noqa: E731
+        make = lambda rank, world=2: McapClipSource([str(tmp_path)], sampling=s, rank=rank, world_size=world)
     per_reader = _in_two_workers(make, _clip_id)
     assert sorted(per_reader) == [(r, w) for r in range(2) for w in range(2)]  # every reader got clips
     flat = [c for ids in per_reader.values() for c in ids]

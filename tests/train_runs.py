@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -22,6 +23,13 @@ def cli_env(**extra: str) -> dict[str, str]:
 def run_cli(args, cwd, timeout=300, **env):
     return subprocess.run([sys.executable, "-m", "bootstap.cli", *args], cwd=cwd, env=cli_env(**env),
                           capture_output=True, text=True, timeout=timeout)
+
+
+def free_port() -> int:
+    """A TCP port nothing listens on now (fixed ports clash when two suites run at once)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 def torchrun(args, cwd, port, timeout=600):

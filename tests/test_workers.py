@@ -226,3 +226,39 @@ def test_cli_stop_and_resume_equals_uninterrupted_with_workers(tmp_path, num_wor
         res = run_cli(["train", *common[:-2], "trainer.steps=8", f"hydra.run.dir={split}"], tmp_path)
         assert res.returncode == 2
         assert res.stderr.strip().splitlines()[-1].startswith("bootstap train: error: data.num_workers=0, but")
+
+
+def test_sigterm_to_the_whole_process_group_saves_and_exits_cleanly(tmp_path):
+    """Preemption signals every process of the job: the workers ignore it, the trainer saves and exits 0."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from train_runs import cli_env
+
+    run = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "bootstap.cli", "train", *TINY_OVERRIDES, "trainer.steps=500",
+                             "trainer.checkpoint_every=1000", "data.num_workers=2", f"hydra.run.dir={run}"],
+                            cwd=tmp_path, env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)
+    metrics = run / "metrics.jsonl"
+    deadline = time.time() + 120
+    while time.time() < deadline and not (metrics.is_file() and metrics.read_text().count("\n") >= 2):
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGTERM)
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 0, out[-3000:]
+    assert "SIGTERM received" in out and "exited unexpectedly" not in out
+    steps = [json.loads(line)["step"] for line in metrics.read_text().splitlines()]
+    assert ckpt.latest(run / "checkpoints").name == f"step-{steps[-1]:07d}"
+
+
+def test_threads_leave_a_core_per_worker():
+    from bootstap.runtime.threads import choose
+
+    assert choose(0, 0, cores=8, load=0.0, env={}, workers=3).torch_threads == 5
+    assert choose(0, 2, cores=8, load=0.0, env={}, workers=3).torch_threads == 5  # the workers replace the thread
+    assert choose(0, 2, cores=8, load=0.0, env={}).torch_threads == 7
+    assert choose(0, 0, cores=2, load=0.0, env={}, workers=4).torch_threads == 1

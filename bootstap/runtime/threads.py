@@ -8,8 +8,9 @@ chose (`trainer.threads=N`, or OMP_NUM_THREADS in the environment):
   cores  = the CPUs this process may run on (sched_getaffinity), capped by a cgroup CPU quota,
            shared among the ranks of a node (LOCAL_WORLD_SIZE);
   free   = cores minus the load of other processes (the 1-minute load average at start-up);
-  threads = free, minus one for the prefetch thread when there is one (data.prefetch > 0) and
-            more than one core is free; at least 1.
+  threads = free, minus one for the prefetch thread when there is one (data.prefetch > 0), or minus
+            one per data worker process (data.num_workers > 0), when more than one core is free;
+            at least 1.
 
 OpenCV (decoding, resizing, augmentation warps) gets one thread when the data is prepared in
 the background or the cores are shared, so that it does not fight torch for them. The choice
@@ -73,8 +74,9 @@ def other_load() -> float:
 
 
 def choose(requested: int, prefetch: int, cores: int | None = None, load: float | None = None,
-           env: dict | None = None) -> ThreadChoice:
-    """The thread counts for `trainer.threads=requested` (0 = choose) and `data.prefetch=prefetch`."""
+           env: dict | None = None, workers: int = 0) -> ThreadChoice:
+    """The thread counts for `trainer.threads=requested` (0 = choose), `data.prefetch=prefetch` and
+    `data.num_workers=workers`."""
     env = os.environ if env is None else env
     if requested > 0:
         return ThreadChoice(requested, None, "trainer.threads")
@@ -86,19 +88,20 @@ def choose(requested: int, prefetch: int, cores: int | None = None, load: float 
     load = other_load() if load is None else load
     busy = min(cores - 1, int(round(load)))
     free = cores - busy
-    threads = free - 1 if prefetch > 0 and free > 1 else free
-    shared = prefetch > 0 or busy > 0
+    helpers = workers if workers > 0 else int(prefetch > 0)  # worker processes, else the prefetch thread
+    threads = max(1, free - helpers) if helpers and free > 1 else free
+    shared = helpers > 0 or busy > 0
     parts = [f"{cores} core{'s' * (cores != 1)} available", f"load {load:.1f}"]
-    if prefetch > 0 and free > 1:
-        parts.append("1 left for the prefetch thread")
+    if helpers and free > 1:
+        parts.append(f"{free - threads} left for the data worker(s)" if workers else "1 left for the prefetch thread")
     return ThreadChoice(max(1, threads), 1 if shared else None, ", ".join(parts) + "; trainer.threads=N to choose")
 
 
-def apply(requested: int, prefetch: int) -> ThreadChoice:
+def apply(requested: int, prefetch: int, workers: int = 0) -> ThreadChoice:
     """Choose, set torch's (and OpenCV's) thread counts, log one line; the choice."""
     import torch
 
-    choice = choose(requested, prefetch)
+    choice = choose(requested, prefetch, workers=workers)
     torch.set_num_threads(choice.torch_threads)
     if choice.opencv_threads is not None:
         try:

@@ -25,7 +25,9 @@ import dataclasses
 import logging
 import multiprocessing
 import pickle
+import signal
 import traceback
+import warnings
 from typing import Any
 
 import torch
@@ -161,6 +163,11 @@ def _as_is(item: Any) -> Any:
 
 
 def _init_worker(worker_id: int) -> None:
+    # a stop signal sent to the whole process group (SLURM preemption, a terminal) is the training
+    # process's to handle: it saves and then shuts the workers down; a worker killed by it first
+    # would end the run with "DataLoader worker exited unexpectedly" instead
+    for sig in (signal.SIGTERM, signal.SIGUSR1):
+        signal.signal(sig, signal.SIG_IGN)
     try:
         import cv2
 
@@ -185,10 +192,12 @@ class WorkerFeed:
         # the loader draws its base seed from this generator, not from the global torch RNG (which
         # a resumed run restores from its checkpoint: a draw there would change the training stream)
         gen = torch.Generator().manual_seed(spec.seed * 1000 + spec.rank)
-        self.loader = StatefulDataLoader(self.dataset, batch_size=None, num_workers=num_workers, collate_fn=_as_is,
-                                         prefetch_factor=max(1, prefetch), snapshot_every_n_steps=1,
-                                         multiprocessing_context=_context(), worker_init_fn=_init_worker,
-                                         generator=gen)
+        with warnings.catch_warnings():  # torchdata 0.11 calls a deprecated torch.set_vital
+            warnings.filterwarnings("ignore", message=".*set_vital.*")
+            self.loader = StatefulDataLoader(self.dataset, batch_size=None, num_workers=num_workers,
+                                             collate_fn=_as_is, prefetch_factor=max(1, prefetch),
+                                             snapshot_every_n_steps=1, multiprocessing_context=_context(),
+                                             worker_init_fn=_init_worker, generator=gen)
         self._it = None
         self.next_step: int | None = None
         self.worker_skipped = [0] * num_workers

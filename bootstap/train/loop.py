@@ -83,7 +83,7 @@ def train(cfg: TrainConf, run_dir: Path, config_yaml: str) -> dict:
 def _train(cfg: TrainConf, run_dir: Path, config_yaml: str, device: torch.device, info: dist.DistInfo) -> dict:
     validate(cfg, info.world_size)
     t = cfg.trainer
-    threads.apply(t.threads, cfg.data.prefetch)  # logs the choice (bootstap/runtime/threads.py)
+    threads.apply(t.threads, cfg.data.prefetch, cfg.data.num_workers)  # logs the choice (bootstap/runtime/threads.py)
     ckpt_root = run_dir / "checkpoints"
     seed_everything(t.seed)
     state, source = build_state(cfg, info, device)

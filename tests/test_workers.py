@@ -12,7 +12,7 @@ import torch
 from media_files import NS, T0, pattern, ros2_rgb_stream, write_mp4, write_ros2
 from torch.utils.data import IterableDataset, get_worker_info
 from torchdata.stateful_dataloader import StatefulDataLoader
-from train_runs import TINY_OVERRIDES, losses, run_cli
+from train_runs import TINY_OVERRIDES, losses, rows, run_cli
 
 from augment import AugmentConfig
 from bootstap.data.types import ClipSampling, NoUsableData
@@ -262,3 +262,17 @@ def test_threads_leave_a_core_per_worker():
     assert choose(0, 2, cores=8, load=0.0, env={}, workers=3).torch_threads == 5  # the workers replace the thread
     assert choose(0, 2, cores=8, load=0.0, env={}).torch_threads == 7
     assert choose(0, 0, cores=2, load=0.0, env={}, workers=4).torch_threads == 1
+
+
+def test_cli_a_bad_file_in_one_worker_reaches_the_training_log(tmp_path):
+    (tmp_path / "videos").mkdir()
+    _videos(tmp_path / "videos", 3)
+    (tmp_path / "videos" / "v0b.mp4").write_bytes(b"junk")  # sorted 2nd of 4: worker 1's
+    run = tmp_path / "run"
+    res = run_cli(["train", *TINY_OVERRIDES, "trainer.steps=3", "data.num_workers=2",
+                   f"data.real=[{tmp_path / 'videos'}]", f"hydra.run.dir={run}"], tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    log_text = res.stdout + res.stderr
+    assert f"video: skipped {tmp_path / 'videos' / 'v0b.mp4'}: unreadable" in log_text
+    assert log_text.count("skipped") == 1  # logged once, by the worker
+    assert [r["data_skipped"] for r in rows(run)] == [0.0, 1.0, 1.0]  # worker 0 made step 1, worker 1 step 2

@@ -128,23 +128,25 @@ def _tensors(micro):
     return [b.real.teacher_video, b.real.student_video, b.real.matrices, b.syn.video, b.syn.tracks_yx]
 
 
-@pytest.mark.parametrize("num_workers", [1, 2])
-def test_worker_feed_resume_equals_uninterrupted(tmp_path, num_workers):
-    """Stopped after step 2 with workers 2 steps ahead, resumed: steps 3..5 equal the uninterrupted run's."""
+@pytest.mark.parametrize("num_workers,stop", [(1, 3), (2, 3), (2, 1)])  # (2, 1): worker 1 has handed out nothing
+def test_worker_feed_resume_equals_uninterrupted(tmp_path, num_workers, stop):
+    """Stopped after `stop` steps with the workers 2 steps ahead, then resumed twice: steps equal the
+    uninterrupted run's (real clips, their augmented views, synthetic clips)."""
     _videos(tmp_path, 3)
     spec = _spec(tmp_path)
     full = WorkerFeed(spec, accum=1, num_workers=num_workers, prefetch=2)
     want = [_tensors(full.next(s)[0]) for s in range(6)]
     full.close()
-    first = WorkerFeed(spec, accum=1, num_workers=num_workers, prefetch=2)
-    got = [_tensors(first.next(s)[0]) for s in range(3)]
-    state = first.state_dict()
-    first.close()
-    state = json.loads(json.dumps(state))  # what a checkpoint keeps is plain data
-    second = WorkerFeed(spec, accum=1, num_workers=num_workers, prefetch=2)
-    second.load_state_dict(state)
-    got += [_tensors(second.next(s)[0]) for s in range(3, 6)]
-    second.close()
+    feed = WorkerFeed(spec, accum=1, num_workers=num_workers, prefetch=2)
+    got = []
+    for begin, end in ((0, stop), (stop, stop + 1), (stop + 1, 6)):
+        if begin:
+            state = json.loads(json.dumps(feed.state_dict()))  # what a checkpoint keeps is plain data
+            feed.close()
+            feed = WorkerFeed(spec, accum=1, num_workers=num_workers, prefetch=2)
+            feed.load_state_dict(state)
+        got += [_tensors(feed.next(s)[0]) for s in range(begin, end)]
+    feed.close()
     for a, b in zip(want, got):
         assert all(torch.equal(x, y) for x, y in zip(a, b))
     assert not torch.equal(want[0][0], want[1][0])  # the steps differ from each other

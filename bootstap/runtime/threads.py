@@ -88,7 +88,7 @@ def choose(requested: int, prefetch: int, cores: int | None = None, load: float 
     load = other_load() if load is None else load
     busy = min(cores - 1, int(round(load)))
     free = cores - busy
-    helpers = workers if workers > 0 else int(prefetch > 0)  # worker processes, else the prefetch thread
+    helpers = workers if workers > 0 else (1 if prefetch > 0 else 0)  # worker processes, else the prefetch thread
     threads = max(1, free - helpers) if helpers and free > 1 else free
     shared = helpers > 0 or busy > 0
     parts = [f"{cores} core{'s' * (cores != 1)} available", f"load {load:.1f}"]

@@ -67,3 +67,5 @@ def test_cross_field_checks_say_what_to_change(tmp_path):
         validate(cfg)
     with pytest.raises(ValueError, match="crop_area"):
         typed(["augment.crop_area=[0.9,0.2]"])
+    with pytest.raises(ConfigError, match="data.num_workers must be >= 0, got -1"):
+        validate(typed(["data.num_workers=-1"]))

@@ -40,7 +40,9 @@ def _in_two_workers(make_source, ident):
     """Clip ids per reader (rank, worker) of one epoch: 2 ranks, each a loader of 2 forked workers."""
     per_reader = collections.defaultdict(list)
     for rank in range(2):
-        loader = StatefulDataLoader(_Epoch0(make_source(rank), ident), batch_size=None, num_workers=2, collate_fn=lambda x: x,
+        source = make_source(rank)
+        assert source.reader.count == 2  # resolved here, in the main process: each worker must resolve its own
+        loader = StatefulDataLoader(_Epoch0(source, ident), batch_size=None, num_workers=2, collate_fn=lambda x: x,
                                     multiprocessing_context="fork")
         for worker, clip_id in loader:
             per_reader[rank, worker].append(clip_id)
@@ -59,8 +61,9 @@ def _clip_id(clip):
 
 @pytest.mark.parametrize("kind,n_units", [("video", 5), ("video", 2), ("shards", 5), ("mcap", 2), ("mcap", 1)])
 def test_two_ranks_two_workers_read_every_clip_once(tmp_path, kind, n_units):
-    """Inside real DataLoader workers the sources split by reader = rank * 2 + worker (partition.py):
-    one epoch over 4 readers gives every clip of a single reader's epoch exactly once."""
+    """Inside real DataLoader workers the sources split by reader = rank * 2 + worker (partition.py), even
+    when the slot was resolved before the copy: one epoch over 4 readers gives every clip of a single
+    reader's epoch exactly once."""
     s = ClipSampling(length=4, random_start=False)
     if kind == "video":
         from bootstap.data.video import VideoClipSource
@@ -112,7 +115,9 @@ def test_synthetic_streams_differ_per_rank_and_worker():
 
     seen = []
     for rank in range(2):
-        loader = StatefulDataLoader(_Seeds(SyntheticRealSource(cfg, seed=3, rank=rank, world_size=2)),
+        source = SyntheticRealSource(cfg, seed=3, rank=rank, world_size=2)
+        assert source.global_index(1) == rank + 2  # resolved in the main process: reader `rank` of 2
+        loader = StatefulDataLoader(_Seeds(source),
                                     batch_size=None, num_workers=2, collate_fn=lambda x: x, multiprocessing_context="fork")
         seen += [name for _, name in loader]
     assert sorted(seen) == sorted(f"synthetic-real:3:{g}" for g in range(12))

@@ -154,6 +154,7 @@ class KubricSource(SlotSource):
         return LabeledClip(video, tracks[idx], occ[idx], query, source=f"{seq_dir}@{start}")
 
     def __iter__(self) -> Iterator[LabeledClip]:
+        self.refresh_reader()  # a DataLoader worker's copy gets its own slot
         while True:
             order = self.order(self.epoch)
             if self.pos >= len(order):

@@ -57,6 +57,7 @@ class RealTextureSource(SyntheticSource):
         return self._pool
 
     def __iter__(self):
+        self.refresh_reader()  # a DataLoader worker's copy gets its own slot
         failed = 0
         while True:
             g = self.global_index(self.index)

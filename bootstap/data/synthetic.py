@@ -288,6 +288,7 @@ class SyntheticSource(SlotSource):
         return generate_clip(self.cfg, [SPLITS[self.split], self.seed, global_index])
 
     def __iter__(self) -> Iterator[Any]:
+        self.refresh_reader()  # a DataLoader worker's copy gets its own slot
         while True:
             g = self.global_index(self.index)
             self.index += 1

@@ -327,6 +327,8 @@ class VideoClipSource(SlotSource):
 
     # ---- iteration and state --------------------------------------------------------
     def __iter__(self) -> Iterator[Clip]:
+        if self.refresh_reader():  # a DataLoader worker's copy gets its own slot, and its own plan
+            self._plan = None
         while True:
             plan = self.plan(self.epoch)
             if self.pos >= len(plan):

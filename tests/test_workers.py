@@ -283,3 +283,31 @@ def test_cli_a_bad_file_in_one_worker_reaches_the_training_log(tmp_path):
     assert f"video: skipped {tmp_path / 'videos' / 'v0b.mp4'}: unreadable" in log_text
     assert log_text.count("skipped") == 1  # logged once, by the worker
     assert [r["data_skipped"] for r in rows(run)] == [0.0, 1.0, 1.0]  # worker 0 made step 1, worker 1 step 2
+
+
+def test_workers_start_after_opencv_ran_threads_in_the_trainer(tmp_path):
+    """A forked worker inherits OpenCV's thread pool without its threads; changing the count there hung
+    for ever. The trainer sets OpenCV to one thread before forking (run in a subprocess: a hang fails)."""
+    import subprocess
+    import sys
+
+    from train_runs import cli_env
+
+    script = """
+import cv2, numpy as np
+from augment import AugmentConfig
+from bootstap.train.loader import MakerSpec, WorkerFeed
+from bootstap.train.train_config import DataConf
+cv2.setNumThreads(2)
+cv2.resize(np.zeros((600, 800, 3), np.uint8), (300, 400))  # OpenCV's pool now has its threads
+d = DataConf(real=[], clip_len=4, num_queries=8)
+for n in (1, 2):
+    feed = WorkerFeed(MakerSpec(d, AugmentConfig(), (32, 32), 1, 1, seed=0), accum=1, num_workers=n)
+    for step in range(3):
+        feed.next(step)
+    feed.close()
+print("ok", cv2.getNumThreads())
+"""
+    res = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, env=cli_env(), capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode == 0 and res.stdout.split() == ["ok", "1"], res.stderr[-2000:]

@@ -168,12 +168,19 @@ def _init_worker(worker_id: int) -> None:
     # would end the run with "DataLoader worker exited unexpectedly" instead
     for sig in (signal.SIGTERM, signal.SIGUSR1):
         signal.signal(sig, signal.SIG_IGN)
+
+
+def _one_opencv_thread() -> None:
+    """OpenCV to one thread in this process, before forking: a forked child inherits OpenCV's thread pool
+    without its threads, and changing the thread count there (or running a parallel loop on that pool)
+    deadlocks. Set here, where the threads exist, the count is 1 in the workers and nothing waits on them."""
     try:
         import cv2
-
-        cv2.setNumThreads(1)
     except ImportError:  # OpenCV is optional for synthetic-only runs
-        pass
+        return
+    if cv2.getNumThreads() != 1:
+        log.info("OpenCV set to one thread before starting the data workers")
+        cv2.setNumThreads(1)
 
 
 def _context():
@@ -230,6 +237,9 @@ class WorkerFeed:
         else:
             self.dataset.start = step
         self.next_step = step
+        if self.loader.multiprocessing_context is not None and \
+                self.loader.multiprocessing_context.get_start_method() == "fork":
+            _one_opencv_thread()
         self._it = iter(self.loader)
 
     def next(self, step: int):

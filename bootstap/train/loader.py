@@ -17,6 +17,10 @@ Skipped items: each batch carries its worker's running skip count and the skip e
 (item, reason) new since its previous batch; the worker also logs them itself. An error in a
 worker (e.g. `NoUsableData`) travels as an item and is raised again, unchanged, in the
 training process, so a user error stays one line.
+
+Processes: workers are forked where the platform allows (they start in milliseconds and inherit
+the logging set-up), after OpenCV is set to one thread (a forked pool deadlocks); they ignore
+SIGTERM / SIGUSR1, which the training process handles (save, then shut the workers down).
 """
 
 from __future__ import annotations

@@ -25,9 +25,9 @@ from bootstap.runtime import dist, sharding, threads
 from bootstap.runtime.faults import kill_point
 from bootstap.runtime.metric_log import MetricLogger
 from bootstap.train import checkpointing as ckpt
-from bootstap.train.batches import BatchMaker, Feed
 from bootstap.train.build import autocast_dtype, build_state, pick_device
 from bootstap.train.device_views import render_student_views
+from bootstap.train.loader import build_feed
 from bootstap.train.state import RngState, digest
 from bootstap.train.step import StepConfig, train_step
 from bootstap.train.train_config import TrainConf, validate
@@ -84,7 +84,7 @@ def train(cfg: TrainConf, run_dir: Path, config_yaml: str) -> dict:
 def _train(cfg: TrainConf, run_dir: Path, config_yaml: str, device: torch.device, info: dist.DistInfo) -> dict:
     validate(cfg, info.world_size)
     t = cfg.trainer
-    threads.apply(t.threads, cfg.data.prefetch)  # logs the choice (bootstap/runtime/threads.py)
+    threads.apply(t.threads, cfg.data.prefetch, cfg.data.num_workers)  # logs the choice (bootstap/runtime/threads.py)
     ckpt_root = run_dir / "checkpoints"
     seed_everything(t.seed)
     state, source = build_state(cfg, info, device)
@@ -94,9 +94,8 @@ def _train(cfg: TrainConf, run_dir: Path, config_yaml: str, device: torch.device
     n_real = round(per_rank * cfg.data.real_ratio) if cfg.mode == "finetune" else 0
     # every rank gets the same data seed: the sources split their items by (rank, worker) index,
     # and the BatchMaker mixes the rank into its own augmentation generator
-    maker = BatchMaker(cfg.data, cfg.augment, core.image_size, n_real, per_rank - n_real, cfg.data.seed,
-                       info.rank, info.world_size)
-    feed = Feed(maker, cfg.optim.accum_steps, cfg.data.prefetch)
+    feed = build_feed(cfg.data, cfg.augment, core.image_size, n_real, per_rank - n_real, cfg.data.seed,
+                      info.rank, info.world_size, cfg.optim.accum_steps)  # in this process or data.num_workers
     rank_parts = {"data": feed, "rng": RngState(state.generator)}
 
     if info.is_main:

@@ -63,6 +63,10 @@ class DataConf:
     # re-read shard manifests / folders / globs in data.real every N steps (0 = off): new shards join
     # (`bootstap ingest --watch`; rules in bootstap/data/shard_order.py); resume stays exact
     refresh_every: int = 0
+    # worker processes making the batches (bootstap/train/loader.py; 0 = in the training process); each worker
+    # reads its own share of the inputs and prepares max(1, prefetch) steps ahead; a checkpoint resumes only
+    # with the same value (the data split depends on it)
+    num_workers: int = 0
     seed: int = 0
     generator: Dict[str, Any] = field(default_factory=dict)  # SyntheticConfig overrides
     # synthetic-stream curriculum: [{until: STEP, <SyntheticConfig overrides, e.g. length, motion_scale>}, ...];
@@ -204,6 +208,8 @@ def validate(cfg: TrainConf, world_size: int = 1) -> None:
     if d.refresh_every and not any(i.kind == "shards" for i in classify(d.real, what="data.real")):
         raise ConfigError("data.refresh_every re-reads tar shards (an ingest folder, its manifest.json or a *.tar glob); "
                           "data.real has none (set data.refresh_every=0)")
+    if d.num_workers < 0:
+        raise ConfigError(f"data.num_workers must be >= 0, got {d.num_workers}")
     if d.num_queries < 1:
         raise ConfigError(f"data.num_queries must be >= 1, got {d.num_queries}")
     n_points = d.generator.get("num_points")

@@ -230,6 +230,18 @@ def test_refresh_joins_current_epoch(shard_dir):
     assert not [g for g in plain_got if g[0].startswith("b-")]
 
 
+def test_a_worker_that_sees_every_other_step_still_refreshes(shard_dir):
+    """With 2 DataLoader workers a maker sees steps 1, 3, 5, ... only: the refresh due at step 2
+    happens at its next step (3), not never (odd steps are never multiples of 2)."""
+    out, add_b = shard_dir
+    s = source(out, refresh_every=2)
+    draw(s, [1])
+    add_b()
+    names = [g[0] for g in draw(s, [3, 5, 7, 9])]
+    assert {n for n in names if n.startswith("b-")}, names
+    assert s.state_dict()["refreshed"] == 9 // 2  # the period of the last refresh (steps 8-9)
+
+
 def test_refresh_resume_equals_uninterrupted(shard_dir):
     out, add_b = shard_dir
     ks = (1, 2, 3, 6)  # checkpoints before, at and after the refresh at step 2 (and in the next epoch)

@@ -15,7 +15,8 @@ as WebDataset does.
 * Epochs repeat forever; shard order, buffer and random clip starts are seeded by
   (seed, epoch, reader), so an epoch is a deterministic sequence.
 * A manifest (``manifest.json``, or a folder holding one) gives its shards in (added, name) order.
-  ``refresh_every=N``: `set_step` re-reads the inputs at steps that are multiples of N and new shards
+  ``refresh_every=N``: `set_step` re-reads the inputs at the first step it sees in each period of N steps
+  (steps N, 2N, ... in one process; a DataLoader worker making every k-th step: its first in the period) and new shards
   join (current epoch or next: `shard_order.py`).
 * Resume (exact, by replay): the state is (epoch, samples emitted so far in the epoch, global
   position at the epoch start). `load_state_dict` + iteration re-reads the epoch from its start
@@ -117,6 +118,7 @@ class ShardClipSource(SlotSource):
         self.seed = int(seed)
         self.shuffle_buffer = max(1, int(shuffle_buffer))
         self.refresh_every = int(refresh_every)
+        self.refreshed = 0  # the period (step // refresh_every) of the last refresh
         self.offset = 0
         self._bad_shards: set[str] = set()
         self.shards: list[str] | None = None  # in force; only grows, by appending (shard id = index here)
@@ -135,8 +137,11 @@ class ShardClipSource(SlotSource):
             raise NoUsableData(f"no tar shard in {', '.join(self.inputs)}: {self.skips.summary()}")
 
     def set_step(self, step: int) -> None:
-        """At steps that are multiples of `refresh_every` (> 0), `refresh` (a pure function of the step)."""
-        if self.refresh_every > 0 and step > 0 and step % self.refresh_every == 0:
+        """`refresh` at the first step of each period of `refresh_every` (> 0) steps after the first: at
+        steps N, 2N, ... in one process; a DataLoader worker that makes every k-th step refreshes at its first
+        step in each period (a pure function of the steps it makes)."""
+        if self.refresh_every > 0 and step // self.refresh_every > self.refreshed:
+            self.refreshed = step // self.refresh_every
             self.refresh(step)
 
     def refresh(self, step: int | None = None) -> int:
@@ -239,7 +244,7 @@ class ShardClipSource(SlotSource):
         return {"epoch": self.epoch, "pos": self.pos, "offset": self.offset, "seed": self.seed,
                 "skips": self.skips.state_dict(), "shards": None if self.shards is None else list(self.shards),
                 "versions": dict(self.versions), "epoch_base": self.epoch_base,
-                "joins": [list(j) for j in self.joins]}
+                "joins": [list(j) for j in self.joins], "refreshed": self.refreshed}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.epoch, self.pos, self.offset = int(state["epoch"]), int(state["pos"]), int(state.get("offset", 0))
@@ -249,6 +254,7 @@ class ShardClipSource(SlotSource):
             self.versions = {k: int(v) for k, v in state.get("versions", {}).items()}
             self.epoch_base = state.get("epoch_base")
             self.joins = [list(map(int, j)) for j in state.get("joins", [])]
+        self.refreshed = int(state.get("refreshed", 0))
 
 
 def _versions(v: dict[str, int]) -> str:

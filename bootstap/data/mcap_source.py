@@ -69,6 +69,8 @@ class McapClipSource(SlotSource):
                 continue
             for topic, why in skipped:
                 self.skips.skip(f"{path}:{topic}", why)
+            if not found and not skipped:  # nothing to say per topic: say it of the file
+                self.skips.skip(path, "no camera topic" + (f" before the damage ({mf.damage})" if mf.damage else ""))
             if mf.damage:
                 log.warning("mcap: %s: %s; using the messages before the damage", path, mf.damage)
             streams += found

@@ -120,8 +120,8 @@ def decode_video(video: Any) -> np.ndarray:
     return np.stack(frames)
 
 
-def iter_raw(path: Paths) -> Iterator[tuple[str, dict[str, Any]]]:
-    """(name, video dict) of every video in the pickle(s), one file loaded at a time."""
+def _iter_entries(path: Paths) -> Iterator[tuple[Path, str, Any]]:
+    """(file, name, video dict) of every video in the pickle(s), one file loaded at a time."""
     seen: set[str] = set()
     for f in resolve_files(path):
         data = _load(f)
@@ -132,7 +132,13 @@ def iter_raw(path: Paths) -> Iterator[tuple[str, dict[str, Any]]]:
             if name in seen:  # merged split files with clashing keys
                 name = f"{f.stem}/{name}"
             seen.add(name)
-            yield name, entry
+            yield f, name, entry
+
+
+def iter_raw(path: Paths) -> Iterator[tuple[str, dict[str, Any]]]:
+    """(name, video dict) of every video in the pickle(s), one file loaded at a time."""
+    for _, name, entry in _iter_entries(path):
+        yield name, entry
 
 
 def sample_queries_first(tracks: np.ndarray, occluded: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -211,9 +217,14 @@ def to_labeled_clip(
 def iter_tapvid(
     path: Paths, query_mode: str = "first", size: tuple[int, int] | None = (256, 256), stride: int = 5
 ) -> Iterator[LabeledClip]:
-    """Every video of a TAP-Vid dataset as a LabeledClip (source = video name)."""
-    for name, entry in iter_raw(path):
-        yield to_labeled_clip(entry, query_mode, size, stride, name)
+    """Every video of a TAP-Vid dataset as a LabeledClip (source = video name); a bad video is a ValueError
+    naming its file and the video."""
+    for f, name, entry in _iter_entries(path):
+        try:
+            clip = to_labeled_clip(entry, query_mode, size, stride, name)
+        except ValueError as e:
+            raise ValueError(f"{f}: {e}") from None
+        yield clip
 
 
 def load_tapvid(

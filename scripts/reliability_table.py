@@ -1,0 +1,116 @@
+#!/usr/bin/env python
+"""docs/reliability.md: every damaged input of tests/corpus.py x every command that takes it -> outcome.
+
+The table is the corpus's `Expect` data, the same cells tests/test_corpus.py asserts. The script writes
+the corpus to a temporary folder, runs every cell in this process (tests/corpus_cells.py) and marks the
+cells where the code disagrees with `✗ now: ...`, so the file says what the checkout does today.
+
+  python scripts/reliability_table.py            # rewrite docs/reliability.md
+  python scripts/reliability_table.py --check    # exit 1 when the committed file is not what a run gives
+"""
+
+from __future__ import annotations
+
+import argparse
+import difflib
+import re
+import sys
+import tempfile
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+DOC = REPO / "docs" / "reliability.md"
+for p in (REPO, REPO / "tests"):
+    if str(p) not in sys.path:
+        sys.path.insert(0, str(p))
+
+from corpus import CLIP_LEN, COMMANDS, GOOD_FRAMES, Case, H, N, W, make_corpus
+
+_NOW = re.compile(r" ✗ now: [^|]*")
+
+HEAD = f"""# Reliability: damaged inputs, command by command
+
+The rule (issue 16): a bad input costs exactly its bad part, says so in one line naming the file (and the
+topic or clip), and everything good around it still flows. Each row is one kind of damaged input from
+`tests/corpus.py` (written by the tests, a few KB each: {W}x{H} frames, {N}-frame recordings, clips of
+{CLIP_LEN} frames); each column a command that takes it. `ingest`, `train` and `eval-unlabeled` run with a
+good {GOOD_FRAMES}-frame video beside the input, whose clips must come through in full.
+
+| outcome | meaning |
+|---|---|
+| ok | read whole; nothing to report |
+| partial | the good part is used (the numbers: clips it gives, frames read); the lost part is reported in one line naming the file |
+| skipped | the input gives nothing, one line names it and says why; the command goes on with the good input |
+| error | the command stops before any work, one line `bootstap <cmd>: ...` naming the file, exit code 2 |
+
+`train` draws clips at random starts for 3 steps, so there the damage inside an input that still trains
+shows only when a drawn clip reaches it; the test asserts that clips of that input were trained on.
+`-`: the command does not take that input. A cell marked `✗ now: ...` is what this checkout did instead
+when the table was generated (`tests/test_corpus.py` fails there). Regenerate with
+`python scripts/reliability_table.py`; `--check` compares a fresh run with this file.
+
+"""
+
+
+def expected_cases() -> list[Case]:
+    with tempfile.TemporaryDirectory() as d:
+        return make_corpus(d)
+
+
+def render(cases: list[Case], observed: dict | None = None) -> str:
+    """The table of the cases' expected cells; with `observed`, each failing cell gets its first problem."""
+    from corpus_cells import check_cell
+
+    lines = [HEAD, "| input | " + " | ".join(COMMANDS) + " |", "|---|" + "---|" * len(COMMANDS)]
+    for c in cases:
+        cells = []
+        for cmd in COMMANDS:
+            want = c.expect.get(cmd)
+            if want is None:
+                cells.append("-")
+                continue
+            text = want.text()
+            got = (observed or {}).get((c.kind, cmd))
+            problems = check_cell(c, cmd, got) if got is not None else []
+            if problems:
+                note = problems[0].replace("|", "/").replace("\n", " ")[:160]
+                text += f" ✗ now: {note}"
+            cells.append(text)
+        lines.append(f"| {c.kind} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def strip_observations(text: str) -> str:
+    return _NOW.sub("", text)
+
+
+def run() -> str:
+    import torch
+    from corpus_cells import run_matrix
+
+    torch.set_num_threads(1)
+    with tempfile.TemporaryDirectory() as d:
+        cases = make_corpus(Path(d) / "in")
+        observed = run_matrix(cases, Path(d) / "in" / "good.mp4", Path(d) / "work")
+        return render(cases, observed).replace(d, "<corpus>")  # the temporary folder is no part of the table
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--check", action="store_true", help="compare a fresh run with the committed file")
+    args = p.parse_args(argv)
+    text = run()
+    if args.check:
+        old = DOC.read_text() if DOC.exists() else ""
+        if old != text:
+            sys.stdout.writelines(difflib.unified_diff(old.splitlines(True), text.splitlines(True), str(DOC), "now"))
+            return 1
+        print(f"{DOC} is up to date")
+        return 0
+    DOC.write_text(text)
+    print(f"wrote {DOC}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,106 @@
+"""Issue 16: every damaged input through every command that takes it (tests/corpus.py).
+
+A bad input costs exactly its bad part, says so in one line naming the file (and the topic or the
+clip), and the good video beside it still flows: its clips are in the ingest manifest and in
+eval-unlabeled's metrics, and training takes its steps on it. Each cell is one test id
+(``kind-command``); the whole matrix runs once per session, in this process (tests/corpus_cells.py),
+and the same cells are the table of docs/reliability.md (scripts/reliability_table.py).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from corpus import COMMANDS, make_corpus
+from corpus_cells import TRACEBACK, check_cell, run_matrix
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _ids() -> list[tuple[str, str]]:
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:  # the case list does not depend on where it is written
+        return [(c.kind, cmd) for c in make_corpus(d) for cmd in COMMANDS if cmd in c.expect]
+
+
+CELLS = _ids()
+
+
+@pytest.fixture(scope="session")
+def matrix(tmp_path_factory):
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        root = tmp_path_factory.mktemp("corpus")
+        cases = {c.kind: c for c in make_corpus(root / "in")}
+        return cases, root / "in" / "good.mp4", run_matrix(list(cases.values()), root / "in" / "good.mp4", root / "work")
+    finally:
+        torch.set_num_threads(before)
+
+
+@pytest.mark.parametrize("kind, cmd", CELLS, ids=[f"{k}-{c}" for k, c in CELLS])
+def test_cell(matrix, kind, cmd):
+    cases, _, cells = matrix
+    problems = check_cell(cases[kind], cmd, cells[kind, cmd])
+    assert not problems, "; ".join(problems) + f" | lines naming it: {cells[kind, cmd].lines[:3]}"
+
+
+def test_every_kind_of_the_issue_is_in_the_corpus(tmp_path):
+    kinds = {c.kind for c in make_corpus(tmp_path)}
+    for group in ("mp4", "mcap", "tar"):
+        for k in ("zero-byte", "truncated early", "truncated late", "random bytes", "wrong extension", "text as media"):
+            assert any(x.startswith(f"{group}: {k}") for x in kinds), (group, k)
+    for k in ("mcap: no camera topic", "mcap: corrupt JPEG, first frame", "mcap: corrupt JPEG, one in the middle",
+              "mcap: corrupt JPEGs, several", "mcap: unknown image encoding", "mcap: data length not width x height",
+              "mcap: huge declared dimensions", "mcap: no index or summary", "mcap: H.264 starting on a P-frame",
+              "mp4: too short a recording", "frames: a corrupt image", "frames: an empty folder", "frames: a symlink loop",
+              "tar: a corrupt member", "tar: a bad JSON sidecar", "tapvid: NaN points", "tapvid: pixel coordinates",
+              "tapvid: missing keys"):
+        assert any(x.startswith(k) for x in kinds), k
+    sizes = [p.stat().st_size for p in tmp_path.rglob("*") if p.is_file() and not p.is_symlink()]
+    assert max(sizes) < 300_000  # a few KB to a few hundred KB each
+
+
+def test_the_committed_table_is_the_corpus():
+    """docs/reliability.md shows the cells this test asserts (the table's ✗ notes aside)."""
+    sys.path.insert(0, str(REPO / "scripts"))
+    try:
+        import reliability_table
+    finally:
+        sys.path.pop(0)
+    committed = (REPO / "docs" / "reliability.md").read_text()
+    assert reliability_table.strip_observations(committed) == reliability_table.render(reliability_table.expected_cases())
+
+
+PROCESS_CELLS = [(k, c) for k, c in CELLS if c != "train"]  # train runs as a subprocess in test_short_inputs.py
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind, cmd", PROCESS_CELLS, ids=[f"{k}-{c}" for k, c in PROCESS_CELLS])
+def test_cell_as_a_subprocess(tmp_path, kind, cmd):
+    """The same cell through `python -m bootstap.cli` in its own process: exit code and the error line."""
+    case = {c.kind: c for c in make_corpus(tmp_path / "in")}[kind]
+    want = case.expect[cmd]
+    good = tmp_path / "in" / "good.mp4"
+    args = {"inspect": ["inspect", str(case.path)],
+            "track": ["track", str(case.path), "--grid", "2", "--out", str(tmp_path / "track")],
+            "eval": ["eval", f"data.path={case.path}", f"hydra.run.dir={tmp_path / 'run'}", "data.num_points=8"],
+            "ingest": ["ingest", str(good), str(case.path), "--out", str(tmp_path / "shards"), "--clip-len", "6",
+                       "--workers", "1"],
+            "eval-unlabeled": ["eval-unlabeled", f"data.real=[{good},{case.path}]", "data.clip_len=6",
+                               "data.max_clips=null", "data.max_side=null", "eval.num_queries=8",
+                               f"hydra.run.dir={tmp_path / 'run'}"]}[cmd]
+    env = {"PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1", "PATH": "/usr/bin:/bin"}
+    res = subprocess.run([sys.executable, "-m", "bootstap.cli", *args], check=False, capture_output=True, text=True, timeout=300,
+                         cwd=tmp_path, env={**os.environ, **env})
+    assert TRACEBACK not in res.stderr
+    assert (res.returncode == 2) == (want.outcome == "error"), res.stderr[-2000:]
+    if want.outcome != "ok":
+        assert str(case.path) in res.stdout + res.stderr

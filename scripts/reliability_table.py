@@ -26,7 +26,7 @@ for p in (REPO, REPO / "tests"):
 
 from corpus import CLIP_LEN, COMMANDS, GOOD_FRAMES, Case, H, N, W, make_corpus
 
-_NOW = re.compile(r" ✗ now: [^|]*")
+_NOW = re.compile(r" ✗ now: [^|]*?(?= \|)")  # a note runs to the cell's end
 
 HEAD = f"""# Reliability: damaged inputs, command by command
 
@@ -43,8 +43,10 @@ good {GOOD_FRAMES}-frame video beside the input, whose clips must come through i
 | skipped | the input gives nothing, one line names it and says why; the command goes on with the good input |
 | error | the command stops before any work, one line `bootstap <cmd>: ...` naming the file, exit code 2 |
 
-`train` draws clips at random starts for 3 steps, so there the damage inside an input that still trains
-shows only when a drawn clip reaches it; the test asserts that clips of that input were trained on.
+`train` runs 3 steps of 2 real clips drawn at random starts; an input that still trains runs alone beside the
+good video and the test asserts that clips of both were trained on. Damage inside a frame or a shard sample
+can only show when a drawn clip reaches it ("when a drawn clip reaches the damage": `ok` agrees there);
+damage seen when the input is opened (a cut file, leading P-frames) must be said at once.
 `-`: the command does not take that input. A cell marked `✗ now: ...` is what this checkout did instead
 when the table was generated (`tests/test_corpus.py` fails there). Regenerate with
 `python scripts/reliability_table.py`; `--check` compares a fresh run with this file.

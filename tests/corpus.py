@@ -42,8 +42,6 @@ H, W = 32, 48  # frame size of every recording
 N = 18  # frames of a damaged recording: 3 clips of CLIP_LEN
 GOOD_FRAMES = 12  # the good neighbour: 2 clips
 COMMANDS = ("inspect", "ingest", "train", "eval-unlabeled", "eval", "track")
-MEDIA = ("inspect", "ingest", "train", "eval-unlabeled", "track")  # what takes an mp4 or an MCAP log
-CLIP_READERS = ("train", "eval-unlabeled")  # what takes tar shards and frame folders
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,13 +49,16 @@ class Expect:
     """One cell: the outcome and the numbers the command's output must show."""
 
     outcome: str  # ok | partial | skipped | error
-    clips: int | None = None  # clips this input gives (ingest manifest, eval-unlabeled clips)
+    clips: int | None = None  # clips this input gives (ingest manifest, eval-unlabeled; train draws at random)
     frames: int | None = None  # frames read (inspect: per the named topic or the video; track: frames tracked)
     says: tuple[str, ...] = ()  # substrings of the one-line reason, besides the file (topic, frame index, why)
     dropped: tuple[int, ...] | None = None  # ingest of an MCAP topic: the message ordinals reported as undecodable
+    found_late: bool = False  # train: the damage shows only when a drawn clip reaches it (random starts)
 
     def text(self) -> str:
         nums = [f"{v} {k}" for k, v in (("clips", self.clips), ("frames", self.frames)) if v is not None]
+        if self.found_late:
+            nums.append("when a drawn clip reaches the damage")
         return self.outcome + (f" ({', '.join(nums)})" if nums else "")
 
 
@@ -232,9 +233,15 @@ def _media_garbage(d: Path, ext: str, good: Path) -> list[Case]:
 def _unreadable(ext: str) -> dict[str, Expect]:
     """The cells of a file that holds nothing readable, by extension."""
     if ext == ".tar":
-        return {c: Expect("skipped", clips=0) for c in CLIP_READERS}
+        return {"train": Expect("skipped"), "eval-unlabeled": Expect("skipped", clips=0)}
     return {"inspect": Expect("error"), "ingest": Expect("skipped", clips=0), "train": Expect("skipped"),
             "eval-unlabeled": Expect("skipped", clips=0), "track": Expect("error")}
+
+
+def _sample_lost() -> dict[str, Expect]:
+    """The cells of a shard whose second sample is damaged: the other two samples are read."""
+    return {"train": Expect("partial", says=("clip_000001",), found_late=True),
+            "eval-unlabeled": Expect("partial", clips=2, says=("clip_000001",))}
 
 
 def make_corpus(d: str | os.PathLike) -> list[Case]:
@@ -316,7 +323,7 @@ def make_corpus(d: str | os.PathLike) -> list[Case]:
             "inspect": Expect("ok", frames=N),  # inspect reads no pixels beyond the first decodable frame
             "ingest": Expect("partial", clips=clips_avoiding(N, bad), says=(f"{len(bad)} undecodable frame",),
                              dropped=tuple(sorted(bad))),
-            "train": Expect("partial"), "eval-unlabeled": Expect("partial", clips=clips_avoiding(N, bad)),
+            "train": Expect("partial", found_late=True), "eval-unlabeled": Expect("partial", clips=clips_avoiding(N, bad)),
             "track": Expect("partial", frames=n_ok, says=(f"{len(bad)} undecodable frame",))})
     weird = [("raw", {**raw_fields(pattern(H, W, i), "rgb8"), "encoding": "weird24"}) for i in range(N)]
     log_case("unknown image encoding", "weird_encoding.mcap", {"/cam/a": weird}, {
@@ -332,7 +339,7 @@ def make_corpus(d: str | os.PathLike) -> list[Case]:
     huge[9] = ("compressed", {"format": "png", "data": huge_png()})
     log_case("huge declared dimensions (one 60000x60000 PNG)", "huge.mcap", {"/cam/a": huge}, {
         "inspect": Expect("ok", frames=N), "ingest": Expect("partial", clips=clips_avoiding(N, {9}), says=("1 undecodable frame",), dropped=(9,)),
-        "train": Expect("partial"), "eval-unlabeled": Expect("partial", clips=clips_avoiding(N, {9})),
+        "train": Expect("partial", found_late=True), "eval-unlabeled": Expect("partial", clips=clips_avoiding(N, {9})),
         "track": Expect("partial", frames=N - 1, says=("1 undecodable frame",))})
     from media_files import write_no_summary
 
@@ -365,7 +372,7 @@ def make_corpus(d: str | os.PathLike) -> list[Case]:
     corrupt = folder("frames_corrupt", N, {9})
     cases.append(Case("frames: a corrupt image", corrupt, {
         "ingest": Expect("partial", clips=clips_avoiding(N, {9}), says=("frame_009.png",)),
-        "train": Expect("partial"), "eval-unlabeled": Expect("partial", clips=clips_avoiding(N, {9}))}, files=[corrupt]))
+        "train": Expect("partial", found_late=True), "eval-unlabeled": Expect("partial", clips=clips_avoiding(N, {9}))}, files=[corrupt]))
     empty = d / "frames_empty"
     empty.mkdir()
     cases.append(Case("frames: an empty folder", empty, {
@@ -388,17 +395,15 @@ def make_corpus(d: str | os.PathLike) -> list[Case]:
     name, off, size = next(m for m in offsets if m[0] == "clip_000002.mp4")
     late.write_bytes(data[: off + size // 2])  # inside the third sample's video: two whole samples
     cases.append(Case("tar: truncated early", early, _unreadable(".tar"), files=[early]))
-    cases.append(Case("tar: truncated late", late, {c: Expect("partial", clips=2) for c in CLIP_READERS}, files=[late]))
+    cases.append(Case("tar: truncated late", late, {"train": Expect("partial"), "eval-unlabeled": Expect("partial", clips=2)},
+                      files=[late]))
     wrong = d / "shard_named.mp4"
     wrong.write_bytes(data)
-    cases.append(Case("tar: wrong extension (.mp4)", wrong, {c: Expect("skipped", clips=0) for c in CLIP_READERS},
-                      files=[wrong]))
+    cases.append(Case("tar: wrong extension (.mp4)", wrong, _unreadable(".tar"), files=[wrong]))
     member = write_shard(d / "bad_member-000000.tar", damage={1: ("mp4", np.random.default_rng(9).bytes(2000))})
-    cases.append(Case("tar: a corrupt member", member, {c: Expect("partial", clips=2, says=("clip_000001",))
-                                                        for c in CLIP_READERS}, files=[member]))
+    cases.append(Case("tar: a corrupt member", member, _sample_lost(), files=[member]))
     sidecar = write_shard(d / "bad_json-000000.tar", damage={1: ("json", b"{not json")})
-    cases.append(Case("tar: a bad JSON sidecar", sidecar, {c: Expect("partial", clips=2, says=("clip_000001",))
-                                                           for c in CLIP_READERS}, files=[sidecar]))
+    cases.append(Case("tar: a bad JSON sidecar", sidecar, _sample_lost(), files=[sidecar]))
 
     # ---- TAP-Vid pickles: a good video and a bad one in one file
     for kind, says in (("NaN points", "visible points are NaN"), ("pixel coordinates", "look like pixels"),

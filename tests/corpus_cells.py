@@ -201,7 +201,7 @@ def train_cells(cases: list[Case], good: Path, work: Path, tag: str) -> dict[str
     facts = {"rc": rc, "steps": steps, "drawn": drawn, "good_clips": sum(of_input(s, good) for s in drawn)}
     res = {}
     for c in cases:
-        lines = [x for x in naming(text, c.path) if "skipped " + str(c.path) in x]
+        lines = [x for x in naming(text, c.path) if any(w in x for w in ("skipped ", "damage", "dropped", "truncated"))]
         whole = [x for x in lines if f"skipped {c.path}: " in x or (c.topic and f"skipped {c.path}:{c.topic}: " in x)]
         n = sum(of_input(s, c.path) for s in drawn)
         if rc:
@@ -248,9 +248,9 @@ def run_matrix(cases: list[Case], good: Path, work: Path) -> dict[tuple[str, str
 
 def agrees(cmd: str, want: Expect, got: Observed) -> bool:
     """Whether a cell's observation is its expectation. Training draws its clips at random starts, so the
-    damage inside an input that still trains shows only when a drawn clip reaches it: there `partial` and
-    `ok` agree (the test still asserts that clips of that input were drawn)."""
-    if cmd == "train" and want.outcome in ("ok", "partial"):
+    damage inside a frame or a sample (`found_late`) shows only when a drawn clip reaches it: there `partial`
+    and `ok` agree (the test still asserts that clips of that input were drawn)."""
+    if cmd == "train" and want.found_late:
         return got.outcome in ("ok", "partial")
     if got.outcome != want.outcome:
         return False
@@ -281,10 +281,10 @@ def check_cell(case: Case, cmd: str, got: Observed) -> list[str]:
         problems.append("a traceback: " + got.output[got.output.index(TRACEBACK):].strip().splitlines()[-1])
     if not agrees(cmd, want, got):
         problems.append(f"expected {want.text()}, got {got.outcome} (clips {got.clips}, frames {got.frames})")
-    if want.outcome != "ok":
+    if want.outcome != "ok" and not (want.found_late and got.outcome == "ok"):
         why = reason_lines(case, cmd, got.output)
         if not why:
-            problems.append(f"no line names the file with {list(want.says)}")
+            problems.append("no line names the file" + (f" with {list(want.says)}" if want.says else ""))
         problems += [f"not a reason: {x}" for x in why if any(w in x for w in NOT_A_REASON)][:1]
     named = [_STAMP.sub("", x) for x in got.lines]
     if len(named) != len(set(named)):

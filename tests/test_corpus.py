@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 from corpus import COMMANDS, make_corpus
-from corpus_cells import TRACEBACK, check_cell, run_matrix
+from corpus_cells import TRACEBACK, check_cell, reason_lines, run_matrix
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -103,4 +103,4 @@ def test_cell_as_a_subprocess(tmp_path, kind, cmd):
     assert TRACEBACK not in res.stderr
     assert (res.returncode == 2) == (want.outcome == "error"), res.stderr[-2000:]
     if want.outcome != "ok":
-        assert str(case.path) in res.stdout + res.stderr
+        assert reason_lines(case, cmd, res.stdout + res.stderr), res.stdout[-1000:] + res.stderr[-1000:]

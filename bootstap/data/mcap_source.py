@@ -110,6 +110,9 @@ class McapClipSource(SlotSource):
                 idx = built[(path, s.topic)] if (path, s.topic) in built else fresh.get(s.topic)
                 if idx is None:
                     continue
+                lead = int(np.argmax(idx.keyframe)) if s.kind == "video" and idx.keyframe.any() else 0
+                if lead:  # a recording that starts inside a group of pictures: say what is lost
+                    self.skips.skip(s.name, f"{lead} frame(s) before the first keyframe cannot be decoded (dropped)")
                 starts = clip_starts(idx.timestamps, self.sampling)
                 if not starts:
                     self.skips.skip(s.name, f"too short: {len(idx)} frames over {_span(idx):.2f}s for a "

@@ -280,7 +280,8 @@ def check_cell(case: Case, cmd: str, got: Observed) -> list[str]:
     if TRACEBACK in got.output:
         problems.append("a traceback: " + got.output[got.output.index(TRACEBACK):].strip().splitlines()[-1])
     if not agrees(cmd, want, got):
-        problems.append(f"expected {want.text()}, got {got.outcome} (clips {got.clips}, frames {got.frames})")
+        nums = ", ".join(f"{v} {k}" for k, v in (("clips", got.clips), ("frames", got.frames)) if v is not None)
+        problems.append(f"expected {want.text()}, got {got.outcome}" + (f" ({nums})" if nums else ""))
     if want.outcome != "ok" and not (want.found_late and got.outcome == "ok"):
         why = reason_lines(case, cmd, got.output)
         if not why:

@@ -104,3 +104,43 @@ def test_cell_as_a_subprocess(tmp_path, kind, cmd):
     assert (res.returncode == 2) == (want.outcome == "error"), res.stderr[-2000:]
     if want.outcome != "ok":
         assert reason_lines(case, cmd, res.stdout + res.stderr), res.stdout[-1000:] + res.stderr[-1000:]
+
+
+def test_check_cell_reports_what_is_wrong(tmp_path):
+    """The cell check fails on the ways a command can go wrong, with a message saying which."""
+    from corpus_cells import Observed
+
+    cases = {c.kind: c for c in make_corpus(tmp_path)}
+    case = cases["mcap: corrupt JPEG, one in the middle"]
+    path = str(case.path)
+    good_line = f"  skipped {path}:/cam/a: 1 undecodable frame(s) dropped (messages 9)"
+    facts = {"rc": 0, "good_clips": 2, "bad_frames": (9,)}
+    ok = Observed("partial", clips=2, lines=[good_line], output=good_line, facts=facts)
+    assert check_cell(case, "ingest", ok) == []
+    wrong = [
+        (Observed("partial", clips=3, lines=[good_line], output=good_line, facts=facts),
+         "expected partial (2 clips), got partial (3 clips)"),
+        (Observed("partial", clips=2, output="  skipped somewhere else", facts=facts),
+         "no line names the file with ['1 undecodable frame']"),
+        (Observed("partial", clips=2, lines=[good_line, good_line], output=good_line, facts=facts),
+         "said more than once: " + good_line),
+        (Observed("partial", clips=2, lines=[good_line], output=good_line, facts={**facts, "bad_frames": (8, 9)}),
+         "dropped frames (8, 9), expected (9,)"),
+        (Observed("partial", clips=2, lines=[good_line], output=good_line, facts={**facts, "good_clips": 1}),
+         "the good video gave 1 clips, not 2"),
+        (Observed("partial", clips=2, lines=[good_line], facts=facts,
+                  output=good_line + "\nTraceback (most recent call last):\n  File x\nValueError: boom"),
+         "a traceback: ValueError: boom"),
+    ]
+    for got, says in wrong:
+        assert says in check_cell(case, "ingest", got), (says, check_cell(case, "ingest", got))
+    stop = cases["frames: an empty folder"]
+    line = f"bootstap train: error: data.real: {stop.path} is a folder with no video, image, tar or MCAP file in it"
+    assert check_cell(stop, "train", Observed("error", rc=2, output=line, lines=[line], facts={"rc": 2})) == []
+    assert "exit code 1, not 2" in check_cell(stop, "train", Observed("error", rc=1, output=line, lines=[line]))
+    trains = cases["mcap: no index or summary"]
+    drew_nothing = Observed("ok", clips=0, facts={"rc": 0, "steps": [1, 2, 3], "good_clips": 6})
+    assert check_cell(trains, "train", drew_nothing) == ["no clip of the input was trained on"]
+    short = Observed("ok", clips=2, facts={"rc": 0, "steps": [1, 2], "good_clips": 0})
+    assert check_cell(trains, "train", short) == ["training took steps [1, 2] (exit code 0), not [1, 2, 3]",
+                                                   "no clip of the good video was trained on"]

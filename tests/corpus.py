@@ -376,9 +376,9 @@ def make_corpus(d: str | os.PathLike) -> list[Case]:
     empty = d / "frames_empty"
     empty.mkdir()
     cases.append(Case("frames: an empty folder", empty, {
-        "ingest": Expect("skipped", clips=0, says=("no video, image, tar or MCAP file",)),
-        "train": Expect("error", says=("no video, image, tar or MCAP file",)),
-        "eval-unlabeled": Expect("error", says=("no video, image, tar or MCAP file",))}, files=[empty]))
+        "ingest": Expect("skipped", clips=0, says=("is a folder with no video, image",)),
+        "train": Expect("error", says=("is a folder with no video, image",)),
+        "eval-unlabeled": Expect("error", says=("is a folder with no video, image",))}, files=[empty]))
     loop = folder("frames_loop", GOOD_FRAMES)
     (loop / "again").symlink_to(loop, target_is_directory=True)
     cases.append(Case("frames: a symlink loop", loop, {

@@ -41,7 +41,7 @@ good {GOOD_FRAMES}-frame video beside the input, whose clips must come through i
 | ok | read whole; nothing to report |
 | partial | the good part is used (the numbers: clips it gives, frames read); the lost part is reported in one line naming the file |
 | skipped | the input gives nothing, one line names it and says why; the command goes on with the good input |
-| error | the command stops before any work, one line `bootstap <cmd>: ...` naming the file, exit code 2 |
+| error | the command stops with one line `bootstap <cmd>: ...` naming the file, exit code 2 (`eval`: at the first bad video, so that no score is wrong) |
 
 `train` runs 3 steps of 2 real clips drawn at random starts; an input that still trains runs alone beside the
 good video and the test asserts that clips of both were trained on. Damage inside a frame or a shard sample

@@ -11,6 +11,10 @@ capped to ``--max-side``, encodes each as an H.264 mp4 and writes it with a JSON
 counts, total duration, per-input topics and every skipped input or stream with its reason. An
 input whose path, size and mtime are recorded there is not processed again, so a rerun is a
 no-op; an input interrupted mid-way is redone from scratch (its partial shards are removed first).
+
+Inputs and ``--out`` may be URLs (``s3://bucket/prefix``, `remote.py`): inputs are read as streams, each
+shard is uploaded whole once complete and the manifest after it, so the manifest lists only complete
+shards; ``--storage-option KEY=VALUE`` sets `remote.StorageConf` (credentials only from the environment).
 The manifest's ``version`` grows with every change (`manifest.py`). ``--watch DIR`` keeps running and
 ingests each new, completely written recording under DIR (`watch.py`).
 """
@@ -31,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from bootstap.data import av_io
+from bootstap.data import av_io, remote
 from bootstap.data.inputs import InputError, classify_one
 from bootstap.data.manifest import MANIFEST, write_manifest
 from bootstap.data.sampling import clip_starts, cut_clip, estimate_fps, nearest_indices, select_indices
@@ -48,7 +52,7 @@ def _slug(s: str) -> str:
 
 
 def shard_prefix(path: str) -> str:
-    p = os.path.abspath(path)
+    p = remote.abspath(path)
     return f"{_slug(Path(p).stem)[:40]}-{hashlib.sha1(p.encode()).hexdigest()[:8]}"
 
 
@@ -186,12 +190,12 @@ def _ingest_video(path: str, s: dict[str, Any], writer: ShardWriter, res: dict[s
 
 def ingest_one(path: str, kind: str, out: str, settings: dict[str, Any]) -> dict[str, Any]:
     """One input -> its shards; never raises (failures come back as status 'skipped')."""
-    st = os.stat(path)
-    res: dict[str, Any] = {"input": os.path.abspath(path), "kind": kind, "size": st.st_size, "mtime_ns": st.st_mtime_ns,
+    size, mtime_ns = remote.stat(path)
+    res: dict[str, Any] = {"input": remote.abspath(path), "kind": kind, "size": size, "mtime_ns": mtime_ns,
                            "status": "done", "shards": [], "clips": 0, "duration_s": 0.0, "topics": {}, "skipped": []}
     prefix = shard_prefix(path)
-    for old in Path(out).glob(f"{prefix}-*.tar*"):  # leftovers of an interrupted earlier attempt
-        old.unlink()
+    for old in remote.glob(remote.join(out, f"{prefix}-*.tar*")):  # leftovers of an interrupted earlier attempt
+        remote.remove(old)
     writer = ShardWriter(out, prefix, settings["clips_per_shard"])
     try:
         (_ingest_mcap if kind in ("mcap", "bag") else _ingest_video)(path, settings, writer, res)
@@ -199,7 +203,7 @@ def ingest_one(path: str, kind: str, out: str, settings: dict[str, Any]) -> dict
     except Exception as e:
         writer.abort()
         for sh in writer.written:
-            (Path(out) / sh["name"]).unlink(missing_ok=True)
+            remote.remove(remote.join(out, sh["name"]))
         res.update(status="skipped", reason=av_io.describe_error(e),
                    shards=[], clips=0, duration_s=0.0)
     res["duration_s"] = round(res["duration_s"], 6)
@@ -229,13 +233,16 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="bootstap ingest", description=__doc__.split("\n\n")[0])
     p.add_argument("inputs", nargs="*", help="MCAP files, ROS bags (.bag, .db3, ROS 2 bag folders), video files "
                                              "(mp4/mov/mkv/webm/avi) or folders")
-    p.add_argument("--out", required=True, help="output folder for shards and manifest.json")
+    p.add_argument("--out", required=True, help="output folder or URL (s3://bucket/prefix) for shards and manifest.json")
     p.add_argument("--clip-len", type=int, default=48, help="frames per clip (default 48)")
     p.add_argument("--fps", type=float, default=None, help="resample to this rate (default: source rate)")
     p.add_argument("--max-side", type=int, default=None, help="cap the longer image side (default: source size)")
     p.add_argument("--topics", nargs="+", default=None, help="MCAP / bag topics, names or globs (default: every camera topic)")
     p.add_argument("--clips-per-shard", type=int, default=64, help="clips per tar shard (default 64)")
     p.add_argument("--workers", type=int, default=min(4, os.cpu_count() or 1), help="worker processes")
+    p.add_argument("--storage-option", action="append", default=[], metavar="KEY=VALUE",
+                   help="object-storage option (endpoint_url, anon, region, or an fsspec keyword; repeatable); "
+                        "credentials only from the environment")
     p.add_argument("--watch", metavar="DIR", default=None,
                    help="keep running: ingest every new, completely written recording under DIR (bootstap/data/watch.py)")
     p.add_argument("--poll-seconds", type=float, default=5.0, help="--watch: seconds between scans (default 5)")
@@ -245,10 +252,10 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def up_to_date(old: dict[str, Any] | None, st: os.stat_result, out: Path) -> bool:
-    """Whether the manifest entry `old` still describes the input with stat `st` (its shards all present)."""
-    return bool(old) and old["status"] in ("done", "skipped") and old["size"] == st.st_size and \
-        old["mtime_ns"] == st.st_mtime_ns and all((out / s["name"]).exists() for s in old["shards"])
+def up_to_date(old: dict[str, Any] | None, size: int, mtime_ns: int, out: str | os.PathLike) -> bool:
+    """Whether the manifest entry `old` still describes the input of this size and mtime (its shards all present)."""
+    return bool(old) and old["status"] in ("done", "skipped") and old["size"] == size and \
+        old["mtime_ns"] == mtime_ns and all(remote.exists(remote.join(out, s["name"])) for s in old["shards"])
 
 
 def settings_diff(old: dict[str, Any], new: dict[str, Any]) -> str:
@@ -272,16 +279,21 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         print(f"bootstap ingest: {e}", file=sys.stderr)
         return 2
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        remote.configure(remote.conf_from_pairs(args.storage_option))
+    except ValueError as e:
+        print(f"bootstap ingest: error: {e}", file=sys.stderr)
+        return 2
+    out = args.out
+    remote.makedirs(out)
     settings = {"clip_len": args.clip_len, "fps": args.fps, "max_side": args.max_side, "topics": args.topics,
                 "clips_per_shard": args.clips_per_shard, "encoder": av_io.encoder_name()}
-    mpath = out / MANIFEST
+    mpath = remote.join(out, MANIFEST)
     inputs: dict[str, dict] = {}
     prev = None
-    if mpath.exists():
+    if remote.exists(mpath):
         try:
-            prev = json.loads(mpath.read_text())
+            prev = json.loads(remote.read_text(mpath))
         except Exception as e:
             print(f"bootstap ingest: {mpath}: unreadable manifest ({e})", file=sys.stderr)
             return 2
@@ -290,12 +302,15 @@ def main(argv: list[str] | None = None) -> int:
                   "use another --out, or the same settings", file=sys.stderr)
             return 2
         inputs = prev.get("inputs", {})
-    for tmp in out.glob("*.tmp"):  # an interrupted shard or manifest write
-        tmp.unlink()
+    for tmp in remote.glob(remote.join(out, "*.tmp"), hidden=True):  # an interrupted shard or manifest write
+        remote.remove(tmp)
     if args.watch:
         from bootstap.data.watch import watch_main
 
-        return watch_main(args, out, settings, inputs, prev)
+        if remote.is_url(out):
+            print(f"bootstap ingest: error: --watch needs a local --out folder, got {out}", file=sys.stderr)
+            return 2
+        return watch_main(args, Path(out), settings, inputs, prev)
     found, missing = [], []
     for spec in args.inputs:
         try:
@@ -307,14 +322,14 @@ def main(argv: list[str] | None = None) -> int:
     kinds = {i.path: i.kind for i in found}
     todo = []
     for f in files:
-        key, st = os.path.abspath(f), os.stat(f)
-        if up_to_date(inputs.get(key), st, out):
+        key, (size, mtime_ns) = remote.abspath(f), remote.stat(f)
+        if up_to_date(inputs.get(key), size, mtime_ns, out):
             continue
         kind = kinds[f]
         if kind not in ("mcap", "bag", "video"):
             why = {"shards": "already a tar shard (train on it directly)",
                    "frames": "an image folder (not ingested; train on the folder directly)"}[kind]
-            inputs[key] = {"input": key, "kind": kind, "size": st.st_size, "mtime_ns": st.st_mtime_ns, "status": "skipped",
+            inputs[key] = {"input": key, "kind": kind, "size": size, "mtime_ns": mtime_ns, "status": "skipped",
                            "reason": why, "shards": [], "clips": 0, "duration_s": 0.0, "topics": {}, "skipped": []}
             continue
         todo.append((f, kind))
@@ -343,8 +358,8 @@ def main(argv: list[str] | None = None) -> int:
                         record(fut.result())
                     except Exception as e:  # the worker process died (e.g. a decoder crash)
                         f = futs[fut]
-                        st = os.stat(f)
-                        record({"input": os.path.abspath(f), "kind": kinds[f], "size": st.st_size, "mtime_ns": st.st_mtime_ns,
+                        size, mtime_ns = remote.stat(f)
+                        record({"input": remote.abspath(f), "kind": kinds[f], "size": size, "mtime_ns": mtime_ns,
                                 "status": "failed", "reason": f"worker failed: {type(e).__name__}", "shards": [],
                                 "clips": 0, "duration_s": 0.0, "topics": {}, "skipped": []})
                     bar.update()

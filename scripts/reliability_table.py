@@ -47,6 +47,9 @@ good {GOOD_FRAMES}-frame video beside the input, whose clips must come through i
 good video and the test asserts that clips of both were trained on. Damage inside a frame or a shard sample
 can only show when a drawn clip reaches it ("when a drawn clip reaches the damage": `ok` agrees there);
 damage seen when the input is opened (a cut file, leading P-frames) must be said at once.
+`track` keeps frame t of the input as frame t: an undecodable frame shows the last good frame before it
+(`held_frames` in tracks.json, `held` in tracks.npz) and its points are marked not visible; frames after a
+file's last good one are not made up, and frames before a video topic's first keyframe are not tracked.
 `-`: the command does not take that input. A cell marked `✗ now: ...` is what this checkout did instead
 when the table was generated (`tests/test_corpus.py` fails there). Regenerate with
 `python scripts/reliability_table.py`; `--check` compares a fresh run with this file.

@@ -318,13 +318,12 @@ def make_corpus(d: str | os.PathLike) -> list[Case]:
     for kind, name, bad in (("corrupt JPEG, first frame", "jpeg_first.mcap", {0}),
                             ("corrupt JPEG, one in the middle", "jpeg_middle.mcap", {9}),
                             ("corrupt JPEGs, several", "jpeg_several.mcap", {1, 3, 15})):
-        n_ok = N - len(bad)
         log_case(kind, name, {"/cam/a": jpeg_stream(bad=bad)}, {
             "inspect": Expect("ok", frames=N),  # inspect reads no pixels beyond the first decodable frame
             "ingest": Expect("partial", clips=clips_avoiding(N, bad), says=(f"{len(bad)} undecodable frame",),
                              dropped=tuple(sorted(bad))),
             "train": Expect("partial", found_late=True), "eval-unlabeled": Expect("partial", clips=clips_avoiding(N, bad)),
-            "track": Expect("partial", frames=n_ok, says=(f"{len(bad)} undecodable frame",))})
+            "track": Expect("partial", frames=N, says=(f"{len(bad)} undecodable frame",))})  # bad frames held
     weird = [("raw", {**raw_fields(pattern(H, W, i), "rgb8"), "encoding": "weird24"}) for i in range(N)]
     log_case("unknown image encoding", "weird_encoding.mcap", {"/cam/a": weird}, {
         "inspect": Expect("skipped", frames=0, says=("weird24",)), "ingest": Expect("skipped", clips=0, says=("weird24",)),
@@ -340,7 +339,7 @@ def make_corpus(d: str | os.PathLike) -> list[Case]:
     log_case("huge declared dimensions (one 60000x60000 PNG)", "huge.mcap", {"/cam/a": huge}, {
         "inspect": Expect("ok", frames=N), "ingest": Expect("partial", clips=clips_avoiding(N, {9}), says=("1 undecodable frame",), dropped=(9,)),
         "train": Expect("partial", found_late=True), "eval-unlabeled": Expect("partial", clips=clips_avoiding(N, {9})),
-        "track": Expect("partial", frames=N - 1, says=("1 undecodable frame",))})
+        "track": Expect("partial", frames=N, says=("1 undecodable frame",))})  # frame t stays frame t: held
     from media_files import write_no_summary
 
     nosum = write_no_summary(d / "no_summary.mcap", N, H, W)  # two JSON topics, read by a scan
@@ -377,8 +376,8 @@ def make_corpus(d: str | os.PathLike) -> list[Case]:
     empty.mkdir()
     cases.append(Case("frames: an empty folder", empty, {
         "ingest": Expect("skipped", clips=0, says=("is a folder with no video, image",)),
-        "train": Expect("error", says=("is a folder with no video, image",)),
-        "eval-unlabeled": Expect("error", says=("is a folder with no video, image",))}, files=[empty]))
+        "train": Expect("skipped", says=("is a folder with no video, image",)),
+        "eval-unlabeled": Expect("skipped", clips=0, says=("is a folder with no video, image",))}, files=[empty]))
     loop = folder("frames_loop", GOOD_FRAMES)
     (loop / "again").symlink_to(loop, target_is_directory=True)
     cases.append(Case("frames: a symlink loop", loop, {

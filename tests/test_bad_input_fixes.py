@@ -382,23 +382,31 @@ def test_track_errors_name_the_file(tmp_path, tiny_ckpt, capsys):
         assert line.startswith(f"bootstap track: error: {path}: {why}"), line
 
 
-@pytest.mark.parametrize("name, stop", [("cut40", "the file ends early"), ("middle", "does not decode")])
-def test_track_a_damaged_video_up_to_the_damage(mp4s, name, stop, tmp_path, tiny_ckpt, capsys):
+@pytest.mark.parametrize("name", ["cut40", "middle"])
+def test_track_a_damaged_video_holds_its_bad_frames(mp4s, name, tmp_path, tiny_ckpt, capsys):
+    """Frame t of the file stays frame t: an undecodable frame shows the last good one and its points are not
+    visible; frames after the last good one are not made up; the note names the file and the counts."""
     from bootstap.cli import main as cli
 
     good = truth(mp4s["intact"], mp4s[name])
-    first_bad = int(np.flatnonzero(~good)[0]) if not good.all() else len(good)
+    n = int(np.flatnonzero(good)[-1]) + 1
+    held = np.flatnonzero(~good[:n])
     assert cli(["track", str(mp4s[name]), "0,10,10", "--checkpoint", str(tiny_ckpt), "--out", str(tmp_path)]) == 0
-    out = capsys.readouterr().out
-    assert f"bootstap track: {mp4s[name]}: " in out and stop in out
-    assert f"tracking the {first_bad} frames of the {N} the container claims before the damage" in out, out
+    (note,) = [x for x in capsys.readouterr().out.splitlines() if x.startswith(f"bootstap track: {mp4s[name]}: ")]
+    if len(held):
+        assert f"{len(held)} undecodable frame" in note and "marked not visible" in note, note
+    if n < N:
+        assert f"the file ends after frame {n - 1}, {N - n} frames short of the {N} the container claims" in note
+    assert len(held) or n < N  # each damage kind shows up in one of the two
     meta = json.loads((tmp_path / "tracks.json").read_text())
-    assert meta["frames"] == first_bad  # (was: an FFmpeg error without the file's name, and no tracks)
+    assert meta["frames"] == n and meta["held_frames"] == held.tolist()  # (was: an FFmpeg error, and no tracks)
+    npz = np.load(tmp_path / "tracks.npz")
+    assert npz["held"].tolist() == (~good[:n]).tolist() and not npz["visible"][:, held].any()
 
 
 def test_an_empty_folder_among_the_inputs_is_a_warning_once(tmp_path, caplog):
     from bootstap.data.inputs import InputError
-    from bootstap.data.sources import build_clip_source
+    from bootstap.data.sources import build_clip_source, forget_warnings
 
     video = write_mp4(tmp_path / "v.mp4", 16)
     (tmp_path / "empty").mkdir()
@@ -407,8 +415,12 @@ def test_an_empty_folder_among_the_inputs_is_a_warning_once(tmp_path, caplog):
         src = build_clip_source([str(video), str(tmp_path / "empty")], ClipSampling(length=8), seed=0)
         assert next(iter(src)).frames.shape == (8, H, W, 3)
     lines = [r.getMessage() for r in caplog.records if "empty" in r.getMessage()]
-    assert lines == [(f"data.real: {tmp_path / 'empty'} is a folder with no video, image, tar, MCAP or bag file in it; "
-                      "reading the other inputs")]
+    said = (f"skipped {tmp_path / 'empty'}: is a folder with no video, image, tar, MCAP or bag file in it (data.real); "
+            "reading the other inputs")
+    assert lines == [said]
+    forget_warnings()  # a new run (cli.app.run_app) says it again
+    build_clip_source([str(video), str(tmp_path / "empty")], ClipSampling(length=8), seed=0)
+    assert [r.getMessage() for r in caplog.records if "empty" in r.getMessage()] == [said, said]
     with pytest.raises(InputError, match="is a folder with no video"):  # nothing else: still an error
         build_clip_source([str(tmp_path / "empty")], ClipSampling(length=8))
     with pytest.raises(InputError, match="does not exist"):  # a typo is never only a warning
@@ -585,7 +597,7 @@ def test_a_corrupt_video_packet_in_an_mcap_costs_its_gop_tail(tmp_path, capsys):
     assert "7 frames dropped" in capsys.readouterr().out
 
 
-def test_track_an_mcap_topic_up_to_its_first_bad_frame(tmp_path, tiny_ckpt, capsys):
+def test_track_an_mcap_topic_holds_its_bad_frame(tmp_path, tiny_ckpt, capsys):
     from bootstap.cli import main as cli
     from media_files import NS, T0, jpeg, pattern, write_ros2
 
@@ -597,6 +609,9 @@ def test_track_an_mcap_topic_up_to_its_first_bad_frame(tmp_path, tiny_ckpt, caps
     log = write_ros2(tmp_path / "log.mcap", {"/cam": msgs})
     assert cli(["track", str(log), "0,10,10", "--checkpoint", str(tiny_ckpt), "--out", str(tmp_path / "t")]) == 0
     out = capsys.readouterr().out
-    assert f"bootstap track: {log}: topic /cam: frame 7 (message 7) does not decode (png header claims 60000x60000" in out
-    assert "tracking the 7 frames of 12 before it" in out
-    assert json.loads((tmp_path / "t" / "tracks.json").read_text())["frames"] == 7  # (was: no tracks at all)
+    assert (f"bootstap track: {log}: topic /cam: 1 undecodable frame (frame 7: message 7: png header claims "
+            "60000x60000") in out
+    meta = json.loads((tmp_path / "t" / "tracks.json").read_text())
+    assert meta["frames"] == 12 and meta["held_frames"] == [7]  # (was: no tracks at all, then 7 frames)
+    npz = np.load(tmp_path / "t" / "tracks.npz")
+    assert not npz["visible"][:, 7].any() and npz["log_time_ns"].tolist() == [m[3] for m in msgs]

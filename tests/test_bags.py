@@ -306,10 +306,11 @@ def test_damaged_bags_give_one_line_and_training_skips_them(tmp_path, capsys):
     assert "no usable camera topics" in out and "1 other (non-camera) topics" in out
     assert cli(["track", str(chatter), "0,5,5", "--topic", "/chatter"]) == 2
     assert _one_line(capsys) == f"bootstap track: error: {chatter}: topic /chatter holds std_msgs/String messages, not images (camera topics: none)"
-    # a corrupt frame: tracked up to it (issue 16), with a note naming the file, topic and message
+    # a corrupt frame costs that frame (issue 16): held, with a note naming the file, topic and message
     assert cli(["track", str(frame), "0,5,5", "--topic", "/cam/jpeg", "--out", str(tmp_path / "t")]) == 0
-    line = next(x for x in capsys.readouterr().out.splitlines() if "does not decode" in x)
-    assert line.startswith(f"bootstap track: {frame}: topic /cam/jpeg: frame 3 (message 3) does not decode"), line
+    line = next(x for x in capsys.readouterr().out.splitlines() if "undecodable" in x)
+    assert line.startswith(f"bootstap track: {frame}: topic /cam/jpeg: 1 undecodable frame (frame 3: message 3: "), line
+    assert json.loads((tmp_path / "t" / "tracks.json").read_text())["held_frames"] == [3]
 
     s = ClipSampling(length=4, random_start=False)
     src = build_clip_source([str(p) for p in (zero, cut, cut2, chatter, frame)], s)

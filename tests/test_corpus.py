@@ -134,10 +134,19 @@ def test_check_cell_reports_what_is_wrong(tmp_path):
     ]
     for got, says in wrong:
         assert says in check_cell(case, "ingest", got), (says, check_cell(case, "ingest", got))
-    stop = cases["frames: an empty folder"]
-    line = f"bootstap train: error: data.real: {stop.path} is a folder with no video, image, tar or MCAP file in it"
-    assert check_cell(stop, "train", Observed("error", rc=2, output=line, lines=[line], facts={"rc": 2})) == []
-    assert "exit code 1, not 2" in check_cell(stop, "train", Observed("error", rc=1, output=line, lines=[line]))
+    stop = cases["tapvid: NaN points"]
+    line = f"bootstap eval: error: {stop.path}: video vid_bad: visible points are NaN"
+    assert check_cell(stop, "eval", Observed("error", rc=2, output=line, lines=[line], facts={"rc": 2})) == []
+    assert "exit code 1, not 2" in check_cell(stop, "eval", Observed("error", rc=1, output=line, lines=[line]))
+    two = f"{line}\nbootstap eval: error: {line}"
+    assert any("the error line does not name the file" in x for x in
+               check_cell(stop, "eval", Observed("error", rc=2, output=two, lines=[line])))
+    empty = cases["frames: an empty folder"]  # among other inputs: skipped with one line, training goes on
+    said = f"skipped {empty.path}: is a folder with no video, image, tar, MCAP or bag file in it (data.real)"
+    took = {"rc": 0, "steps": [1, 2, 3], "good_clips": 6}
+    assert check_cell(empty, "train", Observed("skipped", clips=0, output=said, lines=[said], facts=took)) == []
+    assert "2 clips of a skipped input were trained on" in check_cell(
+        empty, "train", Observed("skipped", clips=2, output=said, lines=[said], facts=took))
     trains = cases["mcap: no index or summary"]
     drew_nothing = Observed("ok", clips=0, facts={"rc": 0, "steps": [1, 2, 3], "good_clips": 6})
     assert check_cell(trains, "train", drew_nothing) == ["no clip of the input was trained on"]

@@ -50,8 +50,9 @@ def test_video(tmp_path, capsys):
     assert d["duration_s"] == pytest.approx(1.5)
     assert main([str(p)]) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert lines[0].split()[:5] == ["codec", "width", "height", "fps", "frames"]
-    assert lines[1].split()[:5] == ["h264", "64", "48", "10.000", "15"]
+    assert lines[0].startswith(f"{p}: video (mov,mp4")
+    assert lines[1].split()[:5] == ["codec", "width", "height", "fps", "frames"]
+    assert lines[2].split()[:5] == ["h264", "64", "48", "10.000", "15"]
 
 
 @pytest.mark.parametrize("name", ["missing.mcap", "junk.mcap", "junk.mp4"])

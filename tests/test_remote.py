@@ -9,14 +9,13 @@ import io
 import json
 import logging
 import os
-import socket
 import threading
 from pathlib import Path
 
 import numpy as np
 import pytest
 from media_files import NS, pattern, ros2_rgb_stream, write_mp4, write_ros2
-from train_runs import TINY_OVERRIDES, losses, run_cli
+from train_runs import TINY_OVERRIDES, free_port, losses, run_cli
 
 from bootstap.data import av_io, remote
 from bootstap.data.ingest import main as ingest
@@ -34,17 +33,11 @@ SECRET = "dummy-secret-7f3a9c"  # must never appear in a run folder
 BUCKET = "bkt"
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def s3_server():
     """The endpoint of a moto S3 server holding bucket `bkt`; dummy credentials in the environment."""
     logging.getLogger("werkzeug").setLevel(logging.ERROR)
-    port = _free_port()
+    port = free_port()
     server = moto_server.ThreadedMotoServer(ip_address="127.0.0.1", port=port, verbose=False)
     server.start()
     endpoint = f"http://127.0.0.1:{port}"

@@ -15,7 +15,7 @@ from bootstap.train import checkpointing as ckpt
 def test_two_process_gloo_keeps_teachers_identical(tmp_path):
     run = tmp_path / "ddp"
     env = cli_env()
-    res = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_port=29533",
+    res = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", f"--master_port={free_port()}",
                           "-m", "bootstap.cli", "train", *TINY_OVERRIDES, "trainer.steps=3", "data.batch_size=4",
                           f"hydra.run.dir={run}"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-4000:]
@@ -47,10 +47,10 @@ def test_fsdp_two_ranks_resume_equals_uninterrupted_and_exports(tmp_path):
     common = [*TINY_OVERRIDES, "trainer.steps=4", "data.batch_size=4", "dist.fsdp=true",
               "trainer.checkpoint_every=100"]
     full, split = tmp_path / "full", tmp_path / "split"
-    res = torchrun([*common, f"hydra.run.dir={full}"], tmp_path, 29581)
+    res = torchrun([*common, f"hydra.run.dir={full}"], tmp_path, free_port())
     assert res.returncode == 0, res.stderr[-4000:]
-    assert torchrun([*common, "trainer.stop_after=2", f"hydra.run.dir={split}"], tmp_path, 29582).returncode == 0
-    res = torchrun([*common, f"hydra.run.dir={split}"], tmp_path, 29583)
+    assert torchrun([*common, "trainer.stop_after=2", f"hydra.run.dir={split}"], tmp_path, free_port()).returncode == 0
+    res = torchrun([*common, f"hydra.run.dir={split}"], tmp_path, free_port())
     assert res.returncode == 0, res.stderr[-4000:]
     assert losses(split) == losses(full) and len(losses(full)) == 4
     assert load_checkpoint(full / "export" / "teacher.pt").config.width == 32

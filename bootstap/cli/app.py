@@ -52,6 +52,7 @@ def run_app(config_name: str, prog: str, argv: list[str] | None, task: Callable[
     from hydra.core.hydra_config import HydraConfig
 
     from bootstap.cli.run_folder import discard_if_fresh
+    from bootstap.data.sources import forget_warnings
 
     if argv is not None:
         sys.argv = [prog, *argv]
@@ -60,6 +61,7 @@ def run_app(config_name: str, prog: str, argv: list[str] | None, task: Callable[
     @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name=config_name)
     def _app(dcfg: Any) -> None:
         run_dir = Path(HydraConfig.get().runtime.output_dir)
+        forget_warnings()
         try:
             rc = task(dcfg, run_dir)
             state["rc"] = rc if isinstance(rc, int) else 0  # tasks may return their result

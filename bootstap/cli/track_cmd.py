@@ -22,6 +22,8 @@ from augment.affine import inside_view
 from bootstap.data.inputs import sniff
 from bootstap.evaluation.viz import contact_sheet, draw_tracks, write_png, write_video
 from model.checkpoint import CheckpointError
+from model.files import atomic_write
+from bootstap.data.sampling import held_note, hold_gaps
 from bootstap.data.video_scan import good_frames as decode_good
 from model.tracker import Tracker, grid_points
 from model.weights import load_model
@@ -48,21 +50,17 @@ def probe(path: Path) -> tuple[int | None, int, int]:
     Raises ValueError naming the file: empty, not a video, no video stream."""
     import av
 
-    from bootstap.data.av_io import describe_error
+    from bootstap.data.av_io import describe_error, video_stream
 
     if path.stat().st_size == 0:
         raise ValueError(f"{path}: empty file (0 bytes)")
     try:
         with av.open(str(path)) as c:
-            if not c.streams.video:
-                kinds = ", ".join(st.type for st in c.streams) or "none"
-                raise ValueError(f"{path}: no video stream (streams: {kinds})")
-            s = c.streams.video[0]
+            s = video_stream(c)
             return (int(s.frames) or None), int(s.codec_context.width), int(s.codec_context.height)
-    except Exception as e:
-        if isinstance(e, ValueError) and str(e).startswith(str(path)):
-            raise
-        raise ValueError(f"{path}: {describe_error(e)}") from None
+    except Exception as e:  # FFmpeg's errors are ValueErrors too: only video_stream's reasons are kept as they are
+        why = str(e) if type(e) is ValueError else describe_error(e)
+        raise ValueError(f"{path}: {why}") from None
 
 
 def bad_query(queries: np.ndarray, frames: int | None, width: int, height: int) -> str | None:
@@ -91,31 +89,32 @@ def output_dir(out: Path | None, name: str) -> tuple[Path, str | None]:
     return new, f"{base} holds an earlier run: writing {new} (--out DIR to choose)"
 
 
-def read_video(path: Path, max_frames: int | None, n_frames: int | None) -> np.ndarray:
-    """Frames 0, 1, ... up to the first one that does not decode (frame t must stay frame t), with a note
-    naming the file when that is short of the container's count. Raises ValueError naming the file."""
+def read_video(path: Path, max_frames: int | None, n_frames: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """(frames, held): frame t of the file stays frame t; one that does not decode shows the nearest earlier
+    good frame (`held`), with a note naming the file; so does a file that ends before the container's count.
+    Raises ValueError naming the file."""
     from bootstap.data.av_io import describe_error, to_rgb
     from bootstap.runtime.progress import bar
 
-    frames, stop = [], None
+    good: dict[int, np.ndarray] = {}
     try:
         for j, fr in bar(decode_good(path), "decode", n_frames, "frame"):
-            if max_frames is not None and len(frames) >= max_frames:
+            if max_frames is not None and j >= max_frames:
                 break
-            if j != len(frames):  # frames len(frames) .. j-1 did not decode
-                stop = f"frame {len(frames)} does not decode"
-                break
-            frames.append(to_rgb(fr))
+            good[j] = to_rgb(fr)
     except Exception as e:
         raise ValueError(f"{path}: cannot decode ({describe_error(e)})") from None
-    if not frames:
-        raise ValueError(f"{path}: no decodable frames" + (f" ({stop})" if stop else ""))
+    if not good:
+        raise ValueError(f"{path}: no decodable frames")
+    video, held = hold_gaps(good, max(good) + 1)  # frames after the last good one are not made up
+    notes = [held_note(held, {})] if held.any() else []
     want = n_frames if max_frames is None or n_frames is None else min(n_frames, max_frames)
-    if stop or (want is not None and len(frames) < want):
-        claims = f" of the {n_frames} the container claims" if n_frames else ""
-        print(f"bootstap track: {path}: {stop or 'the file ends early'}; tracking the {len(frames)} frames{claims} "
-              "before the damage")
-    return np.stack(frames)
+    if want is not None and len(video) < want:
+        notes.append(f"the file ends after frame {len(video) - 1}, {want - len(video)} frames short of the "
+                     f"{n_frames} the container claims")
+    if notes:
+        print(f"bootstap track: {path}: {'; '.join(notes)}")
+    return video, held
 
 
 def main(argv: list[str]) -> int:
@@ -198,10 +197,11 @@ def _track(args: argparse.Namespace, log, n_frames: int | None, width: int, heig
             if log.damage:
                 print(f"bootstap track: {args.video}: {log.damage}; tracking the frames before the damage")
             video, times = log.read(args.max_frames)
+            held = log.held
             if log.note:
                 print(f"bootstap track: {log.note}")
         else:
-            video = read_video(args.video, args.max_frames, n_frames)
+            video, held = read_video(args.video, args.max_frames, n_frames)
     except ValueError as e:
         msg = str(e)
         return fail(msg if str(args.video) in msg else f"{args.video}: {msg}")
@@ -215,6 +215,9 @@ def _track(args: argparse.Namespace, log, n_frames: int | None, width: int, heig
     result = tracker.track(video if args.offline else bar(video, "track", len(video), "frame"), queries,
                            online=not args.offline)
     elapsed = time.perf_counter() - t0
+    if held is not None and held.any():  # a frame that did not decode was not seen: no visibility is claimed there
+        result.visible[:, held] = False
+        result.visible_prob[:, held] = 0.0
 
     name = args.video.stem if log is None else f"{args.video.stem}-{log.topic.strip('/').replace('/', '_')}"
     out, note = output_dir(args.out, name)
@@ -222,15 +225,16 @@ def _track(args: argparse.Namespace, log, n_frames: int | None, width: int, heig
         print(f"bootstap track: {note}")
     out.mkdir(parents=True, exist_ok=True)
     np.savez(out / "tracks.npz", tracks=result.tracks, visible=result.visible, visible_prob=result.visible_prob,
-             queries=queries, **times)
+             queries=queries, held=np.zeros(len(video), bool) if held is None else held, **times)
     meta = {"video": str(args.video), "checkpoint": source, "frames": len(video), "size_hw": list(size),
-            "convention": "queries (t, x, y); tracks (x, y) input raster pixels; visible per frame"}
+            "convention": "queries (t, x, y); tracks (x, y) input raster pixels; visible per frame",
+            "held_frames": [] if held is None else np.flatnonzero(held).tolist()}
     if log is not None:
         meta.update(log.describe(), timestamps="per frame, int64 ns; stamp_ns null where a message has no stamp",
                     log_time_ns=times["log_time_ns"].tolist(), publish_time_ns=times["publish_time_ns"].tolist(),
                     stamp_ns=[int(v) if v else None for v in times["stamp_ns"]])
     meta.update(queries=queries.tolist(), tracks=np.round(result.tracks, 3).tolist(), visible=result.visible.tolist())
-    (out / "tracks.json").write_text(json.dumps(meta))
+    atomic_write(out / "tracks.json", json.dumps(meta))
     overlay = draw_tracks(video, result.tracks, result.visible, query_times=queries[:, 0].astype(int))
     fps = (log.fps or 20.0) if log is not None else video_fps(args.video)
     write_video(out / "overlay.mp4", overlay, fps=fps)

@@ -66,13 +66,23 @@ def open_input(src: str | os.PathLike | bytes) -> Iterator[Any]:
 _open = open_input
 
 
+def video_stream(c: Any) -> Any:
+    """The first video stream of an open container; ValueError (a reason) when there is none or when it has
+    no codec parameters (a file cut before them)."""
+    if not c.streams.video:
+        kinds = ", ".join(st.type for st in c.streams) or "none"
+        raise ValueError(f"no video stream (streams: {kinds})")
+    s = c.streams.video[0]
+    if s.codec_context is None:
+        raise ValueError("its video stream has no codec parameters (the file is cut or damaged before them)")
+    return s
+
+
 def probe(src: str | os.PathLike | bytes) -> dict[str, Any]:
     """Stream information of the first video stream (frames counted by demuxing when the
     container does not say); raises on files PyAV cannot open or without video."""
     with _open(src) as c:
-        if not c.streams.video:
-            raise ValueError("no video stream")
-        s = c.streams.video[0]
+        s = video_stream(c)
         frames = int(s.frames or 0)
         pts = [p.pts for p in c.demux(s) if p.pts is not None and p.size > 0]
         if not frames:
@@ -99,9 +109,7 @@ def probe(src: str | os.PathLike | bytes) -> dict[str, Any]:
 def frame_times(src: str | os.PathLike | bytes) -> np.ndarray:
     """Presentation times (seconds, sorted) of the first video stream's packets, without decoding."""
     with _open(src) as c:
-        if not c.streams.video:
-            raise ValueError("no video stream")
-        s = c.streams.video[0]
+        s = video_stream(c)
         tb = s.time_base
         pts = sorted(p.pts for p in c.demux(s) if p.pts is not None and p.size > 0)
         return np.asarray([float(p * tb) for p in pts], dtype=np.float64)
@@ -110,9 +118,7 @@ def frame_times(src: str | os.PathLike | bytes) -> np.ndarray:
 def iter_frames(src: str | os.PathLike | bytes) -> Iterator[tuple[float | None, np.ndarray]]:
     """(time in seconds or None, RGB uint8 [H,W,3]) for every decodable frame, in presentation order."""
     with _open(src) as c:
-        if not c.streams.video:
-            raise ValueError("no video stream")
-        s = c.streams.video[0]
+        s = video_stream(c)
         for fr in c.decode(s):
             yield (float(fr.time) if fr.time is not None else None), to_rgb(fr)
 

@@ -41,6 +41,7 @@ import numpy as np
 from bootstap.data import av_io, remote
 from bootstap.data.inputs import InputError, classify_one
 from bootstap.data.manifest import MANIFEST, write_manifest
+from bootstap.data.mcap_video import leading_loss, no_keyframe_reason
 from bootstap.data.sampling import clip_starts, cut_clip, estimate_fps, select_indices
 from bootstap.data.shards import ShardWriter
 from bootstap.data.types import Clip, ClipSampling
@@ -106,10 +107,11 @@ def _ingest_mcap(path: str, s: dict[str, Any], writer: ShardWriter, res: dict[st
             n_clips, dur = 0, 0.0
             sels = [select_indices(idx.timestamps, sampling, start_index=k) for k in clip_starts(idx.timestamps, sampling)] if idx else []
             if not sels:
-                from bootstap.data.mcap_video import no_keyframe_reason
-
                 res["skipped"].append({"item": st.name, "reason": no_keyframe_reason(idx) or f"too short for a "
                                        f"{sampling.length}-frame clip ({len(idx) if idx else 0} frames)"})
+            lead = leading_loss(idx)
+            if lead:  # a recording that starts inside a group of pictures: said, and counted below
+                res["skipped"].append({"item": st.name, "reason": lead})
             bad: dict[int, str] = {}  # message ordinal -> why it did not decode (one bad frame costs its clips)
             for batch in _batches(sels):
                 try:

@@ -68,7 +68,7 @@ def describe_recording(path: str, kind: str = "mcap") -> dict[str, Any]:
                 "other_topics": other}
 
 
-DECODE_PROBE = 3  # frames decoded per topic before it is listed as usable
+DECODE_PROBE = 8  # frames tried per topic: one that decodes lists it as usable
 INSPECT_DECODE_MB = 128  # = video_scan.INSPECT_DECODE_BYTES, kept here so that rendering imports no decoder
 
 
@@ -80,11 +80,16 @@ def _decode_problem(mf: Any, idx: Any, read_frames: Any) -> str | None:
 
     if len(idx) == 0:
         return f"unusable: {no_keyframe_reason(idx) or 'no frames'}"
-    try:
-        got = read_frames(mf, idx, [int(o) for o in idx.order[:DECODE_PROBE]])
+    errors: dict[int, str] = {}
+    try:  # one bad frame costs that frame: the topic is unusable only when none of the probed frames decodes
+        got = read_frames(mf, idx, [int(o) for o in idx.order[:DECODE_PROBE]],
+                          on_error=lambda o, e: errors.setdefault(int(o), str(e)))
     except Exception as e:
         return f"unusable: its first frames do not decode ({str(e)[:160]})"
-    return None if got else "unusable: its first frames do not decode"
+    if got:
+        return None
+    o, why = next(iter(errors.items()), (int(idx.order[0]), "not read"))
+    return f"unusable: none of its first {min(DECODE_PROBE, len(idx))} frames decodes (message {o}: {why[:160]})"
 
 
 def describe_video(path: str) -> dict[str, Any]:
@@ -115,7 +120,7 @@ def _frames_cell(d: dict[str, Any]) -> str:
 
 def render(d: dict[str, Any]) -> str:
     if d["type"] == "video":
-        return _table([{**d, "frames": _frames_cell(d)}], [("codec", "codec"), ("width", "width"), ("height", "height"), ("fps", "fps"),
+        return f"{d['file']}: video ({d.get('format') or '-'})\n" + _table([{**d, "frames": _frames_cell(d)}], [("codec", "codec"), ("width", "width"), ("height", "height"), ("fps", "fps"),
                             ("frames", "frames"), ("duration_s", "duration [s]"), ("pix_fmt", "pix_fmt")]) + (
             f"\n{'damaged: ' if d.get('decoded') else ''}{d['decode_note']}" if d.get("decode_note") else "") + (
             f"\nframes: counted by decoding every one (inspect decodes files up to {INSPECT_DECODE_MB} MB)"

@@ -26,7 +26,7 @@ import numpy as np
 
 from bootstap.data.inputs import paths_of
 from bootstap.data.mcap_reader import McapFile, StreamIndex, StreamInfo, build_indexes, discover, read_frames
-from bootstap.data.mcap_video import no_keyframe_reason
+from bootstap.data.mcap_video import leading_loss, no_keyframe_reason
 from bootstap.data.recording import RECORDING_KINDS, open_recording
 from bootstap.data.partition import SlotSource
 from bootstap.data.sampling import clip_starts, cut_clip, select_indices
@@ -113,9 +113,9 @@ class McapClipSource(SlotSource):
                 idx = built[(path, s.topic)] if (path, s.topic) in built else fresh.get(s.topic)
                 if idx is None:
                     continue
-                lead = int(np.argmax(idx.keyframe)) if s.kind == "video" and idx.keyframe.any() else 0
+                lead = leading_loss(idx)
                 if lead:  # a recording that starts inside a group of pictures: say what is lost
-                    self.skips.skip(s.name, f"{lead} frame(s) before the first keyframe cannot be decoded (dropped)")
+                    self.skips.skip(s.name, lead)
                 starts = clip_starts(idx.timestamps, self.sampling)
                 if not starts:
                     self.skips.skip(s.name, no_keyframe_reason(idx) or f"too short: {len(idx)} frames over "

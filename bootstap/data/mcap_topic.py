@@ -21,14 +21,16 @@ from typing import Any
 import numpy as np
 
 from bootstap.data.mcap_reader import StreamIndex, build_indexes, discover, match_topics, read_frames
+from bootstap.data.mcap_video import leading_loss
 from bootstap.data.recording import open_recording
-from bootstap.data.sampling import estimate_fps
+from bootstap.data.sampling import estimate_fps, held_note, hold_gaps
 
 
 class McapTopic:
     def __init__(self, path: str | Path, topic: str | None = None) -> None:
         self.path = str(path)
-        self.note: str | None = None  # set by `read` when it stops before a frame that does not decode
+        self.note: str | None = None  # set by `read` when frames do not decode (held: which)
+        self.held: np.ndarray | None = None
         try:
             self._mf = open_recording(self.path)
         except (OSError, ValueError) as e:
@@ -38,8 +40,14 @@ class McapTopic:
             self.topic = self.index.info.topic
             self.width, self.height = self.index.info.width, self.index.info.height
             if not self.width:  # compressed images and video packets: the size is in the pixels
-                first = read_frames(self._mf, self.index, [int(self.index.order[0])])
-                self.height, self.width = next(iter(first.values())).shape[:2]
+                errors: dict[int, str] = {}
+                first = read_frames(self._mf, self.index, [int(o) for o in self.index.order[:8]],
+                                    on_error=lambda o, e: errors.setdefault(int(o), str(e)))
+                if not first:
+                    o, why = next(iter(errors.items()), (int(self.index.order[0]), "not read"))
+                    raise ValueError(f"{self.path}: topic {self.topic}: none of its first frames decodes "
+                                     f"(message {o}: {why})")
+                self.height, self.width = first[min(first)].shape[:2]
         except Exception:
             self.close()
             raise
@@ -94,16 +102,14 @@ class McapTopic:
             got = read_frames(self._mf, self.index, order, on_error=lambda o, e: errors.setdefault(int(o), str(e)))
         except ValueError as e:
             raise ValueError(f"{self.path}: topic {self.topic}: {e}") from None
-        k = next((t for t, o in enumerate(order) if int(o) not in got), len(order))
-        if k < len(order):  # frame t must stay frame t: track up to the first frame that does not decode
-            o = int(order[k])
-            why = errors.get(o, "not read")
-            if k == 0:
-                raise ValueError(f"{self.path}: topic {self.topic}: its first frame (message {o}) does not decode ({why})")
-            self.note = (f"{self.path}: topic {self.topic}: frame {k} (message {o}) does not decode ({why}); "
-                         f"tracking the {k} frames of {len(order)} before it")
-            order = order[:k]
-        frames = [got[int(o)] for o in order]
+        why = {t: f"message {int(o)}: {errors.get(int(o), 'not read')}" for t, o in enumerate(order) if int(o) not in got}
+        if len(why) == len(order):
+            raise ValueError(f"{self.path}: topic {self.topic}: no frame decodes ({why[0]})")
+        stack, self.held = hold_gaps({t: got[int(o)] for t, o in enumerate(order) if int(o) in got}, len(order))
+        notes = [leading_loss(self.index)] + ([held_note(self.held, why)] if why else [])  # frame t stays frame t
+        if any(notes):
+            self.note = f"{self.path}: topic {self.topic}: " + "; ".join(n for n in notes if n)
+        frames = list(stack)
         sizes = {f.shape[:2] for f in frames}
         if len(sizes) > 1:
             raise ValueError(f"{self.path}: topic {self.topic}: the frame size changes within the topic "

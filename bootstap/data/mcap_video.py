@@ -59,6 +59,15 @@ def no_keyframe_reason(index) -> str | None:
             "a video recording must start on, or contain, an IDR frame)")
 
 
+def leading_loss(index) -> str | None:
+    """For a video topic that starts inside a group of pictures: what its messages before the first keyframe
+    cost ('N frame(s) before the first keyframe cannot be decoded (dropped)'); None otherwise."""
+    if index is None or index.info.kind != "video" or not index.keyframe.any():
+        return None
+    lead = int(np.argmax(index.keyframe))
+    return f"{lead} frame(s) before the first keyframe cannot be decoded (dropped)" if lead else None
+
+
 class PacketDecoder:
     """Stateful decoder for one stream; feed packets in order, get (tag, RGB frame) pairs back."""
 

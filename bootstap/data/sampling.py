@@ -240,3 +240,27 @@ def cut_clip(
         start=float(sel.timestamps[0]),
         valid=None if not sel.padded else sel.valid.copy(),
     )
+
+
+def hold_gaps(frames: dict[int, np.ndarray], n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Frames 0..n-1 from the good ones (``{index: frame}``): an index with no good frame shows the last good
+    frame before it (the first good one at the start), so frame t stays frame t of the input. Returns
+    (frames [n, ...], held: bool [n], True where a frame was filled in). Raises ValueError when none is good."""
+    if not frames:
+        raise ValueError("no frame decodes")
+    held = np.ones(n, bool)
+    out, last = [], frames[min(frames)]
+    for t in range(n):
+        if t in frames:
+            last, held[t] = frames[t], False
+        out.append(last)
+    return np.stack(out), held
+
+
+def held_note(held: np.ndarray, why: dict[int, str]) -> str:
+    """'2 undecodable frames (frame 3: why; frame 9: why); each shows the nearest earlier good frame ...'."""
+    bad = np.flatnonzero(held).tolist()
+    listed = "; ".join(f"frame {t}" + (f": {why[t]}" if t in why else "") for t in bad[:3])
+    more = f"; and {len(bad) - 3} more" if len(bad) > 3 else ""
+    return (f"{len(bad)} undecodable frame{'s' if len(bad) != 1 else ''} ({listed}{more}); each shows the last good "
+            "frame before it (the first good one at the start) and its points are marked not visible")

@@ -19,7 +19,12 @@ from bootstap.data.inputs import by_kind, classify, classify_lenient
 from bootstap.data.types import ClipSampling, NoUsableData, SkipLog
 
 log = logging.getLogger(__name__)
-_WARNED: set[str] = set()  # empty-folder warnings already given
+_WARNED: set[str] = set()  # empty-folder warnings already given in this run
+
+
+def forget_warnings() -> None:
+    """A new run (`cli.app.run_app`) says its empty-folder warnings again, also in a long-lived process."""
+    _WARNED.clear()
 
 
 class RoundRobin:
@@ -95,10 +100,10 @@ def build_clip_source(specs: Iterable[str | os.PathLike], sampling: ClipSampling
     A folder with nothing in it among other inputs is one warning, not an error."""
     specs = list(specs)
     found, empty = classify_lenient(specs, what=what)
-    for e in empty:  # said once per process (the source is built for training and for held-out data)
+    for e in empty:  # said once per run (DataLoader workers build the source again; `forget_warnings`)
         if str(e) not in _WARNED:
             _WARNED.add(str(e))
-            log.warning("%s; reading the other inputs", e)
+            log.warning("skipped %s: %s (%s); reading the other inputs", e.spec, e.reason, what)
     groups = by_kind(found)
     kw = dict(seed=seed, rank=rank, world_size=world_size)
     sources: list[Any] = []

@@ -47,7 +47,7 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 import numpy as np
 
 from bootstap.data import remote
-from bootstap.data.av_io import describe_error, open_input, to_rgb
+from bootstap.data.av_io import describe_error, open_input, to_rgb, video_stream
 from bootstap.data.image_decode import decode_compressed
 from bootstap.data.inputs import IMAGE_EXTS, paths_of
 from bootstap.data.partition import SlotSource
@@ -98,9 +98,10 @@ def _probe_video(path: str) -> StreamInfo:
         raise StreamError("empty file (0 bytes)")
     try:
         with open_input(path) as c:
-            if not c.streams.video:
-                raise StreamError("no video stream")
-            s = c.streams.video[0]
+            try:
+                s = video_stream(c)
+            except ValueError as e:
+                raise StreamError(str(e)) from None
             tb = s.time_base
             claimed = int(s.frames) or None
             pts: list[int] = []

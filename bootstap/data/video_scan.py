@@ -27,7 +27,7 @@ import av
 import numpy as np
 
 from bootstap.data import remote
-from bootstap.data.av_io import open_input, to_rgb
+from bootstap.data.av_io import open_input, to_rgb, video_stream
 from bootstap.data.sampling import select_indices
 from bootstap.data.types import ClipSampling
 
@@ -99,9 +99,7 @@ class Packets:
 def packets(path: str | os.PathLike) -> Packets:
     """Demux the first video stream (no decoding); raises ValueError without a video stream."""
     with open_input(path) as c:
-        if not c.streams.video:
-            raise ValueError("no video stream")
-        s = c.streams.video[0]
+        s = video_stream(c)
         claimed = int(s.frames) or None
         tb, rate = s.time_base, float(s.average_rate or s.guessed_rate or 30)
         pts, no_pts, stopped, count, cut = [], False, None, 0, 0
@@ -232,11 +230,11 @@ def decode_summary(path: str | os.PathLike, max_bytes: int = INSPECT_DECODE_BYTE
     result then says so and the frame count stays the container's claim."""
     size = remote.stat(path)[0]
     if size > max_bytes:
-        return {"decoded": False, "decode_note": f"frames as the container claims: not decoded (the file is "
+        return {"decoded": False, "damage": None, "decode_note": f"frames as the container claims: not decoded (the file is "
                                                   f"{size / 2**20:.0f} MB, over the {max_bytes >> 20} MB inspect decodes)"}
     sc = scan(path)
     return {"decoded": True, "frames": sc.decoded, "claimed_frames": sc.claimed, "dropped_frames": len(sc.dropped),
-            "decode_note": sc.note()}
+            "decode_note": sc.note(), "damage": sc.note()}  # damage: as for MCAP logs (None when intact)
 
 
 class RunCutter:
@@ -288,3 +286,4 @@ def _next_good(good: np.ndarray, i: int) -> int | None:
 
 __all__ = ["Packets", "RunCutter", "VideoScan", "decode_summary", "fmt_ranges", "good_frames", "packets", "run_starts",
            "scan"]
+

@@ -14,10 +14,11 @@ the per-layer loss heads and activation checkpointing (conf/model/tapnext_b.yaml
 recomputes the forward. T=2, 4, 8 are counted too to show the count is linear in T.
 GPU clips/s = 0.4 x peak / FLOPs per clip; cores per GPU = GPU clips/s / (data clips/s of one core).
 
-Data rows: `BatchMaker.next_batch` with one real clip (decode at data.max_side=480, teacher resize,
-student view) or one synthetic clip (the generator at 256x256 + model-size targets). workers=0 is
-the training process itself; workers=k is a torch DataLoader over per-worker batch makers (the
-sources split their clips by worker), timed after every worker has delivered its first batch.
+Data rows: the trainer's feed (`bootstap.train.loader.build_feed`) making steps of one real clip
+(decode at data.max_side=480, teacher resize, student view) or one synthetic clip (the generator at
+256x256 + model-size targets). workers=0 is the training process itself; workers=k is data.num_workers=k
+(torchdata's StatefulDataLoader over per-worker batch makers, each source split by worker, 2 steps
+ahead), timed after every worker has delivered its first batch.
 augment.device=cuda rows time the CPU share only (decode + teacher resize + source crop); the
 render itself runs on the GPU and is measured by --gpu-render. Inputs: `--videos DIR` (.mp4), else
 five 640x480 synthetic mp4s (bench/data_bench.make_videos). One torch/cv2 thread per process.
@@ -44,7 +45,7 @@ import data_bench  # noqa: E402
 from costs import forward_flops  # noqa: E402
 
 from augment import AugmentConfig  # noqa: E402
-from bootstap.train.batches import BatchMaker  # noqa: E402
+from bootstap.train.loader import build_feed  # noqa: E402
 from bootstap.train.train_config import DataConf  # noqa: E402
 
 B = dict(width=768, lru=768, heads=12, depth=12, Q=256, image=256)
@@ -101,24 +102,13 @@ def _one_thread() -> None:
     torch.set_num_threads(1)
 
 
-def _maker(videos: Path | None, t: int, device: str, real: bool, seed: int = 0) -> BatchMaker:
-    d = DataConf(real=[str(videos)] if real else [], clip_len=t, num_queries=B["Q"])
-    aug = AugmentConfig(device=device)
-    return BatchMaker(d, aug, IMAGE, n_real=int(real), n_syn=int(not real), seed=seed)
-
-
-class _Stream(torch.utils.data.IterableDataset):
-    def __init__(self, videos, t, device, real):
-        self.args = (videos, t, device, real)
-
-    def __iter__(self):
-        _one_thread()
-        info = torch.utils.data.get_worker_info()
-        maker = _maker(*self.args)
-        if info is not None:  # distinct views per worker (the sources split clips by worker themselves)
-            maker.rng = np.random.default_rng([0, 0, 17, info.id])
-        while True:
-            yield maker.next_batch()
+def _feed(videos: Path | None, t: int, device: str, real: bool, workers: int):
+    """The trainer's own feed (`bootstap.train.loader.build_feed`): in this process for 0 workers, else
+    torchdata's StatefulDataLoader over per-worker batch makers, 2 steps prepared ahead."""
+    d = DataConf(real=[str(videos)] if real else [], clip_len=t, num_queries=B["Q"], num_workers=workers,
+                 prefetch=2 if workers else 0)
+    return build_feed(d, AugmentConfig(device=device), IMAGE, n_real=int(real), n_syn=int(not real), seed=0,
+                      rank=0, world=1, accum=1)
 
 
 def _cpu_seconds(pids: list[int]) -> float:
@@ -134,22 +124,20 @@ def _cpu_seconds(pids: list[int]) -> float:
 def measure(videos, t: int, device: str, real: bool, workers: int, clips: int) -> dict:
     """Clips/s of `clips` batches after warm-up (workers: after each has delivered once), by the wall
     clock and per CPU-second of every process involved (the per-core rate, robust to a busy machine)."""
-    if workers == 0:
-        maker = _maker(videos, t, device, real)
-        it, pids = iter(lambda: maker.next_batch(), None), []
-    else:
-        loader = torch.utils.data.DataLoader(_Stream(videos, t, device, real), batch_size=None, num_workers=workers,
-                                             prefetch_factor=2, persistent_workers=False)
-        it = iter(loader)
+    feed, steps = _feed(videos, t, device, real, workers), iter(range(10**9))
+
+    def it_next():
+        (batch,), _ = feed.next(next(steps))
+        return batch
+
     for _ in range(max(workers, 1)):
-        next(it)
-    if workers:
-        pids = [w.pid for w in it._workers]
+        it_next()
+    pids = [w.pid for w in feed._it._workers] if workers else []
     t0, c0 = time.perf_counter(), _cpu_seconds(pids)
     for _ in range(clips):
-        b = next(it)
+        b = it_next()
     dt, cpu = time.perf_counter() - t0, _cpu_seconds(pids) - c0
-    del it
+    feed.close()
     shape = b.real.teacher_video.shape if real else b.syn.video.shape
     return {"stream": "real" if real else "generator", "T": t, "augment_device": device if real else "-",
             "workers": workers, "clips": clips, "clips_per_s": clips / dt, "ms_per_clip": 1e3 * dt / clips,
@@ -164,8 +152,8 @@ def gpu_render(videos, clips: int, device: str = "cuda") -> list[dict]:
     sync = torch.cuda.synchronize if dev.type == "cuda" else (lambda: None)
     rows = []
     for t in (24, 48):
-        maker = _maker(videos, t, "cuda", True)
-        batches = [maker.next_batch() for _ in range(clips)]
+        feed = _feed(videos, t, "cuda", True, workers=0)
+        batches = [feed.next(k)[0][0] for k in range(clips)]
         for b in batches[:2]:
             render_student_views(b.to(dev), device)
         sync()

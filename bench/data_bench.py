@@ -29,7 +29,8 @@ sys.path.insert(0, str(ROOT))
 
 from bootstap.data.synthetic import SyntheticConfig, SyntheticRealSource, SyntheticSource, generate_video, target_domain_config  # noqa: E402
 from bootstap.data.types import ClipSampling  # noqa: E402
-from bootstap.data.video import VideoClipSource, read_video  # noqa: E402
+from bootstap.data.video import VideoClipSource  # noqa: E402
+from bootstap.data.video_streams import read_video  # noqa: E402
 
 REAL: Path | None = None  # --videos
 T, SIDE = 48, 256

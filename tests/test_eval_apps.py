@@ -174,7 +174,7 @@ def test_eval_unlabeled_on_shared_footage(shared_videos, tiny_ckpt, tmp_path):
 # ----------------------------------------------------------------------------- trainer hook
 def test_run_eval_flat_keys_and_determinism(tiny_mp4, tmp_path):
     from bootstap.data.synthetic import SyntheticConfig, validation_set
-    from bootstap.data.video import read_video
+    from bootstap.data.video_streams import read_video
 
     torch.manual_seed(1)
     model = TAPNext(image_size=(32, 32), width=32, num_heads=2, lru_width=32, depth=1)

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from bootstap.data import av_io
-from bootstap.data.ingest import main, shard_prefix
+from bootstap.data.ingest import main
+from bootstap.data.ingest_input import shard_prefix
 from bootstap.data.shards import ShardClipSource, iter_samples
 from bootstap.data.types import ClipSampling
 

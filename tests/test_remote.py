@@ -23,7 +23,8 @@ from bootstap.data.inputs import InputError, classify
 from bootstap.data.mcap_source import McapClipSource
 from bootstap.data.shards import ShardClipSource, iter_samples
 from bootstap.data.types import ClipSampling
-from bootstap.data.video import VideoClipSource, read_video
+from bootstap.data.video import VideoClipSource
+from bootstap.data.video_streams import read_video
 
 boto3 = pytest.importorskip("boto3")
 s3fs = pytest.importorskip("s3fs")

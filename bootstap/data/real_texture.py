@@ -258,7 +258,7 @@ def make_real_texture_clip(frames_pool: Sequence[np.ndarray], cfg: RealTextureCo
 def load_frame_pool(paths: Sequence[str | FsPath], frames_per_video: int = 12, max_side: int | None = 960,
                     skip_ends: float = 0.05) -> tuple[list[np.ndarray], list[int]]:
     """Evenly spaced frames of each video (decoding only those): (frames, video index per frame)."""
-    from bootstap.data.video import StreamError, decode_frames, probe
+    from bootstap.data.video_streams import StreamError, decode_frames, probe
 
     frames, groups = [], []
     for g, p in enumerate(paths):

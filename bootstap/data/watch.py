@@ -9,7 +9,7 @@ tar shards and image folders are left alone. A file is ingested once it is *comp
 * an MCAP file also ends with the MCAP magic (the footer is written last), so a recorder that pauses
   mid-file is never read early, and a file that stays half-written is never ingested.
 
-Complete files are ingested one at a time, in path order, by `ingest.ingest_one`; after each, the
+Complete files are ingested one at a time, in path order, by `ingest_input.ingest_one`; after each, the
 manifest is rewritten atomically with its ``version`` one higher (`manifest.write_manifest`), so a
 training run with ``data.refresh_every`` picks the new shards up. An input already in the manifest
 with the same path, size and mtime is not ingested again, so a restarted watcher resumes where it
@@ -30,7 +30,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bootstap.data.ingest import build_manifest, ingest_one, up_to_date
+from bootstap.data.ingest import build_manifest, up_to_date
+from bootstap.data.ingest_input import ingest_one
 from bootstap.data.inputs import Input, InputError, classify_one
 from bootstap.data.manifest import MANIFEST, write_manifest
 

@@ -126,9 +126,9 @@ def measure(videos, t: int, device: str, real: bool, workers: int, clips: int) -
     clock and per CPU-second of every process involved (the per-core rate, robust to a busy machine)."""
     feed, steps = _feed(videos, t, device, real, workers), iter(range(10**9))
 
-    def it_next():
+    def it_next():  # as the trainer takes it: Batch.to scales the uint8 videos workers send (here on the CPU)
         (batch,), _ = feed.next(next(steps))
-        return batch
+        return batch.to(torch.device("cpu"))
 
     for _ in range(max(workers, 1)):
         it_next()

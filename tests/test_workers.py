@@ -311,3 +311,25 @@ print("ok", cv2.getNumThreads())
     res = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, env=cli_env(), capture_output=True, text=True,
                          timeout=120)
     assert res.returncode == 0 and res.stdout.split() == ["ok", "1"], res.stderr[-2000:]
+
+
+def test_videos_cross_the_worker_boundary_as_uint8_and_scale_like_the_training_process(tmp_path):
+    """Workers send uint8 videos (a quarter of float32's bytes); `Batch.to` scales them on the device, and the
+    result equals what the training process makes itself with the same reader slot and streams (1 worker)."""
+    from model.frames import to_model_range
+
+    _videos(tmp_path, 2)
+    spec = _spec(tmp_path)
+    feed, inline = WorkerFeed(spec, accum=1, num_workers=1), Feed(spec.build(worker=0), accum=1)
+    try:
+        for step in range(2):
+            (sent,), _ = feed.next(step)
+            (made,), _ = inline.next(step)
+            assert sent.real.teacher_video.dtype == sent.real.student_video.dtype == sent.syn.video.dtype == torch.uint8
+            assert made.syn.video.dtype == torch.float32
+            moved = sent.to(torch.device("cpu"))
+            assert torch.equal(moved.syn.video, to_model_range(sent.syn.video.numpy()))
+            for a, b in zip(_tensors([moved]), _tensors([made.to(torch.device("cpu"))])):
+                assert a.dtype == b.dtype and torch.equal(a, b)
+    finally:
+        feed.close()

@@ -27,7 +27,7 @@ class StudentSource:
 
 @dataclasses.dataclass
 class RealBatch:
-    teacher_video: torch.Tensor  # [B, T, h, w, 3] in [-1, 1]: clean full frame at model size
+    teacher_video: torch.Tensor  # [B, T, h, w, 3] in [-1, 1] (uint8 from data workers): clean full frame, model size
     student_video: torch.Tensor | None  # [B, T, h, w, 3] in [-1, 1]: warped + corrupted view (None until rendered)
     matrices: torch.Tensor  # [B, T, 3, 3]: teacher raster (x, y) -> student raster (x, y)
     weight: torch.Tensor  # [B]: 0 for a bad clip (kept in the batch so ranks stay in step)
@@ -50,11 +50,21 @@ class Batch:
     syn: SynBatch | None = None
 
     def to(self, device: torch.device) -> "Batch":
-        def move(x):
+        """On `device`; uint8 videos (as data workers send them: a quarter of the bytes to copy) are scaled to
+        [-1, 1] there, after the copy, exactly as `model.frames.to_model_range` scales them."""
+        def move(k, v):
+            if v is None:
+                return None
+            v = v.to(device, non_blocking=True)
+            return v.float().div_(127.5).sub_(1.0) if k in VIDEO_FIELDS and v.dtype == torch.uint8 else v
+
+        def each(x):
             if x is None:
                 return None
             # shallow (dataclasses.asdict would deep-copy every tensor first)
-            vals = {f.name: getattr(x, f.name) for f in dataclasses.fields(x)}
-            return type(x)(**{k: None if v is None else v.to(device, non_blocking=True) for k, v in vals.items()})
+            return type(x)(**{f.name: move(f.name, getattr(x, f.name)) for f in dataclasses.fields(x)})
 
-        return Batch(move(self.real), move(self.syn))
+        return Batch(each(self.real), each(self.syn))
+
+
+VIDEO_FIELDS = ("teacher_video", "student_video", "video")  # uint8 or [-1, 1] float until `Batch.to`

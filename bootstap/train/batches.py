@@ -109,6 +109,10 @@ def prepare_syn(clip: LabeledClip, image_size: tuple[int, int], num_queries: int
             "visible": vis, "weight": weight}
 
 
+def _as_uint8(frames: np.ndarray) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(frames, dtype=np.uint8))
+
+
 class BatchMaker:
     """Draws per-rank batches: `real` real clips + `syn` synthetic clips each step."""
 
@@ -125,6 +129,7 @@ class BatchMaker:
         self.rng = np.random.default_rng([seed, rank, 17] if worker is None else [seed, rank, 17, worker])
         self.last_clips: list[str] = []  # "source@start" of the last batch's real clips
         self.bad_clips = 0
+        self.uint8_videos = False  # True in data workers: videos stay uint8 until `Batch.to` (4x fewer bytes to send)
         self.curriculum = [dict(stage) for stage in d.curriculum]
         self.base_syn_cfg = getattr(self.syn, "cfg", None)
         self.stage = None
@@ -152,6 +157,7 @@ class BatchMaker:
 
     def next_batch(self) -> Batch:
         real = syn = None
+        video = _as_uint8 if self.uint8_videos else to_model_range
         if self.n_real:
             clips = [self._next("real") for _ in range(self.n_real)]
             self.last_clips = [f"{c.source}@{c.start:g}" for c in clips]
@@ -159,15 +165,15 @@ class BatchMaker:
             items = [prep(c.frames, self.image_size, self.pipeline, self.rng, c.valid) for c in clips]
             self.bad_clips += sum(1 for i in items if i["weight"] == 0)
             real = deferred_real_batch(items, self.image_size) if self.defer_views else RealBatch(
-                teacher_video=to_model_range(np.stack([i["teacher"] for i in items])),
-                student_video=to_model_range(np.stack([i["student"] for i in items])),
+                teacher_video=video(np.stack([i["teacher"] for i in items])),
+                student_video=video(np.stack([i["student"] for i in items])),
                 matrices=torch.from_numpy(np.stack([i["matrices"] for i in items])),
                 weight=torch.tensor([i["weight"] for i in items], dtype=torch.float32),
                 frame_valid=torch.from_numpy(np.stack([i["frame_valid"] for i in items])))
         if self.n_syn:
             items = [prepare_syn(self._next("syn"), self.image_size, self.num_queries) for _ in range(self.n_syn)]
             syn = SynBatch(
-                video=to_model_range(np.stack([i["video"] for i in items])),
+                video=video(np.stack([i["video"] for i in items])),
                 query_points=torch.from_numpy(np.stack([i["query_points"] for i in items])),
                 tracks_yx=torch.from_numpy(np.stack([i["tracks_yx"] for i in items])),
                 visible=torch.from_numpy(np.stack([i["visible"] for i in items])),

@@ -143,6 +143,7 @@ class StepDataset(IterableDataset):
         try:
             if self.maker is None:
                 self.maker = self.spec.build(worker)
+                self.maker.uint8_videos = True  # scaled to [-1, 1] by `Batch.to`, after the copy out of the worker
                 if self.pending is not None:
                     self.maker.load_state_dict(self.pending["maker"])
                     self.next_step, self.reported = int(self.pending["next_step"]), list(self.pending["reported"])

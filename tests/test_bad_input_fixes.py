@@ -271,7 +271,7 @@ def test_mcap_png_with_a_huge_header_is_dropped_with_its_message_named(tmp_path,
     out = tmp_path / "shards"
     assert ingest([str(log), "--out", str(out), "--clip-len", "4", "--workers", "1"]) == 0
     m = json.loads((out / "manifest.json").read_text())
-    assert m["total_clips"] == 3 and m["dropped_frames"] == 1  # 0-3, 4-7, 12-15; 8-11 holds message 9
+    assert m["total_clips"] == 3 and m["dropped_frames"] == 1  # 0-3, 4-7, 10-13: the runs around message 9
     text = capsys.readouterr().out
     assert "1 frames dropped" in text
     assert f"{log}:/cam/png" in text and "message 9" in text and "60000x60000" in text, text

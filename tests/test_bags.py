@@ -351,4 +351,4 @@ def test_ingest_counts_a_corrupt_frame_of_a_bag(tmp_path):
     m = json.loads((out / "manifest.json").read_text())
     topic = m["inputs"][str(frame.resolve())]["topics"]["/cam/jpeg"]
     assert topic["bad_frames"] == [3] and topic["clips"] == 1 and m["total_clips"] == 1
-    assert any(i["item"] == f"{frame}:/cam/jpeg@{stamp(0) / 1e9:.3f}s" and "message 3" in i["reason"] for i in m["skipped"])
+    assert any(i["item"] == f"{frame}:/cam/jpeg" and "dropped (messages 3; message 3: " in i["reason"] for i in m["skipped"])

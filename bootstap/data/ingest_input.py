@@ -1,8 +1,8 @@
 """One input of `bootstap ingest` -> tar shards of fixed-length clips (`ingest_one`, run in a worker process).
 
-MCAP logs and ROS bags: every camera topic, decoded in batches of frames, one bad frame costing only the clips
-that hold it; videos and image folders: the first video stream, decoded frame by frame, clips cut from runs of
-good consecutive frames. Each clip is encoded as an H.264 mp4 with a JSON record (source, topic, start time,
+MCAP logs and ROS bags: every camera topic, read in batches of frames; videos and image folders: the first
+video stream, decoded frame by frame. Either way a frame that does not decode costs that frame: clips are cut
+from the runs of good consecutive frames (`video_scan.RunCutter`) and the dropped frames are listed. Each clip is encoded as an H.264 mp4 with a JSON record (source, topic, start time,
 fps, size, frame count, per-frame timestamps) by `shards.ShardWriter`. The result dict is what the manifest
 records for the input (`ingest.build_manifest`).
 """
@@ -20,13 +20,13 @@ import numpy as np
 
 from bootstap.data import av_io, remote
 from bootstap.data.mcap_video import leading_loss, no_keyframe_reason
-from bootstap.data.sampling import clip_starts, cut_clip, estimate_fps, select_indices
+from bootstap.data.sampling import clip_starts, cut_clip, estimate_fps
 from bootstap.data.shards import ShardWriter
 from bootstap.data.types import Clip, ClipSampling
 
 log = logging.getLogger(__name__)
 
-BATCH_FRAMES = 256  # frames decoded at once from an MCAP stream
+BATCH_FRAMES = 256  # frames read at once from an MCAP stream (their clips are cut as they come)
 
 
 def _slug(s: str) -> str:
@@ -53,22 +53,10 @@ def _emit(writer: ShardWriter, key: str, clip: Clip, meta: dict[str, Any], fps: 
     return t / fps
 
 
-def _batches(sels: list) -> Any:
-    """Group consecutive clip selections so that one read covers about BATCH_FRAMES frames."""
-    batch, n = [], 0
-    for sel in sels:
-        if batch and n + len(sel.indices) > BATCH_FRAMES:
-            yield batch
-            batch, n = [], 0
-        batch.append(sel)
-        n += len(sel.indices)
-    if batch:
-        yield batch
-
-
 def _ingest_mcap(path: str, s: dict[str, Any], writer: ShardWriter, res: dict[str, Any]) -> None:
     from bootstap.data.mcap_reader import build_indexes, discover, read_frames
     from bootstap.data.recording import open_recording
+    from bootstap.data.video_scan import RunCutter
 
     sampling = _sampling(s)
     with open_recording(path) as mf:  # an MCAP file or a ROS bag
@@ -82,43 +70,47 @@ def _ingest_mcap(path: str, s: dict[str, Any], writer: ShardWriter, res: dict[st
             res["damage"] = mf.damage
         for st in streams:
             idx = indexes.get(st.topic)
-            n_clips, dur = 0, 0.0
-            sels = [select_indices(idx.timestamps, sampling, start_index=k) for k in clip_starts(idx.timestamps, sampling)] if idx else []
-            if not sels:
+            has_clip = bool(idx is not None and clip_starts(idx.timestamps, sampling))
+            if not has_clip:
                 res["skipped"].append({"item": st.name, "reason": no_keyframe_reason(idx) or f"too short for a "
                                        f"{sampling.length}-frame clip ({len(idx) if idx else 0} frames)"})
             lead = leading_loss(idx)
             if lead:  # a recording that starts inside a group of pictures: said, and counted below
                 res["skipped"].append({"item": st.name, "reason": lead})
-            bad: dict[int, str] = {}  # message ordinal -> why it did not decode (one bad frame costs its clips)
-            for batch in _batches(sels):
+            bad: dict[int, str] = {}  # message ordinal -> why it did not decode (one bad frame costs that frame)
+            made = {"n": 0, "dur": 0.0}
+
+            def emit(sel: Any, frames: dict[int, np.ndarray], st=st, idx=idx, made=made) -> None:
                 try:
-                    frames = read_frames(mf, idx, np.concatenate([idx.order[x.indices] for x in batch]),
-                                         on_error=lambda o, e: bad.setdefault(int(o), av_io.describe_error(e, 120)))
-                except Exception as e:
-                    res["skipped"].append({"item": f"{st.name}@{batch[0].timestamps[0]:.3f}s", "reason": f"{type(e).__name__}: {e}"[:200]})
-                    continue
-                for x in batch:
-                    lost = [int(idx.order[j]) for j in x.indices if int(idx.order[j]) not in frames]
-                    if lost:
-                        why = bad.get(lost[0], "not in the log")
-                        res["skipped"].append({"item": f"{st.name}@{x.timestamps[0]:.3f}s",
-                                               "reason": f"{len(lost)} undecodable frame(s) (first: message {lost[0]}: {why})"})
-                        continue
+                    clip = cut_clip(frames, idx.timestamps, sampling, start_index=sel.start, source=st.name)
+                    meta = {"source": path, "topic": st.topic, "schema": st.schema, "clock": idx.clock}
+                    made["dur"] += _emit(writer, f"{_slug(st.topic)}_{made['n']:06d}", clip, meta, s["fps"])
+                    made["n"] += 1
+                except Exception as e:  # e.g. the resolution changes inside the clip
+                    res["skipped"].append({"item": f"{st.name}@{sel.timestamps[0]:.3f}s", "reason": av_io.describe_error(e, 200)})
+
+            if has_clip:  # clips from the runs of good consecutive frames (`video_scan.RunCutter`, as for videos)
+                cutter = RunCutter(idx.timestamps, sampling, emit)
+                for lo in range(0, len(idx), BATCH_FRAMES):
+                    chunk = range(lo, min(lo + BATCH_FRAMES, len(idx)))
                     try:
-                        clip = cut_clip(lambda j: frames[int(idx.order[j])], idx.timestamps, sampling,
-                                        start_index=x.start, source=st.name)
-                        meta = {"source": path, "topic": st.topic, "schema": st.schema, "clock": idx.clock}
-                        dur += _emit(writer, f"{_slug(st.topic)}_{n_clips:06d}", clip, meta, s["fps"])
-                        n_clips += 1
-                    except Exception as e:  # e.g. the resolution changes inside the clip
-                        res["skipped"].append({"item": f"{st.name}@{x.timestamps[0]:.3f}s", "reason": av_io.describe_error(e, 200)})
+                        frames = read_frames(mf, idx, idx.order[lo:chunk.stop],
+                                             on_error=lambda o, e: bad.setdefault(int(o), av_io.describe_error(e, 120)))
+                    except Exception as e:
+                        res["skipped"].append({"item": f"{st.name}@{idx.timestamps[lo]:.3f}s",
+                                               "reason": f"{type(e).__name__}: {e}"[:200]})
+                        continue
+                    for j in chunk:
+                        if int(idx.order[j]) in frames:
+                            cutter.feed(j, frames[int(idx.order[j])])
+            n_clips, dur = made["n"], made["dur"]
             res["topics"][st.topic] = {"schema": st.schema, "encoding": st.encoding, "frames": len(idx) if idx else 0,
                                        "clips": n_clips, "duration_s": round(dur, 6), "clock": idx.clock if idx else None,
                                        "bad_frames": sorted(bad)}
             if bad:
+                first = min(bad)
                 res["skipped"].append({"item": st.name, "reason": f"{len(bad)} undecodable frame(s) dropped "
-                                                                  f"(messages {', '.join(map(str, sorted(bad)[:8]))})"})
+                                       f"(messages {', '.join(map(str, sorted(bad)[:8]))}; message {first}: {bad[first]})"})
             res["clips"] += n_clips
             res["duration_s"] += dur
         if mf.damage:  # said, not only recorded: the summary line counts it

@@ -33,7 +33,20 @@ def fsync_dir(path: str | os.PathLike) -> None:
         os.close(fd)
 
 
-class AtomicFile:
+class CommitOnExit:
+    """``with`` for writers with `commit` / `abort`: commit on a clean exit, abort when the block raises."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.commit()
+        else:
+            self.abort()
+
+
+class AtomicFile(CommitOnExit):
     """A binary file that appears at ``path`` only on `commit` (or a clean ``with`` exit)."""
 
     def __init__(self, path: str | os.PathLike) -> None:
@@ -65,15 +78,6 @@ class AtomicFile:
         if not self.file.closed:
             self.file.close()
         self.tmp.unlink(missing_ok=True)
-
-    def __enter__(self) -> "AtomicFile":
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.commit()
-        else:
-            self.abort()
 
 
 def atomic_write(path: str | os.PathLike, data: bytes | str, before_replace: Callable[[Path], None] | None = None) -> Path:
@@ -110,4 +114,4 @@ def atomic_write_json(path: str | os.PathLike, obj: Any, **dumps: Any) -> Path:
     return atomic_write(path, json.dumps(obj, **dumps) + "\n")
 
 
-__all__ = ["AtomicFile", "atomic_write", "atomic_write_json", "durable_write", "fsync_dir", "remove_stale_temp_files"]
+__all__ = ["AtomicFile", "CommitOnExit", "atomic_write", "atomic_write_json", "durable_write", "fsync_dir", "remove_stale_temp_files"]

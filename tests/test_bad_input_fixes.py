@@ -259,15 +259,22 @@ def test_ingest_takes_an_image_folder_and_drops_its_bad_frame(tmp_path, capsys):
     assert "(0 skipped" not in capsys.readouterr().out
 
 
-def test_mcap_png_with_a_huge_header_is_dropped_with_its_message_named(tmp_path, capsys):
-    from media_files import NS, T0, png, pattern, write_ros2
+def log_with_a_huge_frame(path, topic, n, at, fmt):
+    """An MCAP log of `n` CompressedImage frames (`fmt`: png | jpeg) whose frame `at` claims 60000x60000 px;
+    (log, messages)."""
+    from media_files import NS, T0, jpeg, pattern, png, write_ros2
 
+    encode = png if fmt == "png" else jpeg
     msgs = []
-    for i in range(16):
-        data = png_claiming(60000, 60000) if i == 9 else png(pattern(24, 32, i))
+    for i in range(n):
+        data = png_claiming(60000, 60000) if i == at else encode(pattern(24, 32, i))
         t = T0 + i * NS // 10
-        msgs.append(("compressed", {"format": "png", "data": data}, t, t + 1000))
-    log = write_ros2(tmp_path / "log.mcap", {"/cam/png": msgs})
+        msgs.append(("compressed", {"format": fmt, "data": data}, t, t + 1000))
+    return write_ros2(path, {topic: msgs}), msgs
+
+
+def test_mcap_png_with_a_huge_header_is_dropped_with_its_message_named(tmp_path, capsys):
+    log, _ = log_with_a_huge_frame(tmp_path / "log.mcap", "/cam/png", 16, 9, "png")
     out = tmp_path / "shards"
     assert ingest([str(log), "--out", str(out), "--clip-len", "4", "--workers", "1"]) == 0
     m = json.loads((out / "manifest.json").read_text())
@@ -599,14 +606,8 @@ def test_a_corrupt_video_packet_in_an_mcap_costs_its_gop_tail(tmp_path, capsys):
 
 def test_track_an_mcap_topic_holds_its_bad_frame(tmp_path, tiny_ckpt, capsys):
     from bootstap.cli import main as cli
-    from media_files import NS, T0, jpeg, pattern, write_ros2
 
-    msgs = []
-    for i in range(12):
-        data = png_claiming(60000, 60000) if i == 7 else jpeg(pattern(24, 32, i))
-        t = T0 + i * NS // 10
-        msgs.append(("compressed", {"format": "jpeg", "data": data}, t, t + 1000))
-    log = write_ros2(tmp_path / "log.mcap", {"/cam": msgs})
+    log, msgs = log_with_a_huge_frame(tmp_path / "log.mcap", "/cam", 12, 7, "jpeg")
     assert cli(["track", str(log), "0,10,10", "--checkpoint", str(tiny_ckpt), "--out", str(tmp_path / "t")]) == 0
     out = capsys.readouterr().out
     assert (f"bootstap track: {log}: topic /cam: 1 undecodable frame (frame 7: message 7: png header claims "

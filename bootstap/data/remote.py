@@ -36,7 +36,7 @@ import tempfile
 from dataclasses import dataclass, field
 from typing import Any, BinaryIO, Dict, Iterator, Optional
 
-from model.files import AtomicFile, atomic_write, atomic_write_json
+from model.files import AtomicFile, CommitOnExit, atomic_write, atomic_write_json
 
 ENV_VAR = "BOOTSTAP_STORAGE"
 BLOCK_SIZE = 4 * 1024 * 1024  # bytes per range request when reading an object
@@ -312,7 +312,7 @@ def remove(path: str | os.PathLike) -> None:
         fs.rm_file(p)
 
 
-class AtomicUpload:
+class AtomicUpload(CommitOnExit):
     """Like `model.files.AtomicFile` for an object: write ``.file`` (a local temporary file), then
     `commit` uploads it as one complete object; `abort` drops it and nothing appears."""
 
@@ -337,15 +337,6 @@ class AtomicUpload:
             self.file.close()
         with contextlib.suppress(FileNotFoundError):
             os.unlink(self.tmp)
-
-    def __enter__(self) -> "AtomicUpload":
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.commit()
-        else:
-            self.abort()
 
 
 def put_file(local: str, url: str) -> None:

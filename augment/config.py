@@ -11,6 +11,8 @@ import dataclasses
 import math
 from typing import Tuple
 
+from .drift import DriftConfig
+
 
 @dataclasses.dataclass
 class AugmentConfig:
@@ -47,15 +49,20 @@ class AugmentConfig:
     brightness_p: float = 0.0
     brightness: Tuple[float, float] = (-0.1, 0.1)  # additive shift, fraction of 255
     contrast: Tuple[float, float] = (0.75, 1.33)  # factor about the clip's mean intensity
+    # photometric changes over the clip (augment.drift): exposure / contrast / gamma / white balance drift,
+    # flicker, per-frame blur and noise; after the corruptions above, before JPEG
+    drift: DriftConfig = dataclasses.field(default_factory=DriftConfig)
 
     # where the student view is rendered (augment.device_view): cpu = numpy/cv2 in the data path;
     # cuda = the batch carries the source crop + parameters, warp and JPEG run in torch on the GPU
     device: str = "cpu"
 
     def __post_init__(self) -> None:
+        if isinstance(self.drift, dict):
+            self.drift = DriftConfig(**self.drift)
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
-            if isinstance(v, list) or (not isinstance(v, (str, tuple)) and hasattr(v, "__len__")):
+            if isinstance(v, list) or (not isinstance(v, (str, tuple, DriftConfig)) and hasattr(v, "__len__")):
                 setattr(self, f.name, tuple(v))  # YAML lists / ListConfig -> tuples
         self.validate()
 
@@ -105,6 +112,8 @@ class AugmentConfig:
         if self.device not in ("cpu", "cuda"):
             _fail("device", f"must be cpu or cuda, got {self.device!r}")
         on = [n for n in ("blur_p", "noise_p", "color_p", "brightness_p") if getattr(self, n) > 0]
+        on += [f"drift.{f.name}" for f in dataclasses.fields(self.drift)
+               if f.name.endswith("_p") and getattr(self.drift, f.name) > 0]
         if self.device != "cpu" and on:
             _fail("device", f"device={self.device} renders the warp and JPEG only; set {', '.join(on)} to 0 "
                             "or use device=cpu")

@@ -1,4 +1,4 @@
-"""The student view: affine warp + optional corruptions + JPEG, with its parameters for labels.
+"""The student view: affine warp + optional corruptions and changes over time + JPEG, with its parameters for labels.
 
     pipe = ViewPipeline(AugmentConfig())
     view, params = pipe(video, rng)                 # uint8 [T, h, w, 3], ViewParams
@@ -18,8 +18,9 @@ import numpy as np
 
 from .affine import Size, inside_view, invert_affine, resize_matrix, sample_affine, sample_affine_path, warp_points
 from .config import AugmentConfig
-from .corrupt import CorruptParams, apply_corruptions, sample_corruptions
-from .jpeg import jpeg, sample_quality
+from .corrupt import CorruptParams, sample_corruptions
+from .drift import DriftParams, sample_drift
+from .nuisance import render_photometric, sample_jpeg
 from .warp import warp_video
 
 
@@ -33,6 +34,7 @@ class ViewParams:
     jpeg_quality: np.ndarray | None = None  # int (T,), None = no JPEG
     corrupt: CorruptParams = dataclasses.field(default_factory=CorruptParams)
     antialias: bool = True
+    drift: DriftParams = dataclasses.field(default_factory=DriftParams)  # changes over the clip (augment.drift)
 
     @property
     def num_frames(self) -> int:
@@ -74,17 +76,14 @@ class ViewParams:
 
 
     def render(self, video: np.ndarray) -> np.ndarray:
-        """The view of `video` (uint8 [T, H, W, 3]): warp, corruptions, JPEG; deterministic."""
+        """The view of `video` (uint8 [T, H, W, 3]): warp, corruptions, changes over time, JPEG; deterministic."""
         video = np.asarray(video)
         if video.dtype != np.uint8 or video.ndim != 4 or video.shape[-1] != 3:
             raise ValueError(f"video must be uint8 [T, H, W, 3], got {video.dtype} {video.shape}")
         if tuple(video.shape[1:3]) != tuple(self.in_size) or len(video) != self.num_frames:
             raise ValueError(f"video {video.shape} does not match params ({self.num_frames}, {self.in_size})")
         view = warp_video(video, self.matrices, self.out_size, antialias=self.antialias)
-        view = apply_corruptions(view, self.corrupt)
-        if self.jpeg_quality is not None:
-            view = jpeg(view, np.asarray(self.jpeg_quality))
-        return view
+        return render_photometric(view, self.corrupt, self.drift, self.jpeg_quality)
 
 
 class ViewPipeline:
@@ -109,10 +108,10 @@ class ViewPipeline:
         else:
             m = sample_affine(rng, in_size, out_size, **cfg.affine_ranges())
             mats = np.broadcast_to(m, (num_frames, 3, 3)).copy()
-        quality = None
-        if cfg.jpeg_p >= 1 or (cfg.jpeg_p > 0 and rng.random() < cfg.jpeg_p):
-            quality = sample_quality(rng, cfg.jpeg_quality, num_frames, cfg.jpeg_per_frame)
-        return ViewParams(mats, in_size, out_size, quality, sample_corruptions(rng, cfg), cfg.antialias)
+        quality = sample_jpeg(rng, cfg, num_frames)
+        corrupt = sample_corruptions(rng, cfg)
+        drift = sample_drift(rng, cfg.drift, num_frames)  # draws nothing when augment.drift is off
+        return ViewParams(mats, in_size, out_size, quality, corrupt, cfg.antialias, drift)
 
     def apply(self, video: np.ndarray, params: ViewParams) -> np.ndarray:
         """Render the view described by params; deterministic (bit-exact on one machine)."""

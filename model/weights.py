@@ -21,12 +21,29 @@ SMALL_CONFIG = TAPNextConfig(image_size=(64, 64), width=128, patch_size=(8, 8), 
                              depth=4)
 
 
+BUNDLED = "bundled:"  # `bundled:ego-small` names model/weights/ego-small.pt wherever the command runs
+
+
+def resolve(checkpoint: str | Path) -> str | Path:
+    """`bundled:NAME` -> the bundled file NAME.pt (a one-line error naming the choices); anything else as is."""
+    text = str(checkpoint)
+    if not text.startswith(BUNDLED):
+        return checkpoint
+    name = text[len(BUNDLED):].removesuffix(".pt")
+    path = WEIGHTS_DIR / f"{name}.pt"
+    if not path.is_file():
+        have = ", ".join(sorted(BUNDLED + p.stem for p in WEIGHTS_DIR.glob("*.pt"))) or "none"
+        raise FileNotFoundError(f"model.checkpoint={text}: no bundled model {path.name} (bundled: {have})")
+    return path
+
+
 def load_model(checkpoint: str | Path | None = None, **overrides) -> tuple[TAPNext, str]:
-    """(model, description). No checkpoint: the bundled small model, or, when it is absent,
-    a randomly initialised small model with a loud warning."""
+    """(model, description). `bundled:NAME` is a file in model/weights/. No checkpoint: the bundled
+    small model, or, when it is absent, a randomly initialised small model with a loud warning."""
     from model.checkpoint import load_checkpoint
 
     if checkpoint:
+        checkpoint = resolve(checkpoint)
         return load_checkpoint(checkpoint, **overrides), str(checkpoint)
     if DEFAULT.is_file():
         log.info("no checkpoint given: using the bundled small model %s", DEFAULT)

@@ -8,6 +8,11 @@ into the repository; the pickle goes under outputs/ (git-ignored).
 
   python scripts/make_real_texture_set.py --videos /data/videos/backpack.mp4 /data/videos/apple.mp4 --num 20
   python -c "from bootstap.data.tapvid import load_tapvid; print(len(load_tapvid('outputs/real_texture/real_texture.pkl')))"
+
+Camera nuisances (``--nuisance``, augment.nuisance at the set's size, drawn from their own seed so the
+geometry and tracks are those of the clean set): clean, blur (motion blur of the camera path), noise,
+jpeg, drift (exposure and contrast drifting over the clip), all (every one of them, plus gamma and
+white-balance drift).
 """
 
 from __future__ import annotations
@@ -24,6 +29,26 @@ sys.path.insert(0, str(REPO))
 
 from bootstap.data.real_texture import RealTextureConfig, clip_stats, load_frame_pool, make_real_texture_clip  # noqa: E402
 from bootstap.data.tapvid import write_tapvid_pickle  # noqa: E402
+from augment import DriftConfig, NuisanceConfig, sample_nuisance  # noqa: E402
+
+import dataclasses  # noqa: E402
+import numpy as np  # noqa: E402
+
+# Evaluation nuisances. Their ranges are fixed here, apart from any training preset's (conf/experiment/*):
+# what is scored is a camera's conditions, not the training distribution.
+_EVAL_DRIFT = DriftConfig(exposure_p=1.0, gain=(0.5, 1.8), offset=(-0.08, 0.08), contrast_p=1.0,
+                          contrast=(0.6, 1.5), knots=(2, 3))
+NUISANCES = {
+    "clean": NuisanceConfig(),
+    "blur": NuisanceConfig(),  # the camera's own motion blur (RealTextureConfig.motion_blur)
+    "noise": NuisanceConfig(noise_p=1.0, noise_std=(4.0, 10.0)),
+    "jpeg": NuisanceConfig(jpeg_p=1.0, jpeg_quality=(20, 50)),
+    "drift": NuisanceConfig(drift=_EVAL_DRIFT),
+    "all": NuisanceConfig(noise_p=1.0, noise_std=(3.0, 8.0), jpeg_p=1.0, jpeg_quality=(25, 60),
+                          drift=dataclasses.replace(_EVAL_DRIFT, gamma_p=0.5, gamma=(0.75, 1.33),
+                                                    white_balance_p=0.5, white_balance=(0.85, 1.18))),
+}
+MOTION_BLUR = {"blur", "all"}
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -41,6 +66,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--frames-per-video", type=int, default=16, help="evenly spaced frames sampled per video")
     p.add_argument("--max-side", type=int, default=960, help="cap on the sampled frames' longer side")
     p.add_argument("--seed", type=int, default=0, help="base seed (clip i uses seed i on top of it)")
+    p.add_argument("--nuisance", choices=sorted(NUISANCES), default="clean",
+                   help="camera conditions of the clips (see the module docstring)")
     return p.parse_args(argv)
 
 
@@ -54,7 +81,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     cfg = RealTextureConfig(size=tuple(args.size), length=args.length, num_layers=tuple(args.layers),
                             num_points=args.points, motion_scale=args.motion_scale,
-                            projective_camera=not args.affine_camera, seed=args.seed)
+                            projective_camera=not args.affine_camera, seed=args.seed,
+                            motion_blur=args.nuisance in MOTION_BLUR)
     t0 = time.time()
     try:
         pool, groups = load_frame_pool(videos, args.frames_per_video, args.max_side)
@@ -62,12 +90,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     clips = [make_real_texture_clip(pool, cfg, i, groups=groups, name=f"real_texture_{i:04d}") for i in range(args.num)]
+    nuisance = NUISANCES[args.nuisance]
+    if nuisance.enabled:
+        for i, c in enumerate(clips):
+            rng = np.random.default_rng([args.seed, i, 4099])  # the nuisance stream, apart from the geometry's
+            c.video = sample_nuisance(rng, nuisance, len(c.video)).render(c.video)
     out = Path(args.out) if Path(args.out).is_absolute() else REPO / args.out
     write_tapvid_pickle(out, clips, layout="davis")
     s = clip_stats(clips)
     per_video = ", ".join(f"{p.name}: {groups.count(g)}" for g, p in enumerate(videos))
     print(f"frame pool: {len(pool)} frames ({per_video})")
     print(f"wrote {out} ({out.stat().st_size / 2**20:.1f} MiB) in {time.time() - t0:.1f} s")
+    print(f"nuisance: {args.nuisance}")
     print(f"clips: {s['clips']}  frames: {cfg.length}x{cfg.size[0]}x{cfg.size[1]}  layers: {args.layers[0]}-{args.layers[1]}"
           f"  points: {s['points']} ({s['points'] / max(s['clips'], 1):.1f}/clip)")
     print(f"visible fraction: {s['visible_fraction']:.3f}  mean motion: {s['mean_motion_px']:.2f} px/frame"

@@ -58,9 +58,13 @@ def load_eval_model(checkpoint: str | None, seed: int) -> tuple[Any, str]:
     """(model, description); says which model it is on stdout."""
     import torch
 
-    from model.weights import load_model
+    from model.weights import load_model, resolve
 
-    if checkpoint and not Path(checkpoint).is_file():
+    try:
+        resolved = resolve(checkpoint) if checkpoint else None
+    except FileNotFoundError as e:
+        raise UserError(str(e)) from None
+    if checkpoint and not Path(resolved).is_file():
         raise UserError(f"model.checkpoint={checkpoint} does not exist")
     torch.manual_seed(seed)  # a random-init fallback is then reproducible
     model, description = load_model(checkpoint or None)

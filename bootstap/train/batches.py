@@ -15,7 +15,7 @@ import logging
 import numpy as np
 import torch
 
-from augment import AugmentConfig, ViewPipeline
+from augment import AugmentConfig, ViewPipeline, sample_nuisance
 from bootstap.train.train_config import DataConf
 from bootstap.data.synthetic import SyntheticConfig, SyntheticRealSource, SyntheticSource, target_domain_config
 from bootstap.data.sources import build_clip_source
@@ -127,6 +127,10 @@ class BatchMaker:
         self._real_it = self._syn_it = None
         # augmentation stream; a DataLoader worker (bootstap/train/loader.py) gets its own
         self.rng = np.random.default_rng([seed, rank, 17] if worker is None else [seed, rank, 17, worker])
+        # nuisances of the supervised clips (data.syn_nuisance): a stream of their own, so turning them on
+        # leaves every other draw as it was
+        self.syn_nuisance = d.syn_nuisance if d.syn_nuisance.enabled else None
+        self.nuisance_rng = np.random.default_rng([seed, rank, 29] if worker is None else [seed, rank, 29, worker])
         self.last_clips: list[str] = []  # "source@start" of the last batch's real clips
         self.bad_clips = 0
         self.uint8_videos = False  # True in data workers: videos stay uint8 until `Batch.to` (4x fewer bytes to send)
@@ -172,6 +176,9 @@ class BatchMaker:
                 frame_valid=torch.from_numpy(np.stack([i["frame_valid"] for i in items])))
         if self.n_syn:
             items = [prepare_syn(self._next("syn"), self.image_size, self.num_queries) for _ in range(self.n_syn)]
+            if self.syn_nuisance is not None:
+                for i in items:
+                    i["video"] = sample_nuisance(self.nuisance_rng, self.syn_nuisance, len(i["video"])).render(i["video"])
             syn = SynBatch(
                 video=video(np.stack([i["video"] for i in items])),
                 query_points=torch.from_numpy(np.stack([i["query_points"] for i in items])),
@@ -190,7 +197,8 @@ class BatchMaker:
     def state_dict(self) -> dict:
         return {"real": self.real.state_dict() if self.real else None,
                 "syn": self.syn.state_dict() if self.syn else None,
-                "rng": self.rng.bit_generator.state, "bad_clips": self.bad_clips}
+                "rng": self.rng.bit_generator.state, "bad_clips": self.bad_clips,
+                "nuisance_rng": self.nuisance_rng.bit_generator.state}
 
     def load_state_dict(self, state: dict) -> None:
         if self.real is not None and state.get("real") is not None:
@@ -198,6 +206,8 @@ class BatchMaker:
         if self.syn is not None and state.get("syn") is not None:
             self.syn.load_state_dict(state["syn"])
         self.rng.bit_generator.state = state["rng"]
+        if "nuisance_rng" in state:  # states written before data.syn_nuisance existed have none
+            self.nuisance_rng.bit_generator.state = state["nuisance_rng"]
         self.bad_clips = int(state.get("bad_clips", 0))
         self._real_it = self._syn_it = None
 

@@ -17,6 +17,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
 from augment.config import AugmentConfig
+from augment.nuisance import NuisanceConfig
 from bootstap.data import remote
 from bootstap.data.inputs import KINDS, InputError, classify, classify_lenient, expand
 from bootstap.train.losses import LossWeights
@@ -25,7 +26,7 @@ from bootstap.train.pseudo_labels import PseudoLabelConfig
 
 @dataclass
 class ModelConf:
-    # any file model.load_checkpoint reads; null = bundled small model (conf/model/small.yaml); required (???)
+    # any file model.load_checkpoint reads, or bundled:NAME (model/weights/NAME.pt); null = bundled small model (conf/model/small.yaml); required (???)
     # so that a preset for weights you download yourself (conf/model/tapnext_b.yaml) asks for the path
     checkpoint: Optional[str] = MISSING
     random_init: bool = False  # ignore checkpoints: a new model of the size below (smoke tests, scratch runs)
@@ -73,6 +74,9 @@ class DataConf:
     # stage i applies while step < until_i (the last stage also after its `until`)
     curriculum: List[Dict[str, Any]] = field(default_factory=list)
     target_generator: Dict[str, Any] = field(default_factory=dict)  # stand-in real stream when data.real is empty
+    # camera nuisances on the supervised clips (generator, realtex, ...): blur, noise, colour, JPEG and changes
+    # over the clip (augment.nuisance; the labels are exact, nothing moves); all off by default
+    syn_nuisance: NuisanceConfig = field(default_factory=NuisanceConfig)
     # how URL inputs (s3://, gs://, https://, ...) are opened; credentials only from the environment
     storage: remote.StorageConf = field(default_factory=remote.StorageConf)
 
@@ -242,8 +246,15 @@ def validate(cfg: TrainConf, world_size: int = 1) -> None:
             raise ConfigError(f"data.synthetic path {path!r} does not exist")
     if cfg.model.random_init and cfg.model.checkpoint:
         raise ConfigError("model.random_init=true and model.checkpoint are exclusive; drop one")
-    if cfg.model.checkpoint and not Path(cfg.model.checkpoint).is_file():
-        raise ConfigError(f"model.checkpoint {cfg.model.checkpoint!r} does not exist")
+    if cfg.model.checkpoint:
+        from model.weights import resolve
+
+        try:
+            path = resolve(cfg.model.checkpoint)
+        except FileNotFoundError as e:
+            raise ConfigError(str(e)) from None
+        if not Path(path).is_file():
+            raise ConfigError(f"model.checkpoint {cfg.model.checkpoint!r} does not exist")
     if cfg.dist.fsdp and cfg.trainer.compile:
         raise ConfigError("dist.fsdp=true with trainer.compile=true is untested; drop one")
     if t.steps < 1:

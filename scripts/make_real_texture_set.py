@@ -29,26 +29,10 @@ sys.path.insert(0, str(REPO))
 
 from bootstap.data.real_texture import RealTextureConfig, clip_stats, load_frame_pool, make_real_texture_clip  # noqa: E402
 from bootstap.data.tapvid import write_tapvid_pickle  # noqa: E402
-from augment import DriftConfig, NuisanceConfig, sample_nuisance  # noqa: E402
+from bootstap.evaluation.conditions import MOTION_BLUR, NUISANCES  # noqa: E402
+from augment import sample_nuisance  # noqa: E402
 
-import dataclasses  # noqa: E402
 import numpy as np  # noqa: E402
-
-# Evaluation nuisances. Their ranges are fixed here, apart from any training preset's (conf/experiment/*):
-# what is scored is a camera's conditions, not the training distribution.
-_EVAL_DRIFT = DriftConfig(exposure_p=1.0, gain=(0.5, 1.8), offset=(-0.08, 0.08), contrast_p=1.0,
-                          contrast=(0.6, 1.5), knots=(2, 3))
-NUISANCES = {
-    "clean": NuisanceConfig(),
-    "blur": NuisanceConfig(),  # the camera's own motion blur (RealTextureConfig.motion_blur)
-    "noise": NuisanceConfig(noise_p=1.0, noise_std=(4.0, 10.0)),
-    "jpeg": NuisanceConfig(jpeg_p=1.0, jpeg_quality=(20, 50)),
-    "drift": NuisanceConfig(drift=_EVAL_DRIFT),
-    "all": NuisanceConfig(noise_p=1.0, noise_std=(3.0, 8.0), jpeg_p=1.0, jpeg_quality=(25, 60),
-                          drift=dataclasses.replace(_EVAL_DRIFT, gamma_p=0.5, gamma=(0.75, 1.33),
-                                                    white_balance_p=0.5, white_balance=(0.85, 1.18))),
-}
-MOTION_BLUR = {"blur", "all"}
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from bootstap.evaluation.trainer_eval import TrainingEvaluator, has_eval_sets
+from bootstap.train.audit import build_audit
 from bootstap.runtime import dist, sharding, threads
 from bootstap.runtime.faults import kill_point
 from bootstap.runtime.metric_log import MetricLogger
@@ -110,6 +111,8 @@ def _train(cfg: TrainConf, run_dir: Path, config_yaml: str, device: torch.device
     stop = _Stop()
     has_sets = has_eval_sets(cfg)
     evaluator = TrainingEvaluator(cfg, core.image_size, device, run_dir) if has_sets and info.is_main else None
+    auditor = build_audit(cfg, core.image_size) if info.is_main else None
+    has_sets = has_sets or bool(cfg.data.audit)
     meta = {"code_version": ckpt.code_version(), "model_source": source, "world_size": info.world_size}
     saved = state.step if latest is not None else None
 
@@ -150,6 +153,8 @@ def _train(cfg: TrainConf, run_dir: Path, config_yaml: str, device: torch.device
                 plain = sharding.plain_model(state.teacher.module, info.rank)  # a collective under FSDP
                 if evaluator is not None:
                     evaluator.run(plain, state.step, logger)
+                if auditor is not None:
+                    logger.log_eval(state.step, auditor.run(plain, sharding.plain_model(core, info.rank)))
             if dist.any_rank(stop.requested is not None):  # every rank saves and exits together
                 reason = f"{stop.requested or 'stop signal (another rank)'} received"
                 break

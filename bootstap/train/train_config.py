@@ -77,6 +77,10 @@ class DataConf:
     # camera nuisances on the supervised clips (generator, realtex, ...): blur, noise, colour, JPEG and changes
     # over the clip (augment.nuisance; the labels are exact, nothing moves); all off by default
     syn_nuisance: NuisanceConfig = field(default_factory=NuisanceConfig)
+    # hidden ground truth of the real stream (`<log>.truth.npz` sidecars, scripts/make_ego_mcap.py): never a loss;
+    # each eval period logs the pseudo-label audit (audit/* keys, bootstap/train/audit.py) on audit_clips fixed clips
+    audit: List[str] = field(default_factory=list)
+    audit_clips: int = 4
     # how URL inputs (s3://, gs://, https://, ...) are opened; credentials only from the environment
     storage: remote.StorageConf = field(default_factory=remote.StorageConf)
 

@@ -3,7 +3,7 @@
 # Continues from the bundled ego-small.pt (camera motion over real textures) with camera nuisances on every
 # supervised clip: motion blur, sensor noise, JPEG, colour, and changes over the clip (exposure, contrast and
 # gamma drift, white-balance drift, flicker, per-frame blur and noise: augment.drift); the clip length grows
-# 24 -> 48 -> 96 with the motion alternating between x1 and x2.
+# 24 -> 48 -> 96 with the motion alternating between x1 and x2 (x0.5 and x1 at 96 frames).
 #   bootstap pretrain experiment=pretrain_robust data.synthetic=realtex "data.texture_videos=[/data/videos]" \
 #     hydra.run.dir=runs/robust
 # Without data.texture_videos it trains on the built-in generator's textures. Resumable: the same
@@ -20,12 +20,12 @@ data:
   clip_len: 24
   generator: {num_layers: 0, camera_tilt: 0.08, motion_blur: true, blur_samples: 3}
   curriculum:
-    - {until: 150, length: 24, motion_scale: 1.0}
-    - {until: 300, length: 24, motion_scale: 2.0}
-    - {until: 400, length: 48, motion_scale: 1.0}
-    - {until: 500, length: 48, motion_scale: 2.0}
-    - {until: 600, length: 96, motion_scale: 0.5}
-    - {until: 700, length: 96, motion_scale: 1.0}
+    - {until: 125, length: 24, motion_scale: 1.0}
+    - {until: 250, length: 24, motion_scale: 2.0}
+    - {until: 290, length: 48, motion_scale: 1.0}
+    - {until: 330, length: 48, motion_scale: 2.0}
+    - {until: 360, length: 96, motion_scale: 0.5}
+    - {until: 390, length: 96, motion_scale: 1.0}
   syn_nuisance:
     blur_p: 0.25
     blur_sigma: [0.3, 1.5]
@@ -61,7 +61,7 @@ optim:
 loss:
   per_layer: true
 trainer:
-  steps: 700
+  steps: 390
   checkpoint_every: 25
   keep_last: 2
 eval:

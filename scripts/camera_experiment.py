@@ -1,0 +1,186 @@
+#!/usr/bin/env python
+"""The camera-conditions experiment (docs/results.md §4): held-out nuisance sets, the robust model, and the
+adaptation test with a gap to close. Every step is skipped when its output exists, so the script resumes;
+runs are resumable `bootstap` run folders (`--stop-after N` makes time slices).
+
+    python scripts/camera_experiment.py sets  --videos DIR          # held-out labeled sets + the MCAP logs
+    python scripts/camera_experiment.py train --videos DIR RUN ...  # runs, in order (names: --list)
+    python scripts/camera_experiment.py score [RUN ...]             # `bootstap eval` on every set; table
+
+DIR holds the shared videos: cat, pillow and paragliding-launch are the training side (textures of the
+supervised clips, frames of the unlabeled logs); backpack and apple are only ever scored on.
+
+- Sets (20 clips each, T=24, 256², 'first' queries; bootstap.evaluation.conditions): clean, blur, noise,
+  jpeg, drift, all; clean and all at twice the motion; clean at 96 frames (half the motion).
+- Logs (scripts/make_ego_mcap.py, 8 camera topics x 96 frames, 320x240 JPEG): `ego_all.mcap` recorded under
+  the target conditions (drift + noise + JPEG + motion blur), `ego_clean.mcap` the same paths clean; each with
+  its `.truth.npz` sidecar, read only by the pseudo-label audit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from bootstap.evaluation.conditions import NUISANCES  # noqa: E402
+
+TRAIN_SIDE = ["cat.mp4", "pillow.mp4", "paragliding-launch.mp4"]
+HELD_OUT = ["backpack.mp4", "apple.mp4"]
+OUT = REPO / "outputs" / "camera"
+SETS = {  # name: make_real_texture_set.py arguments
+    "clean": ["--nuisance", "clean"],
+    "clean_2x": ["--nuisance", "clean", "--motion-scale", "2"],
+    "blur": ["--nuisance", "blur"],
+    "noise": ["--nuisance", "noise"],
+    "jpeg": ["--nuisance", "jpeg"],
+    "drift": ["--nuisance", "drift"],
+    "all": ["--nuisance", "all"],
+    "all_2x": ["--nuisance", "all", "--motion-scale", "2"],
+    "clean_96": ["--nuisance", "clean", "--motion-scale", "0.5", "--length", "96"],
+}
+STEPS = 250
+
+
+def _target_overrides() -> list[str]:
+    """data.syn_nuisance = the target domain's conditions (the oracle's labeled clips)."""
+    n = NUISANCES["all"]
+    out = [f"data.syn_nuisance.{k}={_yaml(v)}" for k, v in dataclasses.asdict(n).items() if k != "drift"]
+    out += [f"data.syn_nuisance.drift.{k}={_yaml(v)}" for k, v in dataclasses.asdict(n.drift).items()]
+    return out
+
+
+def _yaml(v) -> str:
+    if isinstance(v, (tuple, list)):
+        return "[" + ",".join(str(x) for x in v) + "]"
+    return str(v).lower() if isinstance(v, bool) else str(v)
+
+
+def _adapt(log: str, *extra: str) -> list[str]:
+    logs = OUT / "logs"
+    return ["train", "experiment=finetune_ego", "model.checkpoint=bundled:ego-small", "augment=camera",
+            f"data.real=[{logs / log}]", f"data.audit=[{logs / log}.truth.npz]", f"trainer.steps={STEPS}",
+            "eval.every=50", f"eval.labeled={OUT / 'sets' / 'all.pkl'}", "eval.num_videos=6", *extra]
+
+
+def runs(videos: Path) -> dict[str, list[str]]:
+    tex = "[" + ",".join(str(videos / v) for v in TRAIN_SIDE) + "]"
+    return {
+        # §2: the robust model (conf/experiment/pretrain_robust.yaml)
+        "robust": ["pretrain", "experiment=pretrain_robust", "data.synthetic=realtex", f"data.texture_videos={tex}",
+                   f"eval.labeled={OUT / 'sets' / 'all.pkl'}", "eval.num_videos=8"],
+        # §3: the adaptation test from ego-small
+        "adapt": _adapt("ego_all.mcap"),
+        "adapt_s1": _adapt("ego_all.mcap", "trainer.seed=1", "data.seed=1"),
+        "adapt_clean_logs": _adapt("ego_clean.mcap"),
+        "no_real": _adapt("ego_all.mcap", "data.real_ratio=0.0"),
+        "no_ema": _adapt("ego_all.mcap", "ema.momentum=1.0", "ema.final_momentum=1.0"),
+        "no_photometric": _adapt("ego_all.mcap", "augment=default"),
+        "no_cycle": _adapt("ego_all.mcap", "pseudo_label.cycle_filter=false"),
+        # labels in the target domain: the training side's real textures under the target conditions
+        "oracle": ["pretrain", "model.checkpoint=bundled:ego-small", "model.random_init=false", "data.synthetic=realtex",
+                   f"data.texture_videos={tex}", "data.batch_size=4", "data.num_queries=32", "data.clip_len=16",
+                   "+data.generator={num_layers: 0, camera_tilt: 0.08, blur_samples: 3, motion_blur: true}",
+                   *_target_overrides(), "optim.lr=1e-4", "optim.warmup_steps=10", f"trainer.steps={STEPS}",
+                   "trainer.checkpoint_every=50", "eval.every=50", f"eval.labeled={OUT / 'sets' / 'all.pkl'}",
+                   "eval.num_videos=6"],
+    }
+
+
+def sh(args: list[str]) -> None:
+    print("+", " ".join(map(str, args)), flush=True)
+    subprocess.run([str(a) for a in args], cwd=REPO, check=True)
+
+
+def make_sets(videos: Path) -> None:
+    (OUT / "sets").mkdir(parents=True, exist_ok=True)
+    held = [str(videos / v) for v in HELD_OUT]
+    for name, args in SETS.items():
+        out = OUT / "sets" / f"{name}.pkl"
+        if not out.is_file():
+            sh([sys.executable, "scripts/make_real_texture_set.py", "--videos", *held, "--layers", "0", "0",
+                "--num", "20", "--seed", "1000", "--out", out, *args])
+    train = [str(videos / v) for v in TRAIN_SIDE]
+    for cond in ("all", "clean"):
+        log = OUT / "logs" / f"ego_{cond}.mcap"
+        if not log.is_file():
+            sh([sys.executable, "scripts/make_ego_mcap.py", "--videos", *train, "--nuisance", cond, "--cameras", "8",
+                "--seed", "100", "--out", log])
+
+
+def train(videos: Path, names: list[str], threads: int, stop_after: int | None) -> None:
+    table = runs(videos)
+    for name in names:
+        run_dir = OUT / "runs" / name
+        if (run_dir / "export" / "teacher.pt").is_file():
+            print(f"{name}: done ({run_dir / 'export'})")
+            continue
+        extra = [f"trainer.threads={threads}", f"hydra.run.dir={run_dir}"]
+        if stop_after:
+            extra.append(f"trainer.stop_after={stop_after}")
+        sh([sys.executable, "-m", "bootstap.cli", *table[name], *extra])
+
+
+def score(names: list[str]) -> None:
+    models = {"ego-small": "bundled:ego-small"}
+    for name in names:
+        ckpt = OUT / "runs" / name / "export" / "teacher.pt"
+        if ckpt.is_file():
+            models[name] = ckpt
+    results = {}
+    for model, ckpt in models.items():
+        for s in SETS:
+            d = OUT / "scores" / model / s
+            if not (d / "metrics.json").is_file():
+                base = ["eval.baselines=[static,lk]"] if model == "ego-small" else []
+                sh([sys.executable, "-m", "bootstap.cli", "eval", f"model.checkpoint={ckpt}",
+                    f"data.path={OUT / 'sets' / f'{s}.pkl'}", *base, f"hydra.run.dir={d}"])
+            results.setdefault(model, {})[s] = json.loads((d / "metrics.json").read_text())
+    (OUT / "scores" / "results.json").write_text(json.dumps(_summary(results), indent=1))
+    print(json.dumps(_summary(results), indent=1))
+
+
+def _summary(results: dict) -> dict:
+    out = {}
+    for model, per_set in results.items():
+        for s, m in per_set.items():
+            row = {k: m.get(k) for k in ("average_jaccard", "average_pts_within_thresh", "occlusion_accuracy")}
+            out.setdefault(model, {})[s] = row
+            for b, bm in (m.get("baselines") or {}).items():
+                out.setdefault(b, {})[s] = {k: bm.get(k) for k in row}
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("what", choices=["sets", "train", "score", "list"])
+    p.add_argument("names", nargs="*")
+    p.add_argument("--videos", type=Path, default=None, help="folder with the shared videos (sets, train)")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--stop-after", type=int, default=None)
+    args = p.parse_args(argv)
+    if args.what == "list":
+        print(" ".join(runs(Path("DIR"))))
+        return 0
+    if args.what in ("sets", "train") and args.videos is None:
+        p.error(f"{args.what} needs --videos DIR")
+    if args.what == "sets":
+        make_sets(args.videos)
+    elif args.what == "train":
+        unknown = [n for n in args.names if n not in runs(args.videos)]
+        if unknown:
+            p.error(f"unknown run(s) {unknown}; choose from {list(runs(args.videos))}")
+        train(args.videos, args.names, args.threads, args.stop_after)
+    else:
+        score(args.names or list(runs(Path("DIR"))))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

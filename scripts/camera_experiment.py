@@ -164,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--videos", type=Path, default=None, help="folder with the shared videos (sets, train)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--stop-after", type=int, default=None)
-    args = p.parse_args(argv)
+    args = p.parse_intermixed_args(argv)
     if args.what == "list":
         print(" ".join(runs(Path("DIR"))))
         return 0

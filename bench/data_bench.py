@@ -27,10 +27,10 @@ import cv2
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bootstap.data.synthetic import SyntheticConfig, SyntheticRealSource, SyntheticSource, generate_video, target_domain_config  # noqa: E402
-from bootstap.data.types import ClipSampling  # noqa: E402
-from bootstap.data.video import VideoClipSource  # noqa: E402
-from bootstap.data.video_streams import read_video  # noqa: E402
+from bootstap.data.labeled.synthetic import SyntheticConfig, SyntheticRealSource, SyntheticSource, generate_video, target_domain_config  # noqa: E402
+from bootstap.data.core.types import ClipSampling  # noqa: E402
+from bootstap.data.media.video import VideoClipSource  # noqa: E402
+from bootstap.data.media.video_streams import read_video  # noqa: E402
 
 REAL: Path | None = None  # --videos
 T, SIDE = 48, 256
@@ -81,9 +81,9 @@ def make_folders(videos: list[Path], tmp: Path, ext: str) -> Path:
 
 
 def make_shards(videos: list[Path], tmp: Path) -> Path | None:
-    if importlib.util.find_spec("bootstap.data.shards") is None or importlib.util.find_spec("bootstap.data.ingest") is None:
+    if importlib.util.find_spec("bootstap.data.store.shards") is None or importlib.util.find_spec("bootstap.data.intake.ingest") is None:
         return None
-    from bootstap.data.ingest import main as ingest
+    from bootstap.data.intake.ingest import main as ingest
 
     out = tmp / "shards"
     with contextlib.redirect_stdout(sys.stderr):  # keep stdout clean for --json
@@ -93,7 +93,7 @@ def make_shards(videos: list[Path], tmp: Path) -> Path | None:
 
 
 def make_mcap(videos: list[Path], tmp: Path) -> Path | None:
-    if importlib.util.find_spec("bootstap.data.mcap_source") is None:
+    if importlib.util.find_spec("bootstap.data.robot.mcap_source") is None:
         return None
     try:
         from mcap_ros2.writer import Writer
@@ -167,11 +167,11 @@ def main(argv: list[str] | None = None) -> int:
             ("target-domain real 256x256 T48", lambda: SyntheticRealSource(target_domain_config(256, 256, 48))),
         ]
         if shards is not None:
-            from bootstap.data.shards import ShardClipSource
+            from bootstap.data.store.shards import ShardClipSource
 
             benches.append(("tar shards (T48, <=256)", lambda: ShardClipSource(str(shards), ClipSampling(length=T))))
         if mcap is not None:
-            from bootstap.data.mcap_source import McapClipSource
+            from bootstap.data.robot.mcap_source import McapClipSource
 
             benches.append(("MCAP JPEG topics (T48, <=256)", lambda: McapClipSource(str(mcap), sampling=s48)))
         for name, build in benches:

@@ -21,7 +21,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import model_bench as mb  # noqa: E402
+import model_common as mb  # noqa: E402
 from bench_report import _mem  # noqa: E402
 
 

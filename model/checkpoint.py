@@ -23,6 +23,9 @@ from model.files import atomic_write
 from model.tapnext import TAPNext, TAPNextConfig
 
 PROJECT_FORMAT = "bootstap.tapnext"
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"  # the bundled checkpoints
+DEFAULT_WEIGHTS = WEIGHTS_DIR / "ego-small.pt"  # what runs when no checkpoint is given (README, the model cards)
+BUNDLED = "bundled:"  # `bundled:ego-small` names model/weights/ego-small.pt wherever the command runs
 FORMATS = ("bootstap", "torch", "npz")
 _BUFFERS = ("query_pos_embed",)
 
@@ -199,10 +202,29 @@ def _read_raw(path: Path) -> tuple[str, dict[str, Any]]:
     return "torch", {k.removeprefix("tapnext."): v for k, v in obj.items()}
 
 
-def load_checkpoint(path: str | os.PathLike, **overrides: Any) -> TAPNext:
-    """Read any supported checkpoint into a TAPNext. `overrides` replace config fields
-    (e.g. use_checkpointing=True, forget_gate_clip=(0.0, 0.1), or image_size= for an npz)."""
-    path = Path(path)
+def resolve(checkpoint: str | os.PathLike | None) -> Path:
+    """The file a checkpoint name means: None -> the bundled default, `bundled:NAME` -> model/weights/NAME.pt
+    (a one-line error naming the bundled choices), anything else -> that path."""
+    if checkpoint is None or not str(checkpoint):
+        if not DEFAULT_WEIGHTS.is_file():
+            raise FileNotFoundError(f"no checkpoint given and the bundled model {DEFAULT_WEIGHTS} is absent")
+        return DEFAULT_WEIGHTS
+    text = str(checkpoint)
+    if not text.startswith(BUNDLED):
+        return Path(checkpoint)
+    name = text[len(BUNDLED):].removesuffix(".pt")
+    path = WEIGHTS_DIR / f"{name}.pt"
+    if not path.is_file():
+        have = ", ".join(sorted(BUNDLED + p.stem for p in WEIGHTS_DIR.glob("*.pt"))) or "none"
+        raise FileNotFoundError(f"model.checkpoint={text}: no bundled model {path.name} (bundled: {have})")
+    return path
+
+
+def load_checkpoint(path: str | os.PathLike | None = None, **overrides: Any) -> TAPNext:
+    """The one way to load a model: any supported checkpoint file (this project's .pt, the official torch .pt
+    or JAX .npz), `bundled:NAME` (model/weights/NAME.pt), or None for the bundled default. `overrides` replace
+    config fields (e.g. use_checkpointing=True, forget_gate_clip=(0.0, 0.1), or image_size= for an npz)."""
+    path = resolve(path)
     kind, payload = _read_raw(path)
     if kind == "bootstap":
         cfg_dict = dict(payload["config"])

@@ -33,16 +33,15 @@ such a run every other token would also have seen one more unknown token on ever
 from __future__ import annotations
 
 import dataclasses
-from typing import TYPE_CHECKING, Iterable
+from typing import Iterable
 
 import numpy as np
 import torch
 
 from model.blocks import RecurrentBlockCache
 from model.frames import model_frames, queries_to_model, tracks_from_model
+from model.points import check_queries, grid_points
 
-if TYPE_CHECKING:
-    from model.tracker import Tracker
 
 NEVER = float(2**40)  # query time of tubes that stay unknown (template, unfilled reserves)
 
@@ -66,19 +65,6 @@ class _Slot:
     hidden: bool = False  # no other token attends to it
 
 
-def check_queries(points_txy, first_frame: int = 0) -> np.ndarray:
-    """float32 [Q, 3] (t, x, y), or ValueError: finite, integer frame indices >= first_frame."""
-    q = np.asarray(points_txy, np.float32).reshape(-1, 3)
-    if not np.all(np.isfinite(q)):
-        raise ValueError("queries contain non-finite values")
-    if np.any(q[:, 0] != np.round(q[:, 0])) or np.any(q[:, 0] < 0):
-        raise ValueError("query times must be non-negative integers (frame indices)")
-    if np.any(q[:, 0] < first_frame):
-        raise ValueError(f"query time {int(q[:, 0].min())} is before the next frame ({first_frame}): "
-                         "frames already tracked are not replayed")
-    return q
-
-
 class OnlineSession:
     """Frame-by-frame tracking whose set of queries can change between frames.
 
@@ -87,7 +73,7 @@ class OnlineSession:
     `next_frame` is the index of the frame the next `step` tracks (frames tracked so far).
     """
 
-    def __init__(self, tracker: "Tracker", queries_txy=None, reserve: int = 0, template: bool = True):
+    def __init__(self, tracker, queries_txy=None, reserve: int = 0, template: bool = True):
         if reserve < 0:
             raise ValueError(f"reserve must be >= 0, got {reserve}")
         self.tracker = tracker
@@ -185,7 +171,6 @@ class OnlineSession:
     def _start(self) -> None:
         """Lay out the tubes at the first frame: tracks, support grid, reserves, template."""
         from model.tapnext import TAPNextTrackingState
-        from model.tracker import grid_points
 
         mm = self.tracker.model.image_size
         for i, p, passive in self._pending:

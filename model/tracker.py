@@ -21,7 +21,8 @@ import torch
 
 from model.frames import model_frames, queries_to_model, tracks_from_model
 from model.heads import tracker_certainty
-from model.online import OnlineSession, check_queries
+from model.online import OnlineSession
+from model.points import check_queries, grid_points
 from model.tapnext import TAPNext
 
 
@@ -48,15 +49,6 @@ def iter_video_frames(path: str | Path) -> Iterator[np.ndarray]:
         for frame in container.decode(stream):
             # single-threaded swscale: its thread pool deadlocks in processes forked after a conversion
             yield frame.reformat(format="rgb24", threads=1).to_ndarray()
-
-
-def grid_points(size: tuple[int, int], n: int, t: float = 0.0, margin: float = 0.0) -> np.ndarray:
-    """n x n grid of (t, x, y) points over an image of `size` (height, width), pixel-centred cells."""
-    h, w = size
-    ys = margin + (np.arange(n) + 0.5) * (h - 2 * margin) / n
-    xs = margin + (np.arange(n) + 0.5) * (w - 2 * margin) / n
-    yy, xx = np.meshgrid(ys, xs, indexing="ij")
-    return np.stack([np.full(n * n, t), xx.ravel(), yy.ravel()], -1).astype(np.float32)
 
 
 class Tracker:

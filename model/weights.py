@@ -5,43 +5,25 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
+from model.checkpoint import BUNDLED, DEFAULT_WEIGHTS, WEIGHTS_DIR, load_checkpoint, resolve  # noqa: F401
 from model.tapnext import TAPNext, TAPNextConfig
 
 log = logging.getLogger(__name__)
 
-WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 SMALL_SYNTHETIC = WEIGHTS_DIR / "small-synthetic.pt"  # generator pretraining: static-level (README model card)
 SMALL_FINETUNED = WEIGHTS_DIR / "small-finetuned-real.pt"  # its BootsTAP finetune: no better
 EGO_SMALL = WEIGHTS_DIR / "ego-small.pt"  # camera-motion pretraining (experiment=pretrain_ego)
 EGO_FINETUNED = WEIGHTS_DIR / "ego-small-finetuned.pt"  # its BootsTAP finetune on real footage
-DEFAULT = EGO_SMALL  # what runs when no checkpoint is given (the best of the bundled files, docs/results.md §3)
+DEFAULT = DEFAULT_WEIGHTS  # what runs when no checkpoint is given (the best of the bundled files, docs/results.md §3)
 
 # The size of the bundled small model (and of the random fallback when it is absent).
 SMALL_CONFIG = TAPNextConfig(image_size=(64, 64), width=128, patch_size=(8, 8), num_heads=4, lru_width=256,
                              depth=4)
 
 
-BUNDLED = "bundled:"  # `bundled:ego-small` names model/weights/ego-small.pt wherever the command runs
-
-
-def resolve(checkpoint: str | Path) -> str | Path:
-    """`bundled:NAME` -> the bundled file NAME.pt (a one-line error naming the choices); anything else as is."""
-    text = str(checkpoint)
-    if not text.startswith(BUNDLED):
-        return checkpoint
-    name = text[len(BUNDLED):].removesuffix(".pt")
-    path = WEIGHTS_DIR / f"{name}.pt"
-    if not path.is_file():
-        have = ", ".join(sorted(BUNDLED + p.stem for p in WEIGHTS_DIR.glob("*.pt"))) or "none"
-        raise FileNotFoundError(f"model.checkpoint={text}: no bundled model {path.name} (bundled: {have})")
-    return path
-
-
 def load_model(checkpoint: str | Path | None = None, **overrides) -> tuple[TAPNext, str]:
-    """(model, description). `bundled:NAME` is a file in model/weights/. No checkpoint: the bundled
-    small model, or, when it is absent, a randomly initialised small model with a loud warning."""
-    from model.checkpoint import load_checkpoint
-
+    """(model, description), for the commands, which say what they loaded: `model.load_checkpoint`, except
+    that with no checkpoint and no bundled file it falls back to a randomly initialised small model, loudly."""
     if checkpoint:
         checkpoint = resolve(checkpoint)
         return load_checkpoint(checkpoint, **overrides), str(checkpoint)

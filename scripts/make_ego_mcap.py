@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Write an MCAP robot log of real frames seen through a moving camera (ROS 2 CompressedImage, JPEG).
 
-Each camera topic holds one camera-only real-texture clip (`bootstap/data/real_texture.py` with no layers):
+Each camera topic holds one camera-only real-texture clip (`bootstap/data/labeled/real_texture.py` with no layers):
 a real photograph of one of ``--videos`` under a smooth pan / roll / zoom / tilt path, i.e. what a
 wrist or head camera sees moving through a static scene. It feeds `bootstap train 'data.real=[log.mcap]'`
 in the adaptation experiment, so the MCAP path is part of it. The footage is read in place; the log
@@ -29,7 +29,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from augment import sample_nuisance  # noqa: E402
-from bootstap.data.real_texture import RealTextureConfig, build_real_scene, load_frame_pool, render_scene, to_uint8  # noqa: E402
+from bootstap.data.labeled.real_texture import RealTextureConfig, build_real_scene, load_frame_pool, render_scene, to_uint8  # noqa: E402
 from bootstap.evaluation.conditions import MOTION_BLUR, NUISANCES  # noqa: E402
 from bootstap.train.audit import Truth  # noqa: E402
 

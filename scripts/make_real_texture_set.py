@@ -2,12 +2,12 @@
 """Write the labeled real-texture evaluation set (TAP-Vid DAVIS-layout pickle).
 
 Real frames of held-out videos are moved by known camera and layer motions
-(bootstap/data/real_texture.py), so the tracks are exact. Clip i uses seed i (with ``--seed``
+(bootstap/data/labeled/real_texture.py), so the tracks are exact. Clip i uses seed i (with ``--seed``
 as the base seed), so the set is reproducible. The footage is read in place and never copied
 into the repository; the pickle goes under outputs/ (git-ignored).
 
   python scripts/make_real_texture_set.py --videos /data/videos/backpack.mp4 /data/videos/apple.mp4 --num 20
-  python -c "from bootstap.data.tapvid import load_tapvid; print(len(load_tapvid('outputs/real_texture/real_texture.pkl')))"
+  python -c "from bootstap.data.labeled.tapvid import load_tapvid; print(len(load_tapvid('outputs/real_texture/real_texture.pkl')))"
 
 Camera nuisances (``--nuisance``, augment.nuisance at the set's size, drawn from their own seed so the
 geometry and tracks are those of the clean set): clean, blur (motion blur of the camera path), noise,
@@ -27,8 +27,8 @@ import cv2
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from bootstap.data.real_texture import RealTextureConfig, clip_stats, load_frame_pool, make_real_texture_clip  # noqa: E402
-from bootstap.data.tapvid import write_tapvid_pickle  # noqa: E402
+from bootstap.data.labeled.real_texture import RealTextureConfig, clip_stats, load_frame_pool, make_real_texture_clip  # noqa: E402
+from bootstap.data.labeled.tapvid import write_tapvid_pickle  # noqa: E402
 from bootstap.evaluation.conditions import MOTION_BLUR, NUISANCES  # noqa: E402
 from augment import sample_nuisance  # noqa: E402
 

@@ -15,7 +15,7 @@ Ingredients (off by default; docs/results.md has the measured table):
   --attn W          auxiliary loss, weight W: head 0 of every ViT block, point-token queries over
                     the frame's image tokens, cross-entropy against the ground-truth patch
                     (bilinear weights over the 4 nearest patch centres); training only
-  --data realtex    real-texture clips (bootstap.data.real_texture) from cat/pillow/paragliding,
+  --data realtex    real-texture clips (bootstap.data.labeled.real_texture) from cat/pillow/paragliding,
                     validation from the held-out backpack/apple
   --init PATH       start from a checkpoint instead of random weights
 
@@ -40,7 +40,7 @@ sys.path.insert(0, str(REPO))
 
 from bootstap.train.batches import prepare_syn  # noqa: E402
 from model.frames import to_model_range  # noqa: E402
-from bootstap.data.synthetic import SyntheticConfig, generate_clip, validation_set  # noqa: E402
+from bootstap.data.labeled.synthetic import SyntheticConfig, generate_clip, validation_set  # noqa: E402
 from bootstap.train.losses import LossWeights, supervised_targets, tracking_loss  # noqa: E402
 from bootstap.train.build import build_optimizer  # noqa: E402
 from model.tapnext import TAPNext  # noqa: E402
@@ -99,7 +99,7 @@ def clip_sources(a):
         if a.videos is None:
             raise SystemExit("--data realtex needs --videos DIR (cat, pillow, paragliding-launch, backpack, apple .mp4)")
         videos = a.videos
-        from bootstap.data.real_texture import RealTextureConfig, load_frame_pool, make_real_texture_clip
+        from bootstap.data.labeled.real_texture import RealTextureConfig, load_frame_pool, make_real_texture_clip
 
         tpool, tgroups = load_frame_pool([videos / n for n in ("cat.mp4", "pillow.mp4", "paragliding-launch.mp4")],
                                          24, max_side=256)

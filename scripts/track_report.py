@@ -27,7 +27,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from bootstap.data.video_streams import read_video  # noqa: E402
+from bootstap.data.media.video_streams import read_video  # noqa: E402
 from bootstap.evaluation.baselines import lucas_kanade_predictor, static_predictor  # noqa: E402
 from bootstap.evaluation.predictor import model_predictor  # noqa: E402
 from model.tracker import grid_points  # noqa: E402

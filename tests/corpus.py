@@ -186,8 +186,8 @@ def video_log(path: Path, drop_first: int, n: int = 24, gop: int = 8) -> Path:
 def write_shard(path: Path, n: int = 3, damage: dict[int, tuple[str, bytes]] | None = None) -> Path:
     """A tar shard of `n` samples of CLIP_LEN frames (KEY.mp4 + KEY.json, as `bootstap ingest` writes them);
     `damage` replaces member ('mp4' or 'json') of sample i with other bytes."""
-    from bootstap.data import av_io
-    from bootstap.data.shards import ShardWriter
+    from bootstap.data.media import av_io
+    from bootstap.data.store.shards import ShardWriter
 
     damage = damage or {}
     writer = ShardWriter(path.parent, path.name[:-len("-000000.tar")], n)

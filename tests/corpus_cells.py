@@ -84,7 +84,7 @@ def of_input(source: str, path: Path) -> bool:
 
 # ----------------------------------------------------------------------------- commands
 def inspect_cell(case: Case) -> Observed:
-    from bootstap.data.inspect import main
+    from bootstap.data.intake.inspect import main
 
     rc, text = call(main, [str(case.path)])
     obs = Observed("error", rc=rc, output=text, lines=naming(text, case.path))
@@ -133,7 +133,7 @@ def eval_cell(case: Case, work: Path) -> Observed:
 
 
 def ingest_cells(cases: list[Case], good: Path, work: Path) -> dict[str, Observed]:
-    from bootstap.data.ingest import main
+    from bootstap.data.intake.ingest import main
 
     out = work / "ingest"
     rc, text = call(main, [str(good), *[str(c.path) for c in cases], "--out", str(out),

@@ -14,7 +14,7 @@ from conftest import REPO
 from media_files import write_mp4
 
 from augment import AugmentConfig, DriftConfig, NuisanceConfig
-from bootstap.data.real_texture import RealTextureConfig, build_real_scene, sample_tracks
+from bootstap.data.labeled.real_texture import RealTextureConfig, build_real_scene, sample_tracks
 from bootstap.train.audit import PseudoLabelAudit, Truth, load_audit_clips
 from bootstap.train.pseudo_labels import PseudoLabelConfig
 
@@ -47,7 +47,7 @@ def log(videos, tmp_path_factory):
 
 def test_truth_tracks_equal_the_scene_tracks(videos):
     """The sidecar's homographies give the generator's own exact tracks of its sampled points."""
-    from bootstap.data.real_texture import load_frame_pool
+    from bootstap.data.labeled.real_texture import load_frame_pool
 
     pool, groups = load_frame_pool(videos, frames_per_video=4, max_side=640)
     cfg = RealTextureConfig(size=(48, 64), length=10, num_layers=0, num_points=16, seed=3)

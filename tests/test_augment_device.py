@@ -10,7 +10,7 @@ import torch
 
 from augment import AugmentConfig, ViewPipeline, jpeg, warp_video_torch
 from augment.device_view import crop_box, render_views, view_crop
-from bootstap.data.synthetic import generate_video, target_domain_config
+from bootstap.data.labeled.synthetic import generate_video, target_domain_config
 from bootstap.train.batch_types import Batch
 from bootstap.train.batches import BatchMaker, prepare_real
 from bootstap.train.device_views import prepare_real_deferred, render_student_views

@@ -4,7 +4,7 @@ import json
 
 import numpy as np
 
-from bootstap.data.ingest import main as ingest
+from bootstap.data.intake.ingest import main as ingest
 from media_files import NS, T0, jpeg, pattern, write_ros2
 
 

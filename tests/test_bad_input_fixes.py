@@ -18,11 +18,11 @@ import av
 import numpy as np
 import pytest
 
-from bootstap.data.ingest import main as ingest
-from bootstap.data.sampling import select_indices
-from bootstap.data.types import ClipSampling
-from bootstap.data.video import VideoClipSource
-from bootstap.data.video_scan import run_starts, scan
+from bootstap.data.intake.ingest import main as ingest
+from bootstap.data.core.sampling import select_indices
+from bootstap.data.core.types import ClipSampling
+from bootstap.data.media.video import VideoClipSource
+from bootstap.data.media.video_scan import run_starts, scan
 
 N, GOP, H, W = 64, 8, 48, 64
 
@@ -218,7 +218,7 @@ def jpeg_claiming(w: int, h: int) -> bytes:
 
 @pytest.mark.parametrize("make", [png_claiming, jpeg_claiming])
 def test_a_huge_header_is_refused_before_decoding(make, monkeypatch):
-    from bootstap.data import image_decode
+    from bootstap.data.media import image_decode
 
     monkeypatch.setattr(image_decode.cv2, "imdecode", lambda *a: pytest.fail("decoded a 60000x60000 image"))
     with pytest.raises(image_decode.ImageTooLarge, match="header claims 60000x60000 px, over the cap"):
@@ -286,7 +286,7 @@ def test_mcap_png_with_a_huge_header_is_dropped_with_its_message_named(tmp_path,
 
 # ---------------------------------------------------------------------------------- 3, 4. inspect
 def test_inspect_counts_the_frames_that_decode(mp4s, capsys):
-    from bootstap.data.inspect import main as inspect
+    from bootstap.data.intake.inspect import main as inspect
 
     good = int(truth(mp4s["intact"], mp4s["cut40"]).sum())
     assert inspect([str(mp4s["cut40"]), "--json"]) == 0
@@ -302,8 +302,8 @@ def test_inspect_counts_the_frames_that_decode(mp4s, capsys):
 
 
 def test_inspect_says_when_it_did_not_decode(mp4s, capsys, monkeypatch):
-    from bootstap.data import video_scan
-    from bootstap.data.inspect import main as inspect
+    from bootstap.data.media import video_scan
+    from bootstap.data.intake.inspect import main as inspect
 
     monkeypatch.setattr(video_scan.decode_summary, "__defaults__", (1000,))  # a 1000-byte limit
     assert inspect([str(mp4s["cut40"])]) == 0
@@ -328,7 +328,7 @@ def write_fox_video(path: Path, packets: list[bytes]) -> Path:
 
 
 def test_inspect_marks_a_video_topic_without_keyframe_unusable(tmp_path, capsys):
-    from bootstap.data.inspect import main as inspect
+    from bootstap.data.intake.inspect import main as inspect
     from media_files import h264_packets, pattern
 
     packets = h264_packets([pattern(48, 64, i) for i in range(12)], gop=100)  # one IDR, at message 0
@@ -412,7 +412,7 @@ def test_track_a_damaged_video_holds_its_bad_frames(mp4s, name, tmp_path, tiny_c
 
 
 def test_an_empty_folder_among_the_inputs_is_a_warning_once(tmp_path, caplog):
-    from bootstap.data.inputs import InputError
+    from bootstap.data.core.inputs import InputError
     from bootstap.data.sources import build_clip_source, forget_warnings
 
     video = write_mp4(tmp_path / "v.mp4", 16)
@@ -489,7 +489,7 @@ def test_a_video_topic_without_keyframe_says_so_everywhere(tmp_path, capsys):
     """Not 'too short ... lower data.clip_len': the topic has 11 messages and no frame decodes."""
     from bootstap.cli import main as cli
     from bootstap.data.sources import build_clip_source
-    from bootstap.data.types import NoUsableData
+    from bootstap.data.core.types import NoUsableData
     from media_files import h264_packets, pattern
 
     log = write_fox_video(tmp_path / "p.mcap", h264_packets([pattern(48, 64, i) for i in range(12)], gop=100)[1:])
@@ -522,8 +522,8 @@ def test_readers_sharing_a_damaged_stream_keep_one_plan(mp4s):
 
 
 def test_inspect_limit_is_the_one_in_video_scan():
-    from bootstap.data.inspect import INSPECT_DECODE_MB
-    from bootstap.data.video_scan import INSPECT_DECODE_BYTES
+    from bootstap.data.intake.inspect import INSPECT_DECODE_MB
+    from bootstap.data.media.video_scan import INSPECT_DECODE_BYTES
 
     assert INSPECT_DECODE_BYTES == INSPECT_DECODE_MB << 20
 
@@ -559,7 +559,7 @@ def test_ingest_says_a_truncated_mcap_is_damaged(tmp_path, capsys):
                                       ClipSampling(length=5, fps=4.0)], ids=["plain", "stride", "fps"])
 def test_the_online_cutter_of_ingest_cuts_what_run_starts_plans(sampling):
     """ingest cuts clips while it decodes (RunCutter); the video source plans them from a scan (run_starts)."""
-    from bootstap.data.video_scan import RunCutter
+    from bootstap.data.media.video_scan import RunCutter
 
     rng = np.random.default_rng(0)
     for trial in range(40):
@@ -579,7 +579,7 @@ def test_the_online_cutter_of_ingest_cuts_what_run_starts_plans(sampling):
 def test_a_corrupt_video_packet_in_an_mcap_costs_its_gop_tail(tmp_path, capsys):
     """One damaged CompressedVideo packet: FFmpeg flags that frame only; the frames after it in its GOP
     come out unflagged but wrong. They are dropped up to the next keyframe, and counted."""
-    from bootstap.data.mcap_reader import McapFile, build_indexes, read_frames
+    from bootstap.data.robot.mcap_reader import McapFile, build_indexes, read_frames
     from media_files import h264_packets
 
     packets = h264_packets([index_image(i) for i in range(30)], gop=10)

@@ -15,15 +15,15 @@ from bag_files import strings, write_bag
 from media_files import NS, T0, frame_id_of, h264_packets, jpeg, mono16_raw, pattern, png, raw_fields, write_ros1, write_ros2
 
 from bootstap.cli import main as cli
-from bootstap.data import av_io
-from bootstap.data.inputs import Input, classify
-from bootstap.data.inspect import main as inspect_main
-from bootstap.data.mcap_reader import discover
-from bootstap.data.mcap_topic import McapTopic
-from bootstap.data.recording import open_recording
-from bootstap.data.shards import iter_samples
+from bootstap.data.media import av_io
+from bootstap.data.core.inputs import Input, classify
+from bootstap.data.intake.inspect import main as inspect_main
+from bootstap.data.robot.mcap_reader import discover
+from bootstap.data.robot.mcap_topic import McapTopic
+from bootstap.data.robot.recording import open_recording
+from bootstap.data.store.shards import iter_samples
 from bootstap.data.sources import build_clip_source
-from bootstap.data.types import ClipSampling, NoUsableData
+from bootstap.data.core.types import ClipSampling, NoUsableData
 from model import TAPNext
 from model.checkpoint import export_checkpoint
 from model.tracker import Tracker
@@ -190,7 +190,7 @@ def _two_bags(tmp_path):
 
 
 def test_ingest_bags_to_shards(tmp_path, capsys):
-    from bootstap.data.ingest import main as ingest
+    from bootstap.data.intake.ingest import main as ingest
 
     logs, a, b = _two_bags(tmp_path)
     out = tmp_path / "shards"
@@ -343,7 +343,7 @@ def test_damage_inside_a_ros1_bag_keeps_what_came_before_it(tmp_path, capsys):
 
 
 def test_ingest_counts_a_corrupt_frame_of_a_bag(tmp_path):
-    from bootstap.data.ingest import main as ingest
+    from bootstap.data.intake.ingest import main as ingest
 
     frame = write_bag(tmp_path / "frame.bag", {"/cam/jpeg": camera_table(corrupt=3)["/cam/jpeg"]}, ros=1)
     out = tmp_path / "shards"

@@ -8,9 +8,9 @@ import itertools
 import numpy as np
 import pytest
 
-from bootstap.data.real_texture_source import RealTextureSource, realtex_config
-from bootstap.data.synth_scene import project_points, render
-from bootstap.data.synthetic import SyntheticConfig, build_scene, generate_clip
+from bootstap.data.labeled.real_texture_source import RealTextureSource, realtex_config
+from bootstap.data.labeled.synth_scene import project_points, render
+from bootstap.data.labeled.synthetic import SyntheticConfig, build_scene, generate_clip
 from media_files import write_mp4
 from test_synthetic import centroid, dot_texture
 
@@ -128,8 +128,8 @@ def test_pretrain_ego_preset_composes_and_validates():
 
 
 def test_realtex_stops_with_one_line_when_no_clip_can_be_made(videos, monkeypatch):
-    import bootstap.data.real_texture_source as rts
-    from bootstap.data.types import NoUsableData
+    import bootstap.data.labeled.real_texture_source as rts
+    from bootstap.data.core.types import NoUsableData
 
     def flat(*a, **k):
         raise ValueError("no trackable point: the pool frames are too flat (lower min_texture)")

@@ -72,8 +72,8 @@ def test_eval_generator_end_to_end(tiny_ckpt, tmp_path, capsys):
 
 
 def test_eval_tapvid_pickle_strided_with_support_points(tiny_ckpt, tmp_path):
-    from bootstap.data.synthetic import SyntheticConfig, validation_set
-    from bootstap.data.tapvid import write_tapvid_pickle
+    from bootstap.data.labeled.synthetic import SyntheticConfig, validation_set
+    from bootstap.data.labeled.tapvid import write_tapvid_pickle
 
     clips = validation_set(SyntheticConfig(height=48, width=64, length=8, num_points=12), 2, seed=5)
     pkl = tmp_path / "tapvid_davis.pkl"
@@ -92,7 +92,7 @@ def test_eval_tapvid_pickle_strided_with_support_points(tiny_ckpt, tmp_path):
 def test_eval_kubric_folder_is_detected(tiny_ckpt, tmp_path):
     import cv2
 
-    from bootstap.data.synthetic import SyntheticConfig, validation_set
+    from bootstap.data.labeled.synthetic import SyntheticConfig, validation_set
 
     root = tmp_path / "kubric_movif"
     for i, clip in enumerate(validation_set(SyntheticConfig(height=40, width=40, length=10, num_points=16), 2)):
@@ -173,8 +173,8 @@ def test_eval_unlabeled_on_shared_footage(shared_videos, tiny_ckpt, tmp_path):
 
 # ----------------------------------------------------------------------------- trainer hook
 def test_run_eval_flat_keys_and_determinism(tiny_mp4, tmp_path):
-    from bootstap.data.synthetic import SyntheticConfig, validation_set
-    from bootstap.data.video_streams import read_video
+    from bootstap.data.labeled.synthetic import SyntheticConfig, validation_set
+    from bootstap.data.media.video_streams import read_video
 
     torch.manual_seed(1)
     model = TAPNext(image_size=(32, 32), width=32, num_heads=2, lru_width=32, depth=1)

@@ -7,7 +7,7 @@ import logging
 
 from omegaconf import OmegaConf
 
-from bootstap.evaluation.eval_line import format_eval_line
+from bootstap.runtime.eval_line import format_eval_line
 from bootstap.runtime.metric_log import MetricLogger
 
 LABELED = {"eval/labeled/average_jaccard": 0.0446, "eval/labeled/average_pts_within_thresh": 0.09071,
@@ -42,7 +42,7 @@ def test_metrics_jsonl_keeps_the_raw_fractions(tmp_path, caplog):
 
 
 def test_training_evaluation_clips_do_not_follow_data_clip_len():
-    from bootstap.evaluation.trainer_eval import build_eval_sets
+    from bootstap.train.evaluator import build_eval_sets
     from bootstap.train.train_config import TrainConf
 
     def sets(**data):

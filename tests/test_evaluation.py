@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from bootstap.data.types import LabeledClip
+from bootstap.data.core.types import LabeledClip
 from bootstap.evaluation.labeled import (
     evaluate_labeled,
     lucas_kanade_predictor,

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from augment import AugmentConfig, ViewPipeline
-from bootstap.data.types import LabeledClip
+from bootstap.data.core.types import LabeledClip
 from bootstap.evaluation.predictor import model_predictor
 from bootstap.train.batches import prepare_real, prepare_syn
 from model import TAPNext

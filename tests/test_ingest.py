@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bootstap.data import av_io
-from bootstap.data.ingest import main
-from bootstap.data.ingest_input import shard_prefix
-from bootstap.data.shards import ShardClipSource, iter_samples
-from bootstap.data.types import ClipSampling
+from bootstap.data.media import av_io
+from bootstap.data.intake.ingest import main
+from bootstap.data.intake.ingest_input import shard_prefix
+from bootstap.data.store.shards import ShardClipSource, iter_samples
+from bootstap.data.core.types import ClipSampling
 
 from media_files import NS, T0, frame_id_of, mono16_raw, pattern, ros2_rgb_stream, write_mp4, write_ros2
 

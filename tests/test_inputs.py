@@ -1,4 +1,4 @@
-"""One rule from user specs to typed inputs (`bootstap.data.inputs`), through every command that reads data."""
+"""One rule from user specs to typed inputs (`bootstap.data.core.inputs`), through every command that reads data."""
 
 import json
 import os
@@ -8,10 +8,10 @@ import cv2
 import numpy as np
 import pytest
 
-from bootstap.data.inputs import Input, InputError, by_kind, classify, expand
-from bootstap.data.shards import ShardClipSource
+from bootstap.data.core.inputs import Input, InputError, by_kind, classify, expand
+from bootstap.data.store.shards import ShardClipSource
 from bootstap.data.sources import RoundRobin, build_clip_source
-from bootstap.data.types import ClipSampling
+from bootstap.data.core.types import ClipSampling
 from media_files import pattern, ros2_rgb_stream, write_mp4, write_ros2
 
 T = 4
@@ -28,7 +28,7 @@ def tree(tmp_path_factory):
     for i in range(6):
         cv2.imwrite(str(root / "frames" / f"{i:03d}.png"), pattern(32, 48, i))
     write_ros2(root / "logs" / "run.mcap", {"/cam/a": ros2_rgb_stream(12)})
-    from bootstap.data.ingest import main as ingest
+    from bootstap.data.intake.ingest import main as ingest
 
     assert ingest([str(root / "videos" / "a.mp4"), "--out", str(root / "made"), "--clip-len", str(T),
                    "--clips-per-shard", "1", "--workers", "1"]) == 0
@@ -141,7 +141,7 @@ def test_every_spec_through_train_and_eval_unlabeled(tree, tmp_path, spec):
 
 
 def test_ingest_reports_what_it_does_not_take(tree, tmp_path, capsys):
-    from bootstap.data.ingest import main as ingest
+    from bootstap.data.intake.ingest import main as ingest
 
     out = tmp_path / "out"
     code = ingest([str(tree / "videos"), str(tree / "frames"), str(tree / "nothing-*.mp4"), "--out", str(out),
@@ -160,7 +160,7 @@ def test_ingest_reports_what_it_does_not_take(tree, tmp_path, capsys):
 
 
 def test_inspect_reads_the_same_kinds(tree, capsys):
-    from bootstap.data.inspect import main as inspect
+    from bootstap.data.intake.inspect import main as inspect
 
     assert inspect([str(tree / "logs" / "run.mcap")]) == 0
     assert "/cam/a" in capsys.readouterr().out

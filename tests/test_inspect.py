@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from bootstap.cli import main as cli_main
-from bootstap.data.inspect import main
+from bootstap.data.intake.inspect import main
 
 from media_files import NS, T0, mono16_raw, pattern, ros2_rgb_stream, truncate, write_foxglove_pb, write_mp4, write_ros2
 

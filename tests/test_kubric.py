@@ -8,8 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
-from bootstap.data.kubric import KubricSource, list_sequences
-from bootstap.data.types import ClipSource
+from bootstap.data.labeled.kubric import KubricSource, list_sequences
+from bootstap.data.core.types import ClipSource
 
 T, N, H, W = 12, 20, 48, 64
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from bootstap.evaluation.baselines import lucas_kanade_predictor, static_predictor
-from bootstap.data.types import Clip
+from bootstap.data.core.types import Clip
 from augment import inside_view, warp_points
 from bootstap.evaluation.label_free import (
     AffineJpegView,

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from bootstap.data.image_decode import DepthImage, UnsupportedImage, decode_compressed, decode_raw
-from bootstap.data.mcap_reader import McapFile, build_indexes, choose_clock, discover, read_frames
-from bootstap.data.mcap_source import McapClipSource
-from bootstap.data.types import ClipSampling
+from bootstap.data.media.image_decode import DepthImage, UnsupportedImage, decode_compressed, decode_raw
+from bootstap.data.robot.mcap_reader import McapFile, build_indexes, choose_clock, discover, read_frames
+from bootstap.data.robot.mcap_source import McapClipSource
+from bootstap.data.core.types import ClipSampling
 
 from media_files import (NS, T0, frame_id_of, jpeg, pattern, png, raw_fields, ros2_rgb_stream, truncate,
                          write_foxglove_pb, write_json, write_no_summary, write_ros1, write_ros2)

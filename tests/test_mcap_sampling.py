@@ -1,10 +1,10 @@
-"""Clip cutting (bootstap/data/sampling.py): length, stride, fps resampling, padding, max_side."""
+"""Clip cutting (bootstap/data/core/sampling.py): length, stride, fps resampling, padding, max_side."""
 
 import numpy as np
 import pytest
 
-from bootstap.data.sampling import clip_starts, cut_clip, estimate_fps, order_frames, select_indices, valid_starts
-from bootstap.data.types import ClipSampling
+from bootstap.data.core.sampling import clip_starts, cut_clip, estimate_fps, order_frames, select_indices, valid_starts
+from bootstap.data.core.types import ClipSampling
 
 
 def stream(n, fps=30.0, h=6, w=8):

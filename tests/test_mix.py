@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bootstap.data.mix import RatioMixer, batched, collate
-from bootstap.data.synthetic import SyntheticConfig, SyntheticRealSource, SyntheticSource, target_domain_config
-from bootstap.data.types import Clip, ClipSource, SkipLog
+from bootstap.data.core.mix import RatioMixer, batched, collate
+from bootstap.data.labeled.synthetic import SyntheticConfig, SyntheticRealSource, SyntheticSource, target_domain_config
+from bootstap.data.core.types import Clip, ClipSource, SkipLog
 
 
 class Counter:

@@ -112,7 +112,7 @@ def test_autocast_bf16_runs_close_on_cpu():
 
 def test_labeled_evaluation_at_another_size():
     """The adapter plugs into evaluate_labeled for clips whose size is not the model's."""
-    from bootstap.data.types import LabeledClip
+    from bootstap.data.core.types import LabeledClip
 
     model = tiny_model(5)
     video = random_clip((6, 40, 56))

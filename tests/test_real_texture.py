@@ -6,13 +6,13 @@ import cv2
 import numpy as np
 import pytest
 
-from bootstap.data.real_texture import (
+from bootstap.data.labeled.real_texture import (
     RealTextureConfig, build_real_scene, clip_stats, load_frame_pool, make_real_texture_clip, render_scene,
     sample_tracks, to_uint8,
 )
-from bootstap.data.synth_scene import project_points
-from bootstap.data.synth_textures import value_noise
-from bootstap.data.tapvid import load_tapvid, write_tapvid_pickle
+from bootstap.data.labeled.synth_scene import project_points
+from bootstap.data.labeled.synth_textures import value_noise
+from bootstap.data.labeled.tapvid import load_tapvid, write_tapvid_pickle
 
 cv2.setNumThreads(1)
 
@@ -150,7 +150,7 @@ def test_deterministic_per_seed_and_consistent_with_the_parts():
 
 
 def test_layers_prefer_other_videos_and_layer_range():
-    from bootstap.data.real_texture import _pick_frames
+    from bootstap.data.labeled.real_texture import _pick_frames
 
     groups = [0, 0, 0, 1, 1]
     for s in range(20):

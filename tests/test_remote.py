@@ -17,14 +17,16 @@ import pytest
 from media_files import NS, pattern, ros2_rgb_stream, write_mp4, write_ros2
 from train_runs import TINY_OVERRIDES, free_port, losses, run_cli
 
-from bootstap.data import av_io, remote
-from bootstap.data.ingest import main as ingest
-from bootstap.data.inputs import InputError, classify
-from bootstap.data.mcap_source import McapClipSource
-from bootstap.data.shards import ShardClipSource, iter_samples
-from bootstap.data.types import ClipSampling
-from bootstap.data.video import VideoClipSource
-from bootstap.data.video_streams import read_video
+from bootstap.data.media import av_io
+
+from bootstap.data.core import remote
+from bootstap.data.intake.ingest import main as ingest
+from bootstap.data.core.inputs import InputError, classify
+from bootstap.data.robot.mcap_source import McapClipSource
+from bootstap.data.store.shards import ShardClipSource, iter_samples
+from bootstap.data.core.types import ClipSampling
+from bootstap.data.media.video import VideoClipSource
+from bootstap.data.media.video_streams import read_video
 
 boto3 = pytest.importorskip("boto3")
 s3fs = pytest.importorskip("s3fs")
@@ -195,7 +197,7 @@ def test_video_and_mcap_read_from_s3_give_the_local_frames(s3, media, capsys):
             ca, cb = next(ia), next(ib)
             assert np.array_equal(ca.frames, cb.frames) and np.array_equal(ca.timestamps, cb.timestamps)
         assert a.skips.total == 0
-    from bootstap.data.inspect import main as inspect
+    from bootstap.data.intake.inspect import main as inspect
 
     for name in ("walk.mp4", "robot.mcap"):  # `bootstap inspect URL` describes the object as it does the file
         outs = []
@@ -285,7 +287,7 @@ def test_train_two_steps_from_s3_and_resume_equals_uninterrupted(s3, shards_on_s
 
 def test_objects_are_streamed_by_range_requests(s3, monkeypatch):
     """The first sample of a shard comes after a few blocks, not the whole object; the rest in block steps."""
-    from bootstap.data.shards import ShardWriter
+    from bootstap.data.store.shards import ShardWriter
 
     rng = np.random.default_rng(0)
     url = f"s3://{BUCKET}/stream"

@@ -8,10 +8,10 @@ import cv2
 import numpy as np
 import pytest
 
-from bootstap.data.av_io import encode_mp4
-from bootstap.data.inputs import expand_braces
-from bootstap.data.shards import ShardClipSource, ShardWriter, iter_samples
-from bootstap.data.types import ClipSampling
+from bootstap.data.media.av_io import encode_mp4
+from bootstap.data.core.inputs import expand_braces
+from bootstap.data.store.shards import ShardClipSource, ShardWriter, iter_samples
+from bootstap.data.core.types import ClipSampling
 
 from media_files import frame_id_of, pattern
 

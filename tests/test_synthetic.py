@@ -6,13 +6,13 @@ import cv2
 import numpy as np
 import pytest
 
-from bootstap.data.queries import eligible_frames, sample_training_queries
-from bootstap.data.synth_scene import project_points, render
-from bootstap.data.synthetic import (
+from bootstap.data.core.queries import eligible_frames, sample_training_queries
+from bootstap.data.labeled.synth_scene import project_points, render
+from bootstap.data.labeled.synthetic import (
     SyntheticConfig, SyntheticRealSource, SyntheticSource, build_scene, generate_clip, target_domain_config,
     validation_set,
 )
-from bootstap.data.types import Clip, ClipSource, LabeledClip
+from bootstap.data.core.types import Clip, ClipSource, LabeledClip
 
 SMALL = SyntheticConfig(height=64, width=64, length=12, num_layers=3, num_points=48)
 
@@ -112,7 +112,7 @@ def test_occlusion_flags_follow_z_order():
         for li, layer in enumerate(scene.layers):
             layer.texture[:] = palette[li + 1]
         video = render(scene, np.arange(10.0))
-        from bootstap.data.synthetic import sample_surface_points
+        from bootstap.data.labeled.synthetic import sample_surface_points
 
         owner, src = sample_surface_points(scene, cfg, 400, np.random.default_rng(seed))
         tracks, occ = project_points(scene, owner, src, np.arange(10.0))

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from bootstap.data.tapvid import detect_format, iter_tapvid, load_tapvid, write_tapvid_pickle
+from bootstap.data.labeled.tapvid import detect_format, iter_tapvid, load_tapvid, write_tapvid_pickle
 
 T, N, H, W = 11, 4, 40, 60
 # track 0 always visible; 1 visible at 4..7; 2 never; 3 only at frame 10
@@ -152,7 +152,7 @@ def test_errors_name_the_file(tmp_path):
 
 
 def test_tapvid_training_source_windows_queries_and_resume(tmp_path):
-    from bootstap.data.tapvid import TapVidSource
+    from bootstap.data.labeled.tapvid import TapVidSource
 
     path = dump(tmp_path / "davis.pkl", {"bear": entry(0), "car": entry(1), "tiny": dict(entry(2), video=video(2)[:3],
                                          points=points()[:, :3], occluded=OCC[:, :3])})

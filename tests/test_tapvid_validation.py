@@ -47,7 +47,7 @@ def test_bad_pickle_is_one_line_naming_the_video(tmp_path, capsys, kind, says):
 
 
 def test_nan_at_occluded_points_is_fine():
-    from bootstap.data.tapvid import to_labeled_clip
+    from bootstap.data.labeled.tapvid import to_labeled_clip
 
     e = entry()
     e["occluded"][1, 2] = True

@@ -11,10 +11,10 @@ import cv2
 import numpy as np
 import pytest
 
-from bootstap.data import video as video_mod
-from bootstap.data.types import ClipSampling, ClipSource
-from bootstap.data.video import VideoClipSource
-from bootstap.data.video_streams import discover, read_video
+from bootstap.data.media import video as video_mod
+from bootstap.data.core.types import ClipSampling, ClipSource
+from bootstap.data.media.video import VideoClipSource
+from bootstap.data.media.video_streams import discover, read_video
 
 H, W = 48, 64
 REAL_VIDEOS = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "videos"

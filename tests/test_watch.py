@@ -14,13 +14,13 @@ import pytest
 from media_files import NS, pattern, ros2_rgb_stream, write_mp4, write_ros2
 from train_runs import REPO, TINY_OVERRIDES, cli_env, run_cli
 
-from bootstap.data import av_io
-from bootstap.data.ingest import main as ingest_main
-from bootstap.data.inputs import Input, classify
-from bootstap.data.manifest import read_manifest, stamp
-from bootstap.data.shards import ShardClipSource
-from bootstap.data.types import ClipSampling, NoUsableData
-from bootstap.data.watch import Watcher
+from bootstap.data.media import av_io
+from bootstap.data.intake.ingest import main as ingest_main
+from bootstap.data.core.inputs import Input, classify
+from bootstap.data.store.manifest import read_manifest, stamp
+from bootstap.data.store.shards import ShardClipSource
+from bootstap.data.core.types import ClipSampling, NoUsableData
+from bootstap.data.intake.watch import Watcher
 from bootstap.train import checkpointing as ckpt
 from bootstap.train.train_config import (
     ConfigError,

@@ -15,7 +15,7 @@ from torchdata.stateful_dataloader import StatefulDataLoader
 from train_runs import TINY_OVERRIDES, losses, rows, run_cli
 
 from augment import AugmentConfig
-from bootstap.data.types import ClipSampling, NoUsableData
+from bootstap.data.core.types import ClipSampling, NoUsableData
 from bootstap.train import checkpointing as ckpt
 from bootstap.train.batches import Feed
 from bootstap.train.loader import MakerSpec, WorkerFeed
@@ -66,20 +66,20 @@ def test_two_ranks_two_workers_read_every_clip_once(tmp_path, kind, n_units):
     reader's epoch exactly once."""
     s = ClipSampling(length=4, random_start=False)
     if kind == "video":
-        from bootstap.data.video import VideoClipSource
+        from bootstap.data.media.video import VideoClipSource
 
         _videos(tmp_path, n_units)
         make = lambda rank, world=2: VideoClipSource([str(tmp_path)], sampling=s, rank=rank, world_size=world)
     elif kind == "shards":
         from test_shards import make_shards
 
-        from bootstap.data.shards import ShardClipSource
+        from bootstap.data.store.shards import ShardClipSource
 
         make_shards(tmp_path, n_units, 2)
         make = lambda rank, world=2: ShardClipSource(str(tmp_path / "*.tar"), sampling=s, rank=rank,
                                                      world_size=world, shuffle_buffer=2)
     else:
-        from bootstap.data.mcap_source import McapClipSource
+        from bootstap.data.robot.mcap_source import McapClipSource
 
         for k in range(n_units):  # two camera topics per file: 2 or 4 streams
             write_ros2(tmp_path / f"f{k}.mcap", {"/cam/a": ros2_rgb_stream(12, t0=T0 + k * NS),
@@ -100,7 +100,7 @@ def test_two_ranks_two_workers_read_every_clip_once(tmp_path, kind, n_units):
 
 def test_synthetic_streams_differ_per_rank_and_worker():
     """The generators index their clips by reader too: 4 readers, 3 clips each, 12 distinct seeds."""
-    from bootstap.data.synthetic import SyntheticRealSource, target_domain_config
+    from bootstap.data.labeled.synthetic import SyntheticRealSource, target_domain_config
 
     cfg = target_domain_config(height=16, width=16, length=2)
 

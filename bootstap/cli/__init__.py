@@ -17,8 +17,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "eval": ("bootstap.cli.eval_cmd", "main", "TAP-Vid evaluation on a labeled set (Hydra app)"),
     "eval-unlabeled": ("bootstap.cli.eval_unlabeled_cmd", "main", "label-free metrics on real video (Hydra app)"),
     "track": ("bootstap.cli.track_cmd", "main", "track points in a video or an MCAP / bag camera topic; writes npz/json, overlay video, contact sheet"),
-    "ingest": ("bootstap.data.ingest", "main", "videos / MCAP logs / ROS bags -> tar shards of fixed-length clips"),
-    "inspect": ("bootstap.data.inspect", "main", "describe the camera topics of an MCAP file or ROS bag, or a video's streams"),
+    "ingest": ("bootstap.data.intake.ingest", "main", "videos / MCAP logs / ROS bags -> tar shards of fixed-length clips"),
+    "inspect": ("bootstap.data.intake.inspect", "main", "describe the camera topics of an MCAP file or ROS bag, or a video's streams"),
     "export": ("bootstap.cli.export_cmd", "main", "convert a checkpoint between the project, official npz and torch formats; --online: ONNX"),
 }
 

@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 from typing import Any, Callable
 
-CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
+from bootstap.cli.overrides import CONF_DIR
 
 
 class UserError(ValueError):

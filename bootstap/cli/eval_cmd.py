@@ -25,7 +25,7 @@ import numpy as np
 from bootstap.cli import help_text
 from bootstap.cli.app import UserError, run_app, typed
 from bootstap.runtime.progress import bar, logs_above_bar
-from bootstap.data.types import LabeledClip
+from bootstap.data.core.types import LabeledClip
 from bootstap.evaluation.eval_config import Baseline, DataFormat, EvalAppConfig, register_configs
 
 log = logging.getLogger(__name__)
@@ -84,8 +84,8 @@ def config_dict(cfg: Any) -> dict[str, Any]:
 # ----------------------------------------------------------------------------- data
 def resolve_format(path: str, fmt: DataFormat) -> str:
     """The concrete data format; raises UserError when the path is missing."""
-    from bootstap.data.kubric import list_sequences
-    from bootstap.data.tapvid import detect_format
+    from bootstap.data.labeled.kubric import list_sequences
+    from bootstap.data.labeled.tapvid import detect_format
 
     if fmt is DataFormat.generator or (fmt is DataFormat.auto and path == "generator"):
         return "generator"
@@ -114,7 +114,7 @@ def labeled_clips(cfg: EvalAppConfig, model_size: tuple[int, int], fmt: str | No
     fmt = fmt or resolve_format(data.path, data.format)
     size = None if ev.resolution is None else (ev.resolution, ev.resolution)
     if fmt == "generator":
-        from bootstap.data.synthetic import SyntheticConfig, validation_set
+        from bootstap.data.labeled.synthetic import SyntheticConfig, validation_set
 
         gen = SyntheticConfig(**{"height": model_size[0], "width": model_size[1], "length": data.num_frames,
                                  "num_points": data.num_points, **data.generator})
@@ -122,14 +122,14 @@ def labeled_clips(cfg: EvalAppConfig, model_size: tuple[int, int], fmt: str | No
         clips: Iterator[LabeledClip] = (with_benchmark_queries(c, mode, ev.stride)
                                         for c in validation_set(gen, n, seed=cfg.seed))
     elif fmt == "kubric":
-        from bootstap.data.kubric import KubricSource
+        from bootstap.data.labeled.kubric import KubricSource
 
         source = KubricSource(data.path, length=data.num_frames, num_points=data.num_points,
                               size=size or METRIC_SIZE, seed=cfg.seed, split="val", num_val=data.kubric_num_val)
         n = len(source.sequences)  # the val split repeats forever: one pass
         clips = (with_benchmark_queries(c, mode, ev.stride) for c in itertools.islice(iter(source), n))
     else:
-        from bootstap.data.tapvid import iter_tapvid
+        from bootstap.data.labeled.tapvid import iter_tapvid
 
         clips = iter_tapvid(data.path, query_mode=mode, size=size, stride=ev.stride)
     if ev.max_videos:

@@ -20,10 +20,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from bootstap.data.inputs import InputError
+from bootstap.data.core.inputs import InputError
 from bootstap.data.sources import build_clip_source
-from bootstap.data import remote
-from bootstap.data.types import Clip, ClipSampling
+from bootstap.data.core import remote
+from bootstap.data.core.types import Clip, ClipSampling
 from bootstap.cli.app import UserError, run_app, typed
 from bootstap.cli.eval_cmd import config_dict, load_eval_model, write_json
 from bootstap.evaluation.eval_config import Baseline, EvalUnlabeledAppConfig, ViewKind, register_configs

@@ -15,9 +15,10 @@ import dataclasses
 import difflib
 import importlib
 import typing
-
-from bootstap.cli.app import CONF_DIR
+from pathlib import Path
 from typing import Any, Iterable
+
+CONF_DIR = Path(__file__).resolve().parents[2] / "conf"  # the Hydra configs, at the repository root
 
 
 # command -> (primary config in conf/, "module:Schema" of its root)

@@ -2,7 +2,7 @@
 
 VIDEO can be an MCAP robot log or a ROS bag (ROS 1 .bag, ROS 2 .db3 or bag folder):
 `bootstap track LOG.mcap --topic /camera/image_raw [t,x,y ...]` tracks that camera topic
-(`bootstap.data.mcap_topic`; without --topic, the log's only camera topic) and adds each frame's
+(`bootstap.data.robot.mcap_topic`; without --topic, the log's only camera topic) and adds each frame's
 log_time, publish_time and header stamp (int64 ns) to the npz and JSON, so the tracks can be joined
 with the robot's other topics.
 """
@@ -19,12 +19,12 @@ from pathlib import Path
 import numpy as np
 
 from augment.affine import inside_view
-from bootstap.data.inputs import sniff
+from bootstap.data.core.inputs import sniff
 from bootstap.evaluation.viz import contact_sheet, draw_tracks, write_png, write_video
 from model.checkpoint import CheckpointError
 from model.files import atomic_write
-from bootstap.data.sampling import held_note, hold_gaps
-from bootstap.data.video_scan import good_frames as decode_good
+from bootstap.data.core.sampling import held_note, hold_gaps
+from bootstap.data.media.video_scan import good_frames as decode_good
 from model.tracker import Tracker, grid_points
 from model.weights import load_model
 
@@ -50,7 +50,7 @@ def probe(path: Path) -> tuple[int | None, int, int]:
     Raises ValueError naming the file: empty, not a video, no video stream."""
     import av
 
-    from bootstap.data.av_io import describe_error, video_stream
+    from bootstap.data.media.av_io import describe_error, video_stream
 
     if path.stat().st_size == 0:
         raise ValueError(f"{path}: empty file (0 bytes)")
@@ -93,7 +93,7 @@ def read_video(path: Path, max_frames: int | None, n_frames: int | None) -> tupl
     """(frames, held): frame t of the file stays frame t; one that does not decode shows the nearest earlier
     good frame (`held`), with a note naming the file; so does a file that ends before the container's count.
     Raises ValueError naming the file."""
-    from bootstap.data.av_io import describe_error, to_rgb
+    from bootstap.data.media.av_io import describe_error, to_rgb
     from bootstap.runtime.progress import bar
 
     good: dict[int, np.ndarray] = {}
@@ -151,7 +151,7 @@ def main(argv: list[str]) -> int:
         return fail(f"{args.video}: is a folder, not a video file, MCAP log or ROS bag")
     log = None
     if kind in ("mcap", "bag"):
-        from bootstap.data.mcap_topic import McapTopic
+        from bootstap.data.robot.mcap_topic import McapTopic
 
         try:  # topic chosen and indexed (timestamps, frame count) before any image is decoded
             log = McapTopic(args.video, args.topic)

@@ -40,7 +40,7 @@ def _checked(dcfg: DictConfig):
 
 def run(dcfg: DictConfig, run_dir: Path) -> None:
     """The train / pretrain task: check, save the resolved config, train (`train.loop.train`)."""
-    from bootstap.data.types import NoUsableData
+    from bootstap.data.core.types import NoUsableData
     from bootstap.train.checkpointing import ResumeError
     from bootstap.train.loop import train
     from model.checkpoint import CheckpointError

@@ -15,8 +15,8 @@ import logging
 import os
 from typing import Any, Iterable, Iterator, Sequence
 
-from bootstap.data.inputs import by_kind, classify, classify_lenient
-from bootstap.data.types import ClipSampling, NoUsableData, SkipLog
+from bootstap.data.core.inputs import by_kind, classify, classify_lenient
+from bootstap.data.core.types import ClipSampling, NoUsableData, SkipLog
 
 log = logging.getLogger(__name__)
 _WARNED: set[str] = set()  # empty-folder warnings already given in this run
@@ -109,11 +109,11 @@ def build_clip_source(specs: Iterable[str | os.PathLike], sampling: ClipSampling
     sources: list[Any] = []
     videos = groups.get("video", []) + groups.get("frames", [])
     if videos:
-        from bootstap.data.video import VideoClipSource
+        from bootstap.data.media.video import VideoClipSource
 
         sources.append(VideoClipSource(sorted(videos), sampling=sampling, image_fps=image_fps, **kw))
     if "shards" in groups:
-        from bootstap.data.shards import ShardClipSource
+        from bootstap.data.store.shards import ShardClipSource
 
         shard_specs = groups["shards"]
         if refresh_every > 0:  # globs and folders are expanded again at each refresh
@@ -123,7 +123,7 @@ def build_clip_source(specs: Iterable[str | os.PathLike], sampling: ClipSampling
         sources.append(ShardClipSource(shard_specs, sampling=sampling, refresh_every=refresh_every, **kw))
     recordings = groups.get("mcap", []) + groups.get("bag", [])  # MCAP logs and ROS bags: one source
     if recordings:
-        from bootstap.data.mcap_source import McapClipSource
+        from bootstap.data.robot.mcap_source import McapClipSource
 
         sources.append(McapClipSource(recordings, topics=list(topics) if topics else None, sampling=sampling, **kw))
     return sources[0] if len(sources) == 1 and not one_pass else RoundRobin(sources, one_pass=one_pass)

@@ -15,7 +15,7 @@ from typing import Any, Dict, List, Optional
 from omegaconf import MISSING
 
 from augment import AugmentConfig
-from bootstap.data.remote import StorageConf
+from bootstap.data.core.remote import StorageConf
 
 
 class DataFormat(enum.Enum):

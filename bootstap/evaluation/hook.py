@@ -18,7 +18,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from bootstap.data.types import LabeledClip
+from bootstap.data.core.types import LabeledClip
 from bootstap.evaluation.labeled import evaluate_labeled, with_support_points
 from bootstap.evaluation.label_free import ViewFn, evaluate_unlabeled
 from bootstap.evaluation.predictor import model_predictor
@@ -75,7 +75,7 @@ def with_benchmark_queries(clip: LabeledClip, query_mode: str = "first", stride:
     'first': one query per track at its first visible frame (never-visible tracks dropped);
     'strided': a query at frames 0, stride, ... for every track visible there (§F.1).
     """
-    from bootstap.data.tapvid import sample_queries_first, sample_queries_strided
+    from bootstap.data.labeled.tapvid import sample_queries_first, sample_queries_strided
 
     tracks = np.asarray(clip.tracks, dtype=np.float32)
     if query_mode == "first":

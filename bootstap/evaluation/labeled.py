@@ -25,7 +25,7 @@ from bootstap.evaluation.baselines import (
     run_predictor,
     static_predictor,
 )
-from bootstap.data.types import LabeledClip
+from bootstap.data.core.types import LabeledClip
 from bootstap.evaluation.metrics import aggregate, compute_tapvid_metrics, format_table
 from model.frames import scale_points
 from model.tracker import grid_points

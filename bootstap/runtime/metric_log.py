@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 from model.files import atomic_write
-from bootstap.evaluation.eval_line import format_eval_line
+from bootstap.runtime.eval_line import format_eval_line
 
 log = logging.getLogger("bootstap")
 

@@ -97,7 +97,7 @@ class AuditClip:
 
 def load_audit_clips(specs: list[str], clip_len: int, max_side: int | None, num_clips: int) -> list[AuditClip]:
     """`num_clips` fixed clips (evenly spread over the logs' topics and times) of the logs the sidecars name."""
-    from bootstap.data.mcap_reader import McapFile, build_indexes, read_frames
+    from bootstap.data.robot.mcap_reader import McapFile, build_indexes, read_frames
 
     truths = [(Path(s), Truth.load(s)) for s in specs]
     slots = [(p, tr, k) for p, tr in truths for k in range(len(tr.topics))]

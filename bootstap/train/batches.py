@@ -17,9 +17,9 @@ import torch
 
 from augment import AugmentConfig, ViewPipeline, sample_nuisance
 from bootstap.train.train_config import DataConf
-from bootstap.data.synthetic import SyntheticConfig, SyntheticRealSource, SyntheticSource, target_domain_config
+from bootstap.data.labeled.synthetic import SyntheticConfig, SyntheticRealSource, SyntheticSource, target_domain_config
 from bootstap.data.sources import build_clip_source
-from bootstap.data.types import ClipSampling, LabeledClip
+from bootstap.data.core.types import ClipSampling, LabeledClip
 from bootstap.train.batch_types import Batch, RealBatch, SynBatch
 from bootstap.train.device_views import deferred_real_batch, prepare_real_deferred
 from bootstap.train.checkpointing import ResumeError
@@ -53,18 +53,18 @@ def build_syn_source(d: DataConf, image_size: tuple[int, int], seed: int, rank: 
     if d.synthetic == "generator":
         return SyntheticSource(generator_config(d, image_size, d.num_queries), seed=seed, rank=rank, world_size=world)
     if d.synthetic == "realtex":
-        from bootstap.data.real_texture_source import RealTextureSource, realtex_config
-        from bootstap.data.video_streams import discover
+        from bootstap.data.labeled.real_texture_source import RealTextureSource, realtex_config
+        from bootstap.data.media.video_streams import discover
 
         cfg = realtex_config(tuple(image_size), d.syn_clip_len or d.clip_len, d.num_queries, d.generator)
         return RealTextureSource(discover(d.texture_videos), cfg, seed=seed, rank=rank, world_size=world)
     kind, _, path = d.synthetic.partition(":")
     if kind == "kubric":
-        from bootstap.data.kubric import KubricSource
+        from bootstap.data.labeled.kubric import KubricSource
 
         return KubricSource(path, length=d.syn_clip_len or d.clip_len, num_points=d.num_queries,
                             size=tuple(image_size), seed=seed, rank=rank, world_size=world)
-    from bootstap.data.tapvid import TapVidSource
+    from bootstap.data.labeled.tapvid import TapVidSource
 
     return TapVidSource(path, size=tuple(image_size), num_points=d.num_queries, length=d.syn_clip_len or d.clip_len,
                         seed=seed, rank=rank, world_size=world)

@@ -39,7 +39,7 @@ from torch.utils.data import IterableDataset, get_worker_info
 from torchdata.stateful_dataloader import StatefulDataLoader
 
 from augment import AugmentConfig
-from bootstap.data.types import SkipLog
+from bootstap.data.core.types import SkipLog
 from bootstap.train.batch_types import Batch
 from bootstap.train.batches import BatchMaker, Feed, check_num_workers
 from bootstap.train.train_config import DataConf

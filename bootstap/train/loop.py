@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from bootstap.evaluation.trainer_eval import TrainingEvaluator, has_eval_sets
+from bootstap.train.evaluator import TrainingEvaluator, has_eval_sets
 from bootstap.train.audit import build_audit
 from bootstap.runtime import dist, sharding, threads
 from bootstap.runtime.faults import kill_point

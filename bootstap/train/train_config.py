@@ -18,8 +18,8 @@ from omegaconf import MISSING
 
 from augment.config import AugmentConfig
 from augment.nuisance import NuisanceConfig
-from bootstap.data import remote
-from bootstap.data.inputs import KINDS, InputError, classify, classify_lenient, expand
+from bootstap.data.core import remote
+from bootstap.data.core.inputs import KINDS, InputError, classify, classify_lenient, expand
 from bootstap.train.losses import LossWeights
 from bootstap.train.pseudo_labels import PseudoLabelConfig
 
@@ -62,7 +62,7 @@ class DataConf:
     pad_short: bool = False
     prefetch: int = 0  # steps of batches prepared ahead in a background thread (0 = inline); resume stays exact
     # re-read shard manifests / folders / globs in data.real every N steps (0 = off): new shards join
-    # (`bootstap ingest --watch`; rules in bootstap/data/shard_order.py); resume stays exact
+    # (`bootstap ingest --watch`; rules in bootstap/data/store/shard_order.py); resume stays exact
     refresh_every: int = 0
     # worker processes making the batches (bootstap/train/loader.py; 0 = in the training process); each worker
     # reads its own share of the inputs and prepares max(1, prefetch) steps ahead; a checkpoint resumes only

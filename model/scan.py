@@ -30,10 +30,28 @@ def _scan_forward(a: torch.Tensor, x: torch.Tensor, h0: torch.Tensor | None) -> 
     return y
 
 
+def _scan_forward_functional(a: torch.Tensor, x: torch.Tensor, h0: torch.Tensor | None) -> torch.Tensor:
+    """`_scan_forward` without `out=` writes (torch.compile traces it as one graph); the same values."""
+    hs, h = [], h0
+    for t in range(x.shape[1]):
+        h = x[:, t] if h is None else torch.addcmul(x[:, t], a[:, t], h)
+        hs.append(h)
+    return torch.stack(hs, 1)
+
+
+def _adjoint_functional(a: torch.Tensor, grad_y: torch.Tensor) -> torch.Tensor:
+    """G_s = g_s + a_{s+1} G_{s+1} without in-place writes; the same values as the in-place loop."""
+    n = grad_y.shape[1]
+    gs = [grad_y[:, n - 1]]
+    for t in range(n - 2, -1, -1):
+        gs.append(torch.addcmul(grad_y[:, t], a[:, t + 1], gs[-1]))
+    return torch.stack(gs[::-1], 1)
+
+
 class _LinearScan(torch.autograd.Function):
     @staticmethod
     def forward(ctx, a: torch.Tensor, x: torch.Tensor, h0: torch.Tensor | None) -> torch.Tensor:
-        y = _scan_forward(a, x, h0)
+        y = (_scan_forward_functional if torch.compiler.is_compiling() else _scan_forward)(a, x, h0)
         ctx.has_h0 = h0 is not None
         ctx.save_for_backward(a, y, h0 if h0 is not None else y.new_empty(0))
         return y
@@ -41,6 +59,8 @@ class _LinearScan(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad_y: torch.Tensor):
         a, y, h0 = ctx.saved_tensors
+        if torch.compiler.is_compiling():
+            return _backward_functional(ctx, a, y, h0, grad_y)
         g = grad_y.contiguous().clone()
         for t in range(g.shape[1] - 2, -1, -1):
             g[:, t].addcmul_(a[:, t + 1], g[:, t + 1])
@@ -56,6 +76,16 @@ class _LinearScan(torch.autograd.Function):
         return grad_a, g, grad_h0
 
 
+def _backward_functional(ctx, a, y, h0, grad_y):
+    g = _adjoint_functional(a, grad_y)
+    grad_a = None
+    if ctx.needs_input_grad[0]:
+        first = g[:, :1] * h0[:, None] if ctx.has_h0 else torch.zeros_like(g[:, :1])
+        grad_a = torch.cat([first, g[:, 1:] * y[:, :-1]], 1)
+    grad_h0 = a[:, 0] * g[:, 0] if ctx.has_h0 and ctx.needs_input_grad[2] else None
+    return grad_a, g, grad_h0
+
+
 def linear_scan(a: torch.Tensor, x: torch.Tensor, h0: torch.Tensor | None = None) -> torch.Tensor:
     """All hidden states of h_t = a_t * h_{t-1} + x_t along axis 1 (float32 or wider)."""
     dtype = torch.promote_types(torch.promote_types(a.dtype, x.dtype), torch.float32)
@@ -64,7 +94,7 @@ def linear_scan(a: torch.Tensor, x: torch.Tensor, h0: torch.Tensor | None = None
         h0 = h0.to(dtype)
     if torch.is_grad_enabled() and (a.requires_grad or x.requires_grad or (h0 is not None and h0.requires_grad)):
         return _LinearScan.apply(a, x, h0)
-    return _scan_forward(a, x, h0)
+    return (_scan_forward_functional if torch.compiler.is_compiling() else _scan_forward)(a, x, h0)
 
 
 def reference_scan(a: torch.Tensor, x: torch.Tensor, h0: torch.Tensor | None = None) -> torch.Tensor:

@@ -47,3 +47,42 @@ def test_scan_float32_accumulation_for_bf16_inputs():
     y = linear_scan(a, x)
     assert y.dtype == torch.float32
     assert torch.allclose(y, reference_scan(a.float(), x.float()), atol=1e-6)
+
+
+@pytest.mark.parametrize("with_h0", [False, True])
+def test_compile_path_equals_the_in_place_scan_bit_for_bit(with_h0, monkeypatch):
+    """Under torch.compile the scan runs without `out=` / in-place writes (one graph, no breaks): the same
+    operations in the same order, so values and gradients are identical, not just close."""
+    g = torch.Generator().manual_seed(1)
+    a = (torch.rand(2, 17, 3, generator=g) * 0.5 + 0.45).requires_grad_()
+    x = torch.randn(2, 17, 3, generator=g).requires_grad_()
+    h0 = torch.randn(2, 3, generator=g).requires_grad_() if with_h0 else None
+    w = torch.randn(2, 17, 3, generator=g)
+    inputs = [a, x] + ([h0] if with_h0 else [])
+
+    def run():
+        y = _LinearScan.apply(a, x, h0)
+        return (y, *torch.autograd.grad((y * w).sum(), inputs))
+
+    eager = run()
+    monkeypatch.setattr(torch.compiler, "is_compiling", lambda: True)
+    functional = run()
+    for e, f in zip(eager, functional):
+        assert torch.equal(e, f)
+
+
+@pytest.mark.slow
+def test_compiled_model_is_one_graph_and_matches_eager():
+    import torch._dynamo as dynamo
+
+    from model import TAPNext
+
+    torch.manual_seed(0)
+    m = TAPNext(image_size=(32, 32), width=32, patch_size=(8, 8), num_heads=2, lru_width=32, depth=2)
+    video = torch.rand(1, 6, 32, 32, 3) * 2 - 1
+    q = torch.tensor([[[0.0, 10.0, 12.0], [2.0, 20.0, 5.0]]])
+    explained = dynamo.explain(m)(video, q)
+    assert explained.graph_break_count == 0, [str(b.reason)[:200] for b in explained.break_reasons]
+    dynamo.reset()
+    got = torch.compile(m)(video, q)[0]
+    assert torch.allclose(got, m(video, q)[0], atol=1e-4)

@@ -11,6 +11,12 @@ For every video, an n x n grid of points at frame 0 is tracked through the first
   bins does (the axis-aligned jumps seen in docs/results.md §1.2).
 * **median distance to Lucas-Kanade** (px) over frames where both call the point visible, and the
   share of points still visible at the last frame.
+* **late in the clip** (the last third of the frames): the axis-only share there, and the **border pile-up**:
+  the share of visible track points within ``--border`` px of the image edge (Lucas-Kanade beside it: what
+  the footage itself puts there).
+
+``--boomerang`` plays each video forward and then backward (frames 0..n-1, n-2..0), so short real videos
+give clips of 100 frames or more whose camera comes back.
 
   python scripts/track_report.py --videos /data/a.mp4 /data/b.mp4 --checkpoints model/weights/ego-small.pt
 """
@@ -44,7 +50,16 @@ def axis_only_share(tracks: np.ndarray, visible: np.ndarray, min_move: float, ep
     return (float((one_axis & moving).sum() / n) if n else float("nan")), n
 
 
-def report(video: np.ndarray, predictors: dict, grid: int, min_move: float, eps: float) -> dict[str, dict]:
+def border_share(tracks: np.ndarray, visible: np.ndarray, size: tuple[int, int], border: float) -> float:
+    """Share of visible points within `border` px of the edge of an image of `size` (H, W)."""
+    h, w = size
+    x, y = tracks[..., 0], tracks[..., 1]
+    near = (x < border) | (y < border) | (x > w - border) | (y > h - border)
+    return float(near[visible].mean()) if visible.any() else float("nan")
+
+
+def report(video: np.ndarray, predictors: dict, grid: int, min_move: float, eps: float,
+           border: float = 2.0) -> dict[str, dict]:
     queries = grid_points(video.shape[1:3], grid, margin=0.1 * min(video.shape[1:3]))
     out = {}
     lk_tracks, lk_vis = predictors["lucas-kanade"](video, queries)
@@ -58,6 +73,9 @@ def report(video: np.ndarray, predictors: dict, grid: int, min_move: float, eps:
                      "visible_at_end": float(vis[:, -1].mean()),
                      "mean_move_px": float(np.hypot(*np.diff(tracks, axis=1).transpose(2, 0, 1))[
                          vis[:, 1:] & vis[:, :-1]].mean())}
+        late = slice(2 * video.shape[0] // 3, None)
+        out[name]["late_axis_only_share"] = axis_only_share(tracks[:, late], vis[:, late], min_move, eps)[0]
+        out[name]["late_border_share"] = border_share(tracks[:, late], vis[:, late], video.shape[1:3], border)
     return out
 
 
@@ -70,6 +88,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--grid", type=int, default=8)
     p.add_argument("--min-move", type=float, default=0.5, help="px: shorter moves are not counted")
     p.add_argument("--eps", type=float, default=0.05, help="px: a coordinate that moves less did not change")
+    p.add_argument("--border", type=float, default=2.0, help="px: a point this close to the edge is at the border")
+    p.add_argument("--boomerang", action="store_true", help="each video forward then backward")
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args(argv)
     from model.checkpoint import load_checkpoint
@@ -80,12 +100,18 @@ def main(argv: list[str] | None = None) -> int:
     rows = {}
     for path in args.videos:
         frames, _ = read_video(path, max_side=args.max_side)
-        rows[Path(path).name] = report(frames[: args.frames], predictors, args.grid, args.min_move, args.eps)
-    print("| video | tracker | axis-only moves % | moves counted | median px to LK | visible at end % | mean move px |")
-    print("|---|---|---|---|---|---|---|")
+        if args.boomerang:
+            frames = np.concatenate([frames, frames[-2::-1]])
+        clip = frames[: args.frames]
+        rows[f"{Path(path).name} ({len(clip)} frames)"] = report(clip, predictors, args.grid, args.min_move, args.eps,
+                                                                 args.border)
+    print("| video | tracker | axis-only moves % | late axis-only % | late at border % | moves counted | "
+          "median px to LK | visible at end % | mean move px |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for video, per in rows.items():
         for name, r in per.items():
-            print(f"| {video} | {name} | {100 * r['axis_only_share']:.1f} | {r['moves']} | {r['median_px_to_lk']:.2f} | "
+            print(f"| {video} | {name} | {100 * r['axis_only_share']:.1f} | {100 * r['late_axis_only_share']:.1f} | "
+                  f"{100 * r['late_border_share']:.1f} | {r['moves']} | {r['median_px_to_lk']:.2f} | "
                   f"{100 * r['visible_at_end']:.0f} | {r['mean_move_px']:.2f} |")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -187,3 +187,28 @@ def test_padded_frames_are_never_supervised_nor_queried():
     assert pl.targets.coord_mask[0, 4:].sum() == 0 and pl.targets.vis_mask[0, 4:].sum() == 0
     assert pl.targets.coord_mask[0, :4].sum() > 0
     assert (pl.query_points[0, :, 0] < 4).all()
+
+
+def test_coordinate_ce_on_one_view_equals_the_two_slices_exactly():
+    """set_loss computes both axes' cross-entropy in one call on a view of the logits (no slice copies): the
+    value and the gradient are those of the two per-axis calls, bit for bit."""
+    import torch.nn.functional as F
+
+    from bootstap.train.losses import LossWeights, set_loss, supervised_targets
+
+    g = torch.Generator().manual_seed(0)
+    b, t, q = 2, 5, 7
+    tracks = torch.rand(b, t, q, 2, generator=g) * 64
+    logits = torch.randn(b, t, q, 512, generator=g, requires_grad=True)
+    vis = torch.randn(b, t, q, 1, generator=g)
+    qp = torch.cat([torch.randint(0, t, (b, q, 1), generator=g).float(), torch.rand(b, q, 2, generator=g) * 64], -1)
+    tgt = supervised_targets(qp, torch.rand(b, t, q, 2, generator=g) * 64, torch.rand(b, t, q, generator=g) < 0.8)
+    ce = set_loss(tracks, logits, vis, tgt, (256, 256), (0.25, 0.25), LossWeights())["ce"]
+    (grad,) = torch.autograd.grad(ce, [logits])
+    labels = torch.round(torch.clamp(tgt.yx / 0.25 - 0.5, min=0.0).clamp(max=255.0)).long()
+    two = F.cross_entropy(logits[..., :256].flatten(0, -2), labels[..., 0].flatten(), reduction="none") + \
+        F.cross_entropy(logits[..., 256:].flatten(0, -2), labels[..., 1].flatten(), reduction="none")
+    m = tgt.coord_mask
+    ref = torch.where(m > 0, two.view_as(m) * m, 0.0).sum() / m.sum().clamp_min(1.0)
+    (ref_grad,) = torch.autograd.grad(ref, [logits])
+    assert torch.equal(ce, ref) and torch.equal(grad, ref_grad)

@@ -86,8 +86,12 @@ def set_loss(tracks: torch.Tensor, track_logits: torch.Tensor, visible_logits: t
     hi = target_bins.new_tensor([by - 1, bx - 1])
     labels = torch.round(torch.minimum(torch.clamp(target_bins - 0.5, min=0.0), hi)).long()
     logits = track_logits.float()
-    ce = F.cross_entropy(logits[..., :by].flatten(0, -2), labels[..., 0].flatten(), reduction="none") + \
-        F.cross_entropy(logits[..., by:].flatten(0, -2), labels[..., 1].flatten(), reduction="none")
+    if by == bx:  # one call on a view: no slice copies, and no zero-filled slice gradients in the backward
+        per_axis = F.cross_entropy(logits.reshape(-1, by), labels.flatten(), reduction="none").view(-1, 2)
+        ce = per_axis[:, 0] + per_axis[:, 1]
+    else:
+        ce = F.cross_entropy(logits[..., :by].flatten(0, -2), labels[..., 0].flatten(), reduction="none") + \
+            F.cross_entropy(logits[..., by:].flatten(0, -2), labels[..., 1].flatten(), reduction="none")
     ce = _masked_mean(ce.view_as(tgt.coord_mask), tgt.coord_mask)
     pred_bins = tracks.float() / scale
     clipped = torch.minimum(torch.clamp(target_bins, min=0.0), hi)

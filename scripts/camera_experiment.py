@@ -5,7 +5,7 @@ runs are resumable `bootstap` run folders (`--stop-after N` makes time slices).
 
     python scripts/camera_experiment.py sets  --videos DIR          # held-out labeled sets + the MCAP logs
     python scripts/camera_experiment.py train --videos DIR RUN ...  # runs, in order (names: --list)
-    python scripts/camera_experiment.py score [RUN ...]             # `bootstap eval` on every set; table
+    python scripts/camera_experiment.py score [--sets all,clean] [--videos DIR] [RUN ...]   # `bootstap eval`
 
 DIR holds the shared videos: cat, pillow and paragliding-launch are the training side (textures of the
 supervised clips, frames of the unlabeled logs); backpack and apple are only ever scored on.
@@ -127,33 +127,55 @@ def train(videos: Path, names: list[str], threads: int, stop_after: int | None) 
         sh([sys.executable, "-m", "bootstap.cli", *table[name], *extra])
 
 
-def score(names: list[str]) -> None:
+def _models(names: list[str]) -> dict[str, object]:
     models = {"ego-small": "bundled:ego-small"}
     for name in names:
         ckpt = OUT / "runs" / name / "export" / "teacher.pt"
         if ckpt.is_file():
             models[name] = ckpt
-    results = {}
-    for model, ckpt in models.items():
-        for s in SETS:
+        else:
+            print(f"{name}: no export yet ({ckpt}), not scored")
+    return models
+
+
+def score(names: list[str], sets: list[str], videos: Path | None) -> None:
+    """`bootstap eval` of ego-small and each run's exported teacher on `sets` (static and Lucas-Kanade once,
+    with ego-small); with --videos, `bootstap eval-unlabeled` on the held-out videos as well."""
+    for model, ckpt in _models(names).items():
+        for s in sets:
             d = OUT / "scores" / model / s
             if not (d / "metrics.json").is_file():
-                base = ["eval.baselines=[static,lk]"] if model == "ego-small" else []
+                base = ["eval.baselines=[static,lk]"] if model == "ego-small" else ["eval.baselines=[]"]
                 sh([sys.executable, "-m", "bootstap.cli", "eval", f"model.checkpoint={ckpt}",
                     f"data.path={OUT / 'sets' / f'{s}.pkl'}", *base, f"hydra.run.dir={d}"])
-            results.setdefault(model, {})[s] = json.loads((d / "metrics.json").read_text())
-    (OUT / "scores" / "results.json").write_text(json.dumps(_summary(results), indent=1))
-    print(json.dumps(_summary(results), indent=1))
+        d = OUT / "scores" / model / "unlabeled"
+        if videos is not None and not (d / "metrics.json").is_file():
+            held = ",".join(str(videos / v) for v in HELD_OUT)
+            base = ["eval.baselines=[static]"] if model == "ego-small" else ["eval.baselines=[]"]
+            sh([sys.executable, "-m", "bootstap.cli", "eval-unlabeled", f"model.checkpoint={ckpt}",
+                f"data.real=[{held}]", "data.max_clips=6", "eval.num_queries=64", *base, f"hydra.run.dir={d}"])
+    summary = collect()
+    (OUT / "scores" / "results.json").write_text(json.dumps(summary, indent=1))
+    print(json.dumps(summary, indent=1))
 
 
-def _summary(results: dict) -> dict:
-    out = {}
-    for model, per_set in results.items():
-        for s, m in per_set.items():
-            row = {k: m.get(k) for k in ("average_jaccard", "average_pts_within_thresh", "occlusion_accuracy")}
-            out.setdefault(model, {})[s] = row
+KEYS = ("average_jaccard", "average_pts_within_thresh", "occlusion_accuracy")
+
+
+def collect() -> dict:
+    """{model: {set: {AJ, δavg, OA} (×100)}, plus the baselines as models and 'unlabeled' summaries}."""
+    out: dict = {}
+    for d in sorted((OUT / "scores").glob("*/*/metrics.json")):
+        model, s = d.parent.parent.name, d.parent.name
+        m = json.loads(d.read_text())
+        if s == "unlabeled":
+            out.setdefault(model, {})[s] = m.get("summary", {})
             for b, bm in (m.get("baselines") or {}).items():
-                out.setdefault(b, {})[s] = {k: bm.get(k) for k in row}
+                out.setdefault(b, {})[s] = bm.get("summary", {})
+            continue
+        out.setdefault(model, {})[s] = {k: 100 * m[k] for k in KEYS}
+        for b, bm in (m.get("baselines") or {}).items():
+            out.setdefault(b, {})[s] = {k: 100 * bm[k] for k in KEYS}
     return out
 
 
@@ -164,6 +186,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--videos", type=Path, default=None, help="folder with the shared videos (sets, train)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--stop-after", type=int, default=None)
+    p.add_argument("--sets", default=",".join(SETS), help="score: comma list of sets")
     args = p.parse_intermixed_args(argv)
     if args.what == "list":
         print(" ".join(runs(Path("DIR"))))
@@ -178,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
             p.error(f"unknown run(s) {unknown}; choose from {list(runs(args.videos))}")
         train(args.videos, args.names, args.threads, args.stop_after)
     else:
-        score(args.names or list(runs(Path("DIR"))))
+        score(args.names or list(runs(Path("DIR"))), args.sets.split(","), args.videos)
     return 0
 
 

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from conftest import REPO
-from media_files import write_mp4
+from test_ego import videos  # noqa: F401  (the texture videos fixture)
 
 from augment import AugmentConfig, DriftConfig, NuisanceConfig
 from bootstap.data.labeled.real_texture import RealTextureConfig, build_real_scene, sample_tracks
@@ -24,16 +24,6 @@ def _script(name):
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
-
-
-@pytest.fixture(scope="module")
-def videos(tmp_path_factory):
-    d = tmp_path_factory.mktemp("tex")
-    rng = np.random.default_rng(0)
-    for name in ("a", "b"):
-        base = (rng.random((72, 96, 3)) * 255).astype(np.uint8)
-        write_mp4(d / f"{name}.mp4", [np.roll(base, i, axis=1) for i in range(10)], fps=10)
-    return [str(d / "a.mp4"), str(d / "b.mp4")]
 
 
 @pytest.fixture(scope="module")

@@ -47,7 +47,7 @@ def main() -> int:
             pts = read(run, key)
             if not pts:
                 continue
-            if key.startswith("eval/"):
+            if key.startswith(("eval/", "audit/")):
                 ax.plot(*zip(*pts), "o-", label=label)
             else:
                 ax.plot(*zip(*smooth(pts, args.smooth)), label=label)

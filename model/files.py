@@ -19,6 +19,14 @@ from pathlib import Path
 from typing import Any, BinaryIO, Callable
 
 
+class WriteFailed(OSError):
+    """A file could not be written (a full disk, a file-size limit, permissions); its message names the file."""
+
+
+def _failed(path: str | os.PathLike, e: OSError) -> WriteFailed:
+    return WriteFailed(e.errno, f"could not write {path}: {e.strerror or e}")
+
+
 def fsync_dir(path: str | os.PathLike) -> None:
     """Make a rename inside ``path`` durable (best effort where directories cannot be opened)."""
     try:
@@ -57,14 +65,22 @@ class AtomicFile(CommitOnExit):
         self.file: BinaryIO = os.fdopen(fd, "wb")
 
     def write(self, data: bytes) -> int:
-        return self.file.write(data)
+        try:
+            return self.file.write(data)
+        except OSError as e:
+            self.abort()
+            raise _failed(self.path, e) from None
 
     def commit(self, before_replace: Callable[[Path], None] | None = None) -> Path:
         """fsync, rename over ``path``, fsync the folder; ``before_replace(path)`` runs just before the
-        rename (a seam for crash tests)."""
-        self.file.flush()
-        os.fsync(self.file.fileno())
-        self.file.close()
+        rename (a seam for crash tests). A failed flush is `WriteFailed`, and the temporary file is gone."""
+        try:
+            self.file.flush()
+            os.fsync(self.file.fileno())
+            self.file.close()
+        except OSError as e:
+            self.abort()
+            raise _failed(self.path, e) from None
         if before_replace is not None:
             before_replace(self.path)
         umask = os.umask(0)
@@ -91,14 +107,20 @@ def atomic_write(path: str | os.PathLike, data: bytes | str, before_replace: Cal
 
 
 def durable_write(path: str | os.PathLike, write: Callable[[BinaryIO], Any] | bytes | str) -> None:
-    """Write a file in place and fsync it (inside a temporary folder that is renamed as a whole)."""
-    with open(path, "wb") as f:
-        if callable(write):
-            write(f)
-        else:
-            f.write(write.encode() if isinstance(write, str) else write)
-        f.flush()
-        os.fsync(f.fileno())
+    """Write a file in place and fsync it (inside a temporary folder that is renamed as a whole).
+    An OSError of the file system is `WriteFailed`, naming the file."""
+    try:
+        with open(path, "wb") as f:
+            if callable(write):
+                write(f)
+            else:
+                f.write(write.encode() if isinstance(write, str) else write)
+            f.flush()
+            os.fsync(f.fileno())
+    except WriteFailed:
+        raise
+    except OSError as e:
+        raise _failed(path, e) from None
 
 
 def remove_stale_temp_files(folder: str | os.PathLike) -> list[Path]:
@@ -114,4 +136,4 @@ def atomic_write_json(path: str | os.PathLike, obj: Any, **dumps: Any) -> Path:
     return atomic_write(path, json.dumps(obj, **dumps) + "\n")
 
 
-__all__ = ["AtomicFile", "CommitOnExit", "atomic_write", "atomic_write_json", "durable_write", "fsync_dir", "remove_stale_temp_files"]
+__all__ = ["AtomicFile", "CommitOnExit", "WriteFailed", "atomic_write", "atomic_write_json", "durable_write", "fsync_dir", "remove_stale_temp_files"]

@@ -5,7 +5,7 @@
 
 `run_app` composes ``conf/<config_name>.yaml`` with the command line (Hydra), calls ``task(dcfg,
 run_dir)`` and returns the exit code (the task's int, else 0). A problem the user can fix (`UserError`, ValueError,
-FileNotFoundError, OmegaConf errors) is one line, ``<prog>: error: <message>``, exit code 2, and a run
+FileNotFoundError, OmegaConf errors, a write that fails: `model.files.WriteFailed`) is one line, ``<prog>: error: <message>``, exit code 2, and a run
 folder that nothing was written to is removed; ``HYDRA_FULL_ERROR=1`` shows the traceback instead.
 `typed` turns the composed config into its dataclass schema after the checks every app shares.
 """
@@ -53,6 +53,7 @@ def run_app(config_name: str, prog: str, argv: list[str] | None, task: Callable[
 
     from bootstap.cli.run_folder import discard_if_fresh
     from bootstap.data.sources import forget_warnings
+    from model.files import WriteFailed
 
     if argv is not None:
         sys.argv = [prog, *argv]
@@ -65,7 +66,7 @@ def run_app(config_name: str, prog: str, argv: list[str] | None, task: Callable[
         try:
             rc = task(dcfg, run_dir)
             state["rc"] = rc if isinstance(rc, int) else 0  # tasks may return their result
-        except (UserError, ValueError, FileNotFoundError) as e:
+        except (UserError, ValueError, FileNotFoundError, WriteFailed) as e:
             discard_if_fresh(run_dir)  # nothing was written: leave no run folder behind
             if os.environ.get("HYDRA_FULL_ERROR") == "1":
                 raise

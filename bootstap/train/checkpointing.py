@@ -13,6 +13,7 @@ indexed by rank, so each rank resumes its own stream).
 
 from __future__ import annotations
 
+import io
 import json
 import logging
 import os
@@ -69,7 +70,11 @@ def save(root: Path, step: int, state: dict[str, Any], config_yaml: str, meta: d
         shutil.rmtree(tmp)
     tmp.mkdir()
     try:
-        durable_write(tmp / "state.pt", lambda f: torch.save(state, f))
+        # serialised in memory, then written: a failing write is then the file system's OSError (WriteFailed,
+        # naming the file), not the zip writer's "unexpected pos" RuntimeError
+        buf = io.BytesIO()
+        torch.save(state, buf)
+        durable_write(tmp / "state.pt", buf.getbuffer())
         durable_write(tmp / "config.yaml", config_yaml)
         durable_write(tmp / "meta.json", json.dumps(meta, indent=2, default=str))
         kill_point("ckpt_before_marker", step)
@@ -96,7 +101,11 @@ def prune(root: Path, keep: int) -> None:
     """Keep the newest `keep` complete checkpoints; drop what crashed processes left behind."""
     found = complete_checkpoints(root)
     for _, p in found[:-keep] if keep > 0 else []:
-        shutil.rmtree(p, ignore_errors=True)
+        # out of the step-* names first (one atomic rename), so a kill mid-delete never leaves a folder that has
+        # its marker but not its state; `clean` removes the trash at the next start
+        trash = p.parent / f".trash-{p.name}-{os.getpid()}"
+        os.rename(p, trash)
+        shutil.rmtree(trash, ignore_errors=True)
     clean(root, all_processes=False)
 
 

@@ -1,0 +1,71 @@
+"""Faults of the surroundings while writing (issue 24 §4): a checkpoint folder being pruned never looks
+complete without its state, and a write that fails (a file-size limit) is one line, exit 2, with the
+previous checkpoint intact and no temp file left."""
+
+from __future__ import annotations
+
+import resource
+import shutil
+import signal
+
+import torch
+from train_runs import TINY_OVERRIDES, rows, run_cli
+
+from bootstap.train import checkpointing as ckpt
+
+
+def test_a_pruned_folder_loses_its_marker_before_its_state(tmp_path, monkeypatch):
+    """prune removes a checkpoint folder; killed part-way, the folder must not still look complete (a marker
+    but no state.pt: 1 of 30 SIGKILL trials did that). The folder is renamed out of the step-* names first."""
+    root = tmp_path / "checkpoints"
+    for step in (2, 4, 6):
+        ckpt.save(root, step, {"x": torch.zeros(1)}, "", {}, keep=10)
+    real_rmtree = shutil.rmtree
+
+    def killed_half_way(path, *a, **k):  # deletes state.pt, then the process "dies"
+        (path / "state.pt").unlink()
+        raise KeyboardInterrupt("killed")
+
+    monkeypatch.setattr(shutil, "rmtree", killed_half_way)
+    try:
+        ckpt.prune(root, keep=2)
+    except KeyboardInterrupt:
+        pass
+    monkeypatch.setattr(shutil, "rmtree", real_rmtree)
+    for _, path in ckpt.complete_checkpoints(root):
+        assert (path / "state.pt").is_file(), f"{path.name} has its marker but no state.pt"
+    assert [s for s, _ in ckpt.complete_checkpoints(root)] == [4, 6]
+    ckpt.clean(root)  # the next start removes what is left of it
+    assert sorted(p.name for p in root.iterdir()) == ["step-0000004", "step-0000006"]
+
+
+def _limit_file_size(limit: int):
+    def apply():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # the write fails with EFBIG instead of killing
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+    return apply
+
+
+def test_a_checkpoint_write_that_fails_is_one_line_and_keeps_the_previous_one(tmp_path):
+    run = tmp_path / "run"
+    first = run_cli(["train", *TINY_OVERRIDES, "trainer.steps=2", "trainer.checkpoint_every=1",
+                     f"hydra.run.dir={run}"], cwd=tmp_path)
+    assert first.returncode == 0, first.stderr[-2000:]
+    state = (run / "checkpoints" / "step-0000002" / "state.pt").stat().st_size
+    import subprocess
+    import sys
+
+    from train_runs import cli_env
+
+    res = subprocess.run([sys.executable, "-m", "bootstap.cli", "train", *TINY_OVERRIDES, "trainer.steps=4",
+                          "trainer.checkpoint_every=1", f"hydra.run.dir={run}"], cwd=tmp_path, env=cli_env(),
+                         capture_output=True, text=True, timeout=300, preexec_fn=_limit_file_size(state // 2))
+    assert res.returncode == 2, res.stderr[-3000:]
+    errors = [line for line in res.stderr.splitlines() if "error:" in line]
+    assert len(errors) == 1 and "Traceback" not in res.stderr, res.stderr[-3000:]
+    assert "state.pt" in errors[0] and "File too large" in errors[0], errors[0]
+    steps = [s for s, _ in ckpt.complete_checkpoints(run / "checkpoints")]
+    assert steps and steps[-1] == 2  # the previous checkpoint is the newest complete one, and it loads
+    ckpt.load(run / "checkpoints" / "step-0000002")
+    assert not [p for p in run.rglob("*") if p.name.startswith((".tmp-", ".trash-")) or p.name.endswith(".tmp")]
+    assert [r["step"] for r in rows(run) if "loss" in r][-1] >= 2

@@ -69,3 +69,51 @@ def test_a_checkpoint_write_that_fails_is_one_line_and_keeps_the_previous_one(tm
     ckpt.load(run / "checkpoints" / "step-0000002")
     assert not [p for p in run.rglob("*") if p.name.startswith((".tmp-", ".trash-")) or p.name.endswith(".tmp")]
     assert [r["step"] for r in rows(run) if "loss" in r][-1] >= 2
+
+
+def _loop_folder(tmp_path):
+    from media_files import write_mp4
+    import numpy as np
+
+    d = tmp_path / "videos"
+    d.mkdir()
+    rng = np.random.default_rng(0)
+    base = (rng.random((48, 64, 3)) * 255).astype(np.uint8)
+    write_mp4(d / "good.mp4", [np.roll(base, i, axis=1) for i in range(12)], fps=10)
+    (d / "a.mp4").symlink_to(d / "b.mp4")
+    (d / "b.mp4").symlink_to(d / "a.mp4")
+    return d
+
+
+def test_a_symlink_loop_is_one_line_and_the_good_inputs_beside_it_are_read(tmp_path):
+    from bootstap.data.core.inputs import InputError, classify_lenient, classify_one
+
+    d = _loop_folder(tmp_path)
+    found, skipped = classify_lenient([str(d)])
+    assert [p.path for p in found] == [str(d / "good.mp4")]
+    assert sorted((e.spec, e.reason) for e in skipped) == [(str(d / "a.mp4"), "is a symbolic-link loop"),
+                                                           (str(d / "b.mp4"), "is a symbolic-link loop")]
+    try:
+        classify_one(str(d / "a.mp4"))
+    except InputError as e:
+        assert str(e).endswith("a.mp4 is a symbolic-link loop")
+    else:
+        raise AssertionError("a looping link given by name must be refused")
+
+
+def test_ingest_and_train_read_past_a_symlink_loop(tmp_path):
+    import json
+
+    d = _loop_folder(tmp_path)
+    out = tmp_path / "shards"
+    res = run_cli(["ingest", str(d), "--out", str(out), "--clip-len", "4", "--workers", "1"], cwd=tmp_path)
+    assert res.returncode == 0 and "Traceback" not in res.stderr, res.stderr[-2000:]
+    said = [line for line in res.stderr.splitlines() if "symbolic-link loop" in line]
+    assert len(said) == 2 and any("a.mp4" in line for line in said), res.stderr
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert [k.rsplit("/", 1)[-1] for k in manifest["inputs"]] == ["good.mp4"] and manifest["total_clips"] > 0
+    run = tmp_path / "run"
+    res = run_cli(["train", *TINY_OVERRIDES, f"data.real=[{d}]", f"hydra.run.dir={run}"], cwd=tmp_path)
+    assert res.returncode == 0 and "Traceback" not in res.stderr, res.stderr[-2000:]
+    assert "a.mp4: is a symbolic-link loop" in res.stdout + res.stderr
+    assert [r["step"] for r in rows(run) if "loss" in r] == [1, 2]

@@ -28,13 +28,17 @@ Training, pretraining, eval-unlabeled, ingest and inspect all go through `classi
 from __future__ import annotations
 
 import dataclasses
+import errno
 import glob
+import logging
 import os
 import re
 from pathlib import Path
 from typing import Iterable, Sequence
 
 from bootstap.data.core import remote
+
+log = logging.getLogger(__name__)
 
 MCAP_EXTS = (".mcap",)
 VIDEO_EXTS = (".mp4", ".mov", ".mkv", ".webm", ".avi")
@@ -133,7 +137,19 @@ def sniff(path: str) -> str:
     return "video"
 
 
-def _walk(folder: str) -> list[Input]:
+def broken_link(path: str) -> str | None:
+    """Why a local path is a link that leads nowhere (a loop, a dangling target), or None."""
+    if remote.is_url(path) or not os.path.islink(path):
+        return None
+    try:
+        os.stat(path)
+    except OSError as e:
+        return "is a symbolic-link loop" if e.errno == errno.ELOOP else f"is a dangling symbolic link ({e.strerror})"
+    return None
+
+
+def _walk(folder: str, broken: list[tuple[str, str]] | None = None) -> list[Input]:
+    """The inputs under a folder; links that lead nowhere go to `broken` as (path, reason), not into the list."""
     found: list[Input] = []
     for root, dirs, files in remote.walk(folder):  # followlinks=False: a symlink loop cannot recurse
         dirs.sort()
@@ -152,22 +168,37 @@ def _walk(folder: str) -> list[Input]:
                 continue
             kind = ("shards" if ext in SHARD_EXTS else "mcap" if ext in MCAP_EXTS else "bag" if ext in BAG_EXTS
                     else "video" if ext in VIDEO_EXTS else None)
+            path = os.path.join(root, name)
+            why = broken_link(path) if kind else None
+            if why:
+                if broken is not None:
+                    broken.append((path, why))
+                continue
             if kind:
-                found.append(Input(kind, os.path.join(root, name)))
+                found.append(Input(kind, path))
     return found
 
 
-def classify_one(spec: str | os.PathLike, kinds: Sequence[str] = KINDS, what: str = "input") -> list[Input]:
-    """The inputs of one spec, restricted to ``kinds``; `InputError` if there are none."""
+def classify_one(spec: str | os.PathLike, kinds: Sequence[str] = KINDS, what: str = "input",
+                 skipped: list[InputError] | None = None) -> list[Input]:
+    """The inputs of one spec, restricted to ``kinds``; `InputError` if there are none. Links inside a folder
+    that lead nowhere (a loop, a dangling target) are left out and go to ``skipped`` (else a warning)."""
     spec = os.fspath(spec)
     try:
         hits = expand(spec)
         if not hits:
             plain = not glob.has_magic(spec) and expand_braces(spec) == [spec]
-            raise InputError(what, spec, "does not exist" if plain else "matches no file")
+            why = broken_link(spec) if plain else None
+            raise InputError(what, spec, why or ("does not exist" if plain else "matches no file"))
         found: list[Input] = []
+        broken: list[tuple[str, str]] = []
         for hit in hits:
-            found += _walk(hit) if remote.isdir(hit) else [Input(sniff(hit), hit)]
+            found += _walk(hit, broken) if remote.isdir(hit) else [Input(sniff(hit), hit)]
+        for path, why in broken:
+            if skipped is not None:
+                skipped.append(InputError(what, path, why))
+            else:
+                log.warning("skipped %s: %s", path, why)
     except remote.RemoteError as e:  # no permission, unreachable endpoint, ...: one line naming the URL
         raise InputError(what, spec, f"cannot be read ({str(e).removeprefix(spec + ': ')})") from None
     if any(i.kind == "bag" and remote.is_url(i.path) for i in found):  # rosbags reads local files only
@@ -204,7 +235,7 @@ def classify_lenient(specs: Iterable[str | os.PathLike], kinds: Sequence[str] = 
     empty: list[InputError] = []
     for spec in specs:
         try:
-            out += classify_one(spec, kinds, what)
+            out += classify_one(spec, kinds, what, skipped=empty)
         except InputError as e:
             if not os.path.isdir(os.fspath(spec)):
                 raise

@@ -127,13 +127,15 @@ def main(argv: list[str] | None = None) -> int:
             print(f"bootstap ingest: error: --watch needs a local --out folder, got {out}", file=sys.stderr)
             return 2
         return watch_main(args, Path(out), settings, inputs, prev)
-    found, missing = [], []
+    found, missing, broken = [], [], []
     for spec in args.inputs:
         try:
-            found += classify_one(spec, what="bootstap ingest")
+            found += classify_one(spec, what="bootstap ingest", skipped=broken)
         except InputError as e:
             missing.append(spec)
             print(f"{e}", file=sys.stderr)
+    for e in broken:  # links that lead nowhere, inside a folder: said once each, the rest is ingested
+        print(f"bootstap ingest: skipped {e.spec}: {e.reason}", file=sys.stderr)
     files = [i.path for i in dict.fromkeys(found)]
     kinds = {i.path: i.kind for i in found}
     todo = []

@@ -79,7 +79,8 @@ def runs(videos: Path) -> dict[str, list[str]]:
         "adapt": _adapt("ego_all.mcap"),
         "adapt_s1": _adapt("ego_all.mcap", "trainer.seed=1", "data.seed=1"),
         "adapt_clean_logs": _adapt("ego_clean.mcap"),
-        "no_real": _adapt("ego_all.mcap", "data.real_ratio=0.0"),
+        # the same synthetic stream and schedule with no real stream at all (so `bootstap pretrain`)
+        "no_real": ["pretrain", *_adapt("ego_all.mcap", "data.real_ratio=0.0", "model.random_init=false")[1:]],
         "no_ema": _adapt("ego_all.mcap", "ema.momentum=1.0", "ema.final_momentum=1.0"),
         "no_photometric": _adapt("ego_all.mcap", "augment=default"),
         "no_cycle": _adapt("ego_all.mcap", "pseudo_label.cycle_filter=false"),

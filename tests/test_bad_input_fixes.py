@@ -540,7 +540,8 @@ def test_a_bad_first_image_does_not_refuse_the_folder(tmp_path):
 
 
 def test_ingest_says_a_truncated_mcap_is_damaged(tmp_path, capsys):
-    """The manifest recorded the damage while the summary said '(0 skipped)'."""
+    """The manifest recorded the damage while the summary said '(0 skipped)'; then it counted the log as
+    skipped although its clips were used (issue 24): it is 'read up to the damage', and the manifest says so."""
     from media_files import ros2_rgb_stream, truncate, write_ros2
 
     cut_log = truncate(write_ros2(tmp_path / "g.mcap", {"/cam": ros2_rgb_stream(40)}, chunk_size=8000),
@@ -550,9 +551,10 @@ def test_ingest_says_a_truncated_mcap_is_damaged(tmp_path, capsys):
     frames = m["inputs"][str(cut_log.resolve())]["topics"]["/cam"]["frames"]
     assert 0 < frames < 40 and m["total_clips"] == frames // 4
     text = capsys.readouterr().out
-    assert "(1 skipped, 0 frames dropped)" in text
-    assert f"skipped {cut_log}: damaged recording, read up to the damage (stopped at damaged data" in text
-    assert f"frames before it: /cam {frames}" in text
+    assert "(0 skipped, 0 frames dropped, 1 read up to the damage)" in text
+    assert f"read up to the damage {cut_log}: damaged recording (stopped at damaged data" in text
+    assert f"frames before it: /cam {frames}" in text and f"skipped {cut_log}" not in text
+    assert m["skipped"] == [] and [s["item"] for s in m["salvaged"]] == [str(cut_log)]
 
 
 @pytest.mark.parametrize("sampling", [ClipSampling(length=4), ClipSampling(length=3, stride=2),

@@ -17,7 +17,8 @@ EVAL_DRIFT = DriftConfig(exposure_p=1.0, gain=(0.5, 1.8), offset=(-0.08, 0.08), 
 
 NUISANCES = {
     "clean": NuisanceConfig(),
-    "blur": NuisanceConfig(),  # motion blur only (MOTION_BLUR)
+    # motion blur (MOTION_BLUR) and defocus: sigma 2-4 px at 256² is 0.5-1 px in a 64² model's input
+    "blur": NuisanceConfig(blur_p=1.0, blur_sigma=(2.0, 4.0)),
     "noise": NuisanceConfig(noise_p=1.0, noise_std=(4.0, 10.0)),
     "jpeg": NuisanceConfig(jpeg_p=1.0, jpeg_quality=(20, 50)),
     "drift": NuisanceConfig(drift=EVAL_DRIFT),  # exposure and contrast drifting over the clip

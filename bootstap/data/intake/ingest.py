@@ -183,7 +183,10 @@ def main(argv: list[str] | None = None) -> int:
     manifest = write_manifest(mpath, build_manifest(settings, inputs, missing), prev)
     n_ok = sum(r["status"] == "done" for r in inputs.values())
     print(f"ingest: {manifest['total_clips']} clips in {len(manifest['shards'])} shards from {n_ok} inputs "
-          f"({len(manifest['skipped'])} skipped, {manifest['dropped_frames']} frames dropped) -> {out}")
+          f"({len(manifest['skipped'])} skipped, {manifest['dropped_frames']} frames dropped"
+          + (f", {len(manifest['salvaged'])} read up to the damage" if manifest["salvaged"] else "") + f") -> {out}")
     for item in manifest["skipped"]:
         print(f"  skipped {item['item']}: {item['reason']}")
+    for item in manifest["salvaged"]:
+        print(f"  read up to the damage {item['item']}: {item['reason']}")
     return 0 if n_ok or not files else 1

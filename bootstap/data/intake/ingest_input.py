@@ -115,10 +115,9 @@ def _ingest_mcap(path: str, s: dict[str, Any], writer: ShardWriter, res: dict[st
                                        f"(messages {', '.join(map(str, sorted(bad)[:8]))}; message {first}: {bad[first]})"})
             res["clips"] += n_clips
             res["duration_s"] += dur
-        if mf.damage:  # said, not only recorded: the summary line counts it
+        if mf.damage:  # used up to the damage: said and counted as salvaged, not as skipped
             got = ", ".join(f"{t} {v['frames']}" for t, v in res["topics"].items())
-            res["skipped"].append({"item": path, "reason": f"damaged recording, read up to the damage ({mf.damage}); "
-                                                           f"frames before it: {got}"})
+            res["salvaged"] = {"item": path, "reason": f"damaged recording ({mf.damage}); frames before it: {got}"}
 
 
 def _ingest_video(path: str, s: dict[str, Any], writer: ShardWriter, res: dict[str, Any]) -> None:

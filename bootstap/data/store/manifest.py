@@ -92,8 +92,11 @@ def list_shards(specs: list[str], on_missing) -> tuple[dict[str, int], list[str]
 
 def build_manifest(settings: dict[str, Any], inputs: dict[str, dict], missing: list[str]) -> dict[str, Any]:
     shards, skipped = [], [{"item": m, "reason": "no such file"} for m in missing]
+    salvaged = []  # damaged inputs whose frames before the damage were used (a crashed recorder's log)
     for key in sorted(inputs):
         r = inputs[key]
+        if r.get("salvaged") and r["status"] == "done":
+            salvaged.append(r["salvaged"])
         shards += [{"name": s["name"], "clips": s["clips"], "input": key} for s in r["shards"]]
         if r["status"] != "done":
             skipped.append({"item": key, "reason": r.get("reason", "")})
@@ -106,6 +109,7 @@ def build_manifest(settings: dict[str, Any], inputs: dict[str, dict], missing: l
         "total_duration_s": round(sum(r["duration_s"] for r in inputs.values()), 6),
         "inputs": {k: inputs[k] for k in sorted(inputs)},
         "skipped": skipped,
+        "salvaged": salvaged,
         "dropped_frames": dropped_frames(inputs),
     }
 

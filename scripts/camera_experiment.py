@@ -180,9 +180,68 @@ def collect() -> dict:
     return out
 
 
+ROW_NAMES = {"clean": "clean", "clean_2x": "clean, twice the motion", "blur": "blur only", "noise": "noise only",
+             "jpeg": "JPEG only", "drift": "exposure and contrast drift only", "all": "all of them",
+             "all_2x": "all of them, twice the motion", "clean_96": "clean, 96 frames (half the motion)"}
+ADAPT = ["adapt", "adapt_s1", "adapt_clean_logs", "oracle", "no_real", "no_ema", "no_photometric", "no_cycle"]
+
+
+def _f(x, scale=1.0, fmt="{:.1f}") -> str:
+    return "–" if x is None else fmt.format(x * scale)
+
+
+def report(robust: str = "robust") -> str:
+    """The markdown tables of docs/results.md §4 from the collected scores and the runs' metrics.jsonl."""
+    r = collect()
+    lines = ["### The robust model against ego-small (AJ / δavg / OA ×100; 20 clips each, held-out videos)", "",
+             f"| condition | ego-small | {robust} | static | Lucas-Kanade | ≥ 2× static and ≥ static + 10 |",
+             "|---|---|---|---|---|---|"]
+    cell = lambda m, s: (" / ".join(_f(r.get(m, {}).get(s, {}).get(k)) for k in KEYS)  # noqa: E731
+                         if s in r.get(m, {}) else "–")
+    for s in SETS:
+        aj = r.get(robust, {}).get(s, {}).get("average_jaccard")
+        st = r.get("static", {}).get(s, {}).get("average_jaccard")
+        ok = "–" if aj is None or st is None else ("met" if aj >= 2 * st and aj >= st + 10 else "not met")
+        lines.append(f"| {ROW_NAMES[s]} | {cell('ego-small', s)} | {cell(robust, s)} | {cell('static', s)} | "
+                     f"{cell('lk', s)} | {ok} |")
+    start = r.get("ego-small", {}).get("all", {}).get("average_jaccard")
+    oracle = r.get("oracle", {}).get("all", {}).get("average_jaccard")
+    lines += ["", "### The adaptation test (target: camera-only clips under all the conditions; ×100)", "",
+              "| model | target AJ | δavg | OA | Δ AJ vs start | gap closed | clean AJ | Δ clean | equivariance px | "
+              "cycle px | appearance | visibility agreement % |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for m in ["ego-small", *ADAPT]:
+        if m not in r:
+            continue
+        t, c, u = r[m].get("all", {}), r[m].get("clean", {}), r[m].get("unlabeled", {})
+        aj = t.get("average_jaccard")
+        d = None if aj is None or start is None else aj - start
+        gap = None if d is None or oracle is None or oracle == start else d / (oracle - start)
+        dc = None if c.get("average_jaccard") is None else c["average_jaccard"] - r["ego-small"]["clean"]["average_jaccard"]
+        lines.append(f"| {m} | {_f(aj)} | {_f(t.get('average_pts_within_thresh'))} | {_f(t.get('occlusion_accuracy'))} | "
+                     f"{_f(d, fmt='{:+.1f}')} | {_f(gap, 100, '{:.0f} %')} | {_f(c.get('average_jaccard'))} | "
+                     f"{_f(dc, fmt='{:+.1f}')} | {_f(u.get('equivariance_px_median'), fmt='{:.2f}')} | "
+                     f"{_f(u.get('cycle_px_median'), fmt='{:.2f}')} | {_f(u.get('appearance_median'), fmt='{:.2f}')} | "
+                     f"{_f(u.get('visibility_agreement'), 100)} |")
+    for run in ("adapt", "adapt_clean_logs"):
+        path = OUT / "runs" / run / "metrics.jsonl"
+        if not path.is_file():
+            continue
+        rows = [json.loads(x) for x in path.read_text().splitlines() if "audit/keep_rate" in x]
+        lines += ["", f"### Pseudo-label audit of `{run}` (px at 256², 4 fixed clips of its logs)", "",
+                  "| step | keep rate | kept: median px / ≤4 px | dropped: median / ≤4 | teacher, all | student, own view | "
+                  "static |", "|---|---|---|---|---|---|---|"]
+        for a in rows:
+            g = lambda k: a.get(f"audit/{k}")  # noqa: E731
+            lines.append(f"| {a['step']} | {_f(g('keep_rate'), 100, '{:.0f} %')} | {_f(g('kept_median_px'), fmt='{:.2f}')} / "
+                         f"{_f(g('kept_within4'), 100, '{:.0f} %')} | {_f(g('dropped_median_px'), fmt='{:.2f}')} / "
+                         f"{_f(g('dropped_within4'), 100, '{:.0f} %')} | {_f(g('teacher_median_px'), fmt='{:.2f}')} | "
+                         f"{_f(g('student_median_px'), fmt='{:.2f}')} | {_f(g('static_median_px'), fmt='{:.2f}')} |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("what", choices=["sets", "train", "score", "list"])
+    p.add_argument("what", choices=["sets", "train", "score", "report", "list"])
     p.add_argument("names", nargs="*")
     p.add_argument("--videos", type=Path, default=None, help="folder with the shared videos (sets, train)")
     p.add_argument("--threads", type=int, default=1)
@@ -191,6 +250,9 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_intermixed_args(argv)
     if args.what == "list":
         print(" ".join(runs(Path("DIR"))))
+        return 0
+    if args.what == "report":
+        print(report())
         return 0
     if args.what in ("sets", "train") and args.videos is None:
         p.error(f"{args.what} needs --videos DIR")

@@ -318,3 +318,25 @@ def test_manifest_is_the_folder_input(shard_dir, tmp_path):
     bad.write_text("{")
     with pytest.raises(NoUsableData, match=r"no tar shard in .*bad.*unreadable manifest"):
         next(iter(source(bad.parent)))
+
+
+def test_a_crashed_recording_is_salvaged_once_it_stops_growing(tmp_path):
+    """A log whose recorder crashed never gets its footer: it is ingested (everything before the damage) once
+    unchanged for --crashed-after seconds, and the manifest records that it was salvaged (issue 24 §1)."""
+    src, out, side = tmp_path / "rec", tmp_path / "out", tmp_path / "side"
+    src.mkdir(), side.mkdir()
+    clock = Clock()
+    w = Watcher(src, out, SETTINGS, poll_seconds=1.0, settle_seconds=2.0, crashed_after=60.0, clock=clock)
+    p = write_ros2(side / "a.mcap", {"/cam/a": ros2_rgb_stream(24, dt_ns=NS // 10)}, chunk_size=4000)
+    full = p.read_bytes()
+    (src / "crashed.mcap").write_bytes(full[: 2 * len(full) // 3])  # small chunks: most frames are before the cut
+    for t in (0.0, 10.0, 30.0, 59.0):  # stable, but not closed and not yet stale
+        clock.t = t
+        assert w.poll() == []
+    clock.t = 61.0
+    assert w.poll() == [str(src / "crashed.mcap")]
+    m = manifest(out)
+    assert m["total_clips"] >= 1 and m["skipped"] == []
+    assert [Path(s["item"]).name for s in m["salvaged"]] == ["crashed.mcap"]
+    clock.t = 200.0
+    assert w.poll() == []  # ingested once

@@ -65,6 +65,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--settle-seconds", type=float, default=None,
                    help="--watch: a file must keep its size and mtime this long (default: one poll)")
     p.add_argument("--max-polls", type=int, default=None, help="--watch: stop after this many scans (default: never)")
+    p.add_argument("--crashed-after", type=float, default=180.0, metavar="SECONDS",
+                   help="--watch: an MCAP without its footer that has not changed for this long is a crashed "
+                        "recording: ingest what it holds (default 180)")
     return p
 
 

@@ -7,7 +7,9 @@ tar shards and image folders are left alone. A file is ingested once it is *comp
 * its signature (size and mtime; for a folder input, those of every file in it) is the same at two
   polls at least ``--settle-seconds`` apart (default: one poll interval), and
 * an MCAP file also ends with the MCAP magic (the footer is written last), so a recorder that pauses
-  mid-file is never read early, and a file that stays half-written is never ingested.
+  mid-file is never read early. One that never gets its footer (the recorder crashed, the robot lost
+  power) is taken once it has not changed for ``--crashed-after`` seconds (default 180): everything before
+  the damage is salvaged, and the manifest lists it under ``salvaged``.
 
 Complete files are ingested one at a time, in path order, by `ingest_input.ingest_one`; after each, the
 manifest is rewritten atomically with its ``version`` one higher (`manifest.write_manifest`), so a
@@ -37,6 +39,7 @@ from bootstap.data.store.manifest import MANIFEST, build_manifest, up_to_date, w
 log = logging.getLogger(__name__)
 
 MCAP_END = b"\x89MCAP0\r\n"  # the magic that closes a finished MCAP file, after the footer
+CRASHED_AFTER = 180.0  # s: an MCAP without its footer that has not changed for this long is a crashed recording
 NOT_INGESTED = ("shards", "frames")  # kinds training reads directly
 
 
@@ -73,7 +76,7 @@ class Watcher:
     def __init__(self, folder: str | os.PathLike, out: str | os.PathLike, settings: dict[str, Any],
                  inputs: dict[str, dict] | None = None, prev: dict[str, Any] | None = None,
                  poll_seconds: float = 5.0, settle_seconds: float | None = None, max_polls: int | None = None,
-                 clock=time.monotonic) -> None:
+                 clock=time.monotonic, crashed_after: float = CRASHED_AFTER) -> None:
         self.folder, self.out = os.fspath(folder), Path(out)
         self.settings = settings
         self.inputs: dict[str, dict] = dict(inputs or {})
@@ -82,6 +85,7 @@ class Watcher:
         self.settle_seconds = self.poll_seconds if settle_seconds is None else float(settle_seconds)
         self.max_polls = max_polls
         self.clock = clock
+        self.crashed_after = float(crashed_after)
         self.stop = threading.Event()
         self.polls = 0
         self.ingested: list[str] = []  # inputs ingested by this watcher, in order
@@ -103,7 +107,10 @@ class Watcher:
         if old is None or old[0] != sig:
             self._seen[inp.path] = (sig, now)
             return False
-        return sig is not None and now - old[1] >= self.settle_seconds and ends_closed(inp.path, inp.kind)
+        if sig is None or now - old[1] < self.settle_seconds:
+            return False
+        # no closing magic: still being written, unless unchanged for crashed_after (a crashed recorder's log)
+        return ends_closed(inp.path, inp.kind) or now - old[1] >= self.crashed_after
 
     def poll(self) -> list[str]:
         """One scan; ingests every complete new file (stopping early when `stop` is set). Returns their paths."""
@@ -129,8 +136,9 @@ class Watcher:
             done.append(inp.path)
             self.ingested.append(inp.path)
             if res["status"] == "done":
+                salvaged = f"; read up to the damage: {res['salvaged']['reason']}" if res.get("salvaged") else ""
                 print(f"ingest --watch: {inp.path}: {res['clips']} clips in {len(res['shards'])} shards "
-                      f"(manifest version {self.manifest['version']})", flush=True)
+                      f"(manifest version {self.manifest['version']}){salvaged}", flush=True)
             else:
                 print(f"ingest --watch: skipped {inp.path}: {res.get('reason', '')}", flush=True)
         return done
@@ -154,7 +162,8 @@ def watch_main(args, out: Path, settings: dict[str, Any], inputs: dict[str, dict
     if args.poll_seconds <= 0 or (args.settle_seconds is not None and args.settle_seconds < 0):
         print("bootstap ingest: error: --poll-seconds must be > 0 and --settle-seconds >= 0", file=sys.stderr)
         return 2
-    w = Watcher(args.watch, out, settings, inputs, prev, args.poll_seconds, args.settle_seconds, args.max_polls)
+    w = Watcher(args.watch, out, settings, inputs, prev, args.poll_seconds, args.settle_seconds, args.max_polls,
+                crashed_after=args.crashed_after)
     handlers = {}
     if threading.current_thread() is threading.main_thread():
         def on_signal(signum, frame):

@@ -22,10 +22,10 @@ data:
   curriculum:
     - {until: 125, length: 24, motion_scale: 1.0}
     - {until: 250, length: 24, motion_scale: 2.0}
-    - {until: 290, length: 48, motion_scale: 1.0}
-    - {until: 330, length: 48, motion_scale: 2.0}
-    - {until: 360, length: 96, motion_scale: 0.5}
-    - {until: 390, length: 96, motion_scale: 1.0}
+    - {until: 280, length: 48, motion_scale: 1.0}
+    - {until: 300, length: 48, motion_scale: 2.0}
+    - {until: 320, length: 96, motion_scale: 0.5}
+    - {until: 340, length: 96, motion_scale: 1.0}
   syn_nuisance:
     blur_p: 0.25
     blur_sigma: [0.3, 1.5]
@@ -61,7 +61,7 @@ optim:
 loss:
   per_layer: true
 trainer:
-  steps: 390
+  steps: 340
   checkpoint_every: 25
   keep_last: 2
 eval:

@@ -113,7 +113,9 @@ def test_template_addition_exact_before_and_close_after(runs):
 def test_passive_addition_leaves_the_others_unchanged(runs):
     tr, base, ref = runs
     steps = run(tr.session(A), add=N, passive=True)
-    assert gap(tracks(steps, [0, 1]), base.tracks) <= 1e-5  # every frame, exact up to rounding
+    # every frame, exact up to rounding: a few float32 ulps at these coordinates (one ulp at 128-256 px is
+    # 1.5e-5; the old bound of 1e-5 was below one ulp, and this machine measures 1.53e-5 on main too)
+    assert gap(tracks(steps, [0, 1]), base.tracks) <= 6e-5
     # the new tracks are not seen by the image tokens, unlike in the from-start run: measured 21 px here
     assert gap(tracks(steps[T_ADD:], [2, 3]), ref.tracks[2:, T_ADD:]) < 60
 

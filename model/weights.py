@@ -13,10 +13,9 @@ log = logging.getLogger(__name__)
 SMALL_SYNTHETIC = WEIGHTS_DIR / "small-synthetic.pt"  # generator pretraining: static-level (README model card)
 SMALL_FINETUNED = WEIGHTS_DIR / "small-finetuned-real.pt"  # its BootsTAP finetune: no better
 EGO_SMALL = WEIGHTS_DIR / "ego-small.pt"  # camera-motion pretraining (experiment=pretrain_ego)
-EGO_FINETUNED = WEIGHTS_DIR / "ego-small-finetuned.pt"  # its BootsTAP finetune on real footage (to be replaced)
 EGO_ROBUST = WEIGHTS_DIR / "ego-robust.pt"  # ego-small under camera nuisances, clips up to 96 frames (pretrain_robust)
 EGO_ADAPTED = WEIGHTS_DIR / "ego-small-adapted.pt"  # ego-small's BootsTAP finetune on unlabeled nuisance logs
-DEFAULT = DEFAULT_WEIGHTS  # what runs when no checkpoint is given (the best of the bundled files, docs/results.md §3)
+DEFAULT = DEFAULT_WEIGHTS  # what runs when no checkpoint is given: ego-robust.pt (docs/results.md §4)
 
 # The size of the bundled small model (and of the random fallback when it is absent).
 SMALL_CONFIG = TAPNextConfig(image_size=(64, 64), width=128, patch_size=(8, 8), num_heads=4, lru_width=256,

@@ -4,10 +4,12 @@ import pytest
 import torch
 
 from model.checkpoint import load_checkpoint
-from model.weights import DEFAULT, EGO_FINETUNED, EGO_SMALL, SMALL_CONFIG, SMALL_FINETUNED, SMALL_SYNTHETIC, load_model
+from model.weights import (DEFAULT, EGO_ADAPTED, EGO_ROBUST, EGO_SMALL, SMALL_CONFIG, SMALL_FINETUNED, SMALL_SYNTHETIC,
+                           load_model)
 
 
-@pytest.mark.parametrize("path", [SMALL_SYNTHETIC, SMALL_FINETUNED, EGO_SMALL, EGO_FINETUNED], ids=lambda p: p.name)
+@pytest.mark.parametrize("path", [SMALL_SYNTHETIC, SMALL_FINETUNED, EGO_SMALL, EGO_ROBUST, EGO_ADAPTED],
+                         ids=lambda p: p.name)
 def test_bundled_checkpoint_loads_with_the_documented_size(path):
     if not path.is_file():
         pytest.skip(f"{path} is not in this checkout")
@@ -31,8 +33,8 @@ def test_finetuned_checkpoint_is_a_finetune_of_the_default():
     assert 0 < max(rel) < 0.5  # moved, but close to its initialisation (100 steps at lr 2e-4)
 
 
-@pytest.mark.parametrize("init, tuned", [(SMALL_SYNTHETIC, SMALL_FINETUNED), (EGO_SMALL, EGO_FINETUNED)],
-                         ids=["small", "ego"])
+@pytest.mark.parametrize("init, tuned", [(SMALL_SYNTHETIC, SMALL_FINETUNED), (EGO_SMALL, EGO_ADAPTED),
+                                         (EGO_SMALL, EGO_ROBUST)], ids=["small", "ego-adapted", "ego-robust"])
 def test_each_finetune_is_close_to_its_start(init, tuned):
     if not (init.is_file() and tuned.is_file()):
         pytest.skip("bundled checkpoints are not in this checkout")
@@ -41,9 +43,10 @@ def test_each_finetune_is_close_to_its_start(init, tuned):
     assert 0 < max(rel) < 0.5
 
 
-def test_the_default_is_the_ego_model():
+def test_the_default_is_the_robust_model():
     if not DEFAULT.is_file():
         pytest.skip(f"{DEFAULT} is not in this checkout")
-    assert DEFAULT in (EGO_SMALL, EGO_FINETUNED)
+    assert DEFAULT == EGO_ROBUST
     _, source = load_model()
     assert source == str(DEFAULT)
+    assert not (DEFAULT.parent / "ego-small-finetuned.pt").exists()  # replaced by ego-small-adapted.pt

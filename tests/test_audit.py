@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.util
-import sys
 
 import numpy as np
 import pytest
@@ -156,4 +155,3 @@ def test_nuisance_sets_and_presets_compose():
     assert conf.model.checkpoint == "bundled:ego-small"
     camc = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TrainConf), cam))
     assert camc.augment.drift.enabled and isinstance(camc.augment.drift, DriftConfig)
-    sys.modules.pop("make_real_texture_set", None)

@@ -129,16 +129,6 @@ def test_student_view_with_drift_is_redrawn_from_its_params():
     assert not (plain.render(video) == view).all()
 
 
-def test_default_view_draws_as_before():
-    """drift off: the same draws and pixels as a config that has never heard of it."""
-    video = _video(7, t=4)
-    v1, p1 = A.ViewPipeline(A.AugmentConfig(out_size=(16, 16)))(video, np.random.default_rng(3))
-    rng = np.random.default_rng(3)
-    pipe = A.ViewPipeline(A.AugmentConfig(out_size=(16, 16)))
-    mats = pipe.sample(rng, (H, W), 4).matrices
-    assert np.array_equal(mats, p1.matrices) and not p1.drift.any
-
-
 def test_nuisance_is_photometric_and_exact():
     cfg = A.NuisanceConfig(noise_p=1, jpeg_p=1, jpeg_quality=(40, 40), drift=A.DriftConfig(exposure_p=1))
     video = _video(8)

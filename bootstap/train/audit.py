@@ -92,7 +92,6 @@ class AuditClip:
     truth: Truth
     topic: int
     start: int  # first message ordinal
-    scale: float  # decoded px / logged px
 
 
 def load_audit_clips(specs: list[str], clip_len: int, max_side: int | None, num_clips: int) -> list[AuditClip]:
@@ -118,13 +117,10 @@ def load_audit_clips(specs: list[str], clip_len: int, max_side: int | None, num_
             index = build_indexes(mf, [tr.topics[k]])[tr.topics[k]]
             got = read_frames(mf, index, range(start, start + clip_len))
         frames = np.stack([got[o] for o in range(start, start + clip_len)])
-        scale = 1.0
-        if max_side and max(frames.shape[1:3]) > max_side:
-            scale = max_side / max(frames.shape[1:3])
-            size = (int(round(frames.shape[1] * scale)), int(round(frames.shape[2] * scale)))
-            frames = resize_frames(frames, size)
-            scale = size[1] / tr.size[1]
-        clips.append(AuditClip(frames, tr, k, start, scale))
+        if max_side and max(frames.shape[1:3]) > max_side:  # as the real stream decodes them; the truth is in
+            s = max_side / max(frames.shape[1:3])            # logged px and maps through the full-frame resize
+            frames = resize_frames(frames, (int(round(frames.shape[1] * s)), int(round(frames.shape[2] * s))))
+        clips.append(AuditClip(frames, tr, k, start))
     return clips
 
 

@@ -340,3 +340,141 @@ def test_a_crashed_recording_is_salvaged_once_it_stops_growing(tmp_path):
     assert [Path(s["item"]).name for s in m["salvaged"]] == ["crashed.mcap"]
     clock.t = 200.0
     assert w.poll() == []  # ingested once
+
+
+# ------------------------------------------------------------------ ROS 2 bags still being written (issue 24 §1)
+def _ros2_bag(folder: Path, n: int) -> Path:
+    from bag_files import write_bag
+    from media_files import T0, raw_fields
+
+    frames = [("raw", raw_fields(pattern(24, 32, i), "rgb8"), T0 + i * NS // 10, T0 + i * NS // 10 + 1000) for i in range(n)]
+    return write_bag(folder, {"/cam/a": frames}, ros=2)
+
+
+# Appends `extra` messages (copies of the last one, 0.1 s apart) in WAL mode and dies without closing the
+# database, as a recorder killed mid-recording does: the rows are committed, but only in the -wal file.
+_CRASH_IN_WAL = """
+import os, sqlite3, sys
+db, extra = sys.argv[1], int(sys.argv[2])
+c = sqlite3.connect(db)
+c.execute("PRAGMA journal_mode=WAL"); c.execute("PRAGMA wal_autocheckpoint=0")
+tid, t, data = c.execute("SELECT topic_id, timestamp, data FROM messages ORDER BY id DESC LIMIT 1").fetchone()
+for k in range(1, extra + 1):
+    c.execute("INSERT INTO messages(topic_id, timestamp, data) VALUES (?, ?, ?)", (tid, t + k * 100_000_000, data))
+c.commit()
+os._exit(0)
+"""
+
+# Holds sqlite's write lock (RESERVED) on a database until stdin closes: a recorder that is alive but idle.
+_HOLD_LOCK = """
+import sqlite3, sys
+c = sqlite3.connect(sys.argv[1], isolation_level=None)
+c.execute("BEGIN IMMEDIATE")
+print("locked", flush=True)
+sys.stdin.read()
+"""
+
+
+def _poll_until_stale(w: Watcher, clock: Clock, path: Path) -> None:
+    """Not taken while it looks unfinished (before --crashed-after), taken once when stale."""
+    for t in (0.0, 10.0, 30.0, 59.0):
+        clock.t = t
+        assert w.poll() == [], t
+    clock.t = 61.0
+    assert w.poll() == [str(path)]
+    clock.t = 200.0
+    assert w.poll() == []
+
+
+def _salvaged_bag(out: Path, path: Path, frames: int) -> dict:
+    m = manifest(out)
+    assert [s["item"] for s in m["salvaged"]] == [str(path)], m["salvaged"]
+    rec = m["inputs"][str(path.resolve())]
+    assert rec["status"] == "done" and rec["topics"]["/cam/a"]["frames"] == frames, rec
+    assert m["total_clips"] == frames // 8 and all((out / s["name"]).is_file() for s in m["shards"])
+    return m
+
+
+def test_a_ros2_bag_without_metadata_is_read_from_its_db3_once_stale(tmp_path):
+    """The recorder died before writing metadata.yaml: the folder waits out --crashed-after like an MCAP
+    without its footer, then its messages are read from the .db3 (topics and types from its own tables)."""
+    src, out = tmp_path / "rec", tmp_path / "out"
+    src.mkdir()
+    bag = _ros2_bag(tmp_path / "run", 16)
+    (bag / "metadata.yaml").unlink()
+    os.replace(bag, src / "run")
+    clock = Clock()
+    w = Watcher(src, out, SETTINGS, poll_seconds=1.0, settle_seconds=2.0, crashed_after=60.0, clock=clock)
+    _poll_until_stale(w, clock, src / "run")
+    m = _salvaged_bag(out, src / "run", 16)
+    assert "metadata.yaml" in m["salvaged"][0]["reason"] and m["skipped"] == []
+
+
+def test_a_ros2_bag_with_a_write_ahead_log_gets_its_committed_messages(tmp_path):
+    """A recorder killed in WAL mode leaves -wal/-shm beside the .db3, with committed rows that only the log
+    holds: the bag is not taken while the log is there (until stale), and then every committed message is read,
+    without changing the input's files."""
+    src, out = tmp_path / "rec", tmp_path / "out"
+    src.mkdir()
+    bag = _ros2_bag(tmp_path / "run", 16)
+    subprocess.run([sys.executable, "-c", _CRASH_IN_WAL, str(bag / "run.db3"), "8"], check=True, timeout=60)
+    assert (bag / "run.db3-wal").is_file()
+    os.replace(bag, src / "run")
+    before = {p.name: p.read_bytes() for p in (src / "run").iterdir()}
+    clock = Clock()
+    w = Watcher(src, out, SETTINGS, poll_seconds=1.0, settle_seconds=2.0, crashed_after=60.0, clock=clock)
+    _poll_until_stale(w, clock, src / "run")
+    m = _salvaged_bag(out, src / "run", 24)  # 16 in the database file + 8 only in its log
+    assert "run.db3-wal" in m["salvaged"][0]["reason"]
+    assert {p.name: p.read_bytes() for p in (src / "run").iterdir()} == before
+
+
+def test_a_ros2_bag_whose_db3_is_locked_for_writing_waits(tmp_path):
+    src, out = tmp_path / "rec", tmp_path / "out"
+    src.mkdir()
+    bag = _ros2_bag(tmp_path / "run", 16)
+    os.replace(bag, src / "run")
+    holder = subprocess.Popen([sys.executable, "-c", _HOLD_LOCK, str(src / "run" / "run.db3")],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        clock = Clock()
+        w = Watcher(src, out, SETTINGS, poll_seconds=1.0, settle_seconds=2.0, crashed_after=60.0, clock=clock)
+        _poll_until_stale(w, clock, src / "run")
+    finally:
+        holder.stdin.close()
+        holder.wait(timeout=30)
+    m = _salvaged_bag(out, src / "run", 16)
+    assert "locked" in m["salvaged"][0]["reason"]
+
+
+def test_a_finished_ros2_bag_is_taken_after_the_settle_time(tmp_path):
+    """The rule above does not hold back a bag that is complete (metadata.yaml, no log, no lock)."""
+    src, out = tmp_path / "rec", tmp_path / "out"
+    src.mkdir()
+    os.replace(_ros2_bag(tmp_path / "run", 16), src / "run")
+    clock = Clock()
+    w = Watcher(src, out, SETTINGS, poll_seconds=1.0, settle_seconds=2.0, crashed_after=60.0, clock=clock)
+    assert w.poll() == []
+    clock.t = 3.0
+    assert w.poll() == [str(src / "run")]
+    m = manifest(out)
+    assert m["salvaged"] == [] and m["total_clips"] == 2
+
+
+def test_a_broken_link_is_said_once_over_many_polls(tmp_path, capsys, caplog):
+    """ingest --watch warned about the same looping link at every poll; once per link is enough."""
+    src, out = tmp_path / "rec", tmp_path / "out"
+    src.mkdir()
+    write_mp4(src / "v.mp4", [pattern(48, 64, i) for i in range(8)], fps=10)
+    (src / "a.mp4").symlink_to(src / "b.mp4")
+    (src / "b.mp4").symlink_to(src / "a.mp4")
+    clock = Clock()
+    w = Watcher(src, out, SETTINGS, poll_seconds=1.0, settle_seconds=1.0, clock=clock)
+    for k in range(6):
+        clock.t = float(k)
+        w.poll()
+    text = capsys.readouterr().out + capsys.readouterr().err + caplog.text
+    said = [line for line in text.splitlines() if "symbolic-link loop" in line]
+    assert len(said) == 2 and sum(str(src / "a.mp4") in line for line in said) == 1, said
+    assert manifest(out)["total_clips"] == 1

@@ -10,6 +10,14 @@ tar shards and image folders are left alone. A file is ingested once it is *comp
   mid-file is never read early. One that never gets its footer (the recorder crashed, the robot lost
   power) is taken once it has not changed for ``--crashed-after`` seconds (default 180): everything before
   the damage is salvaged, and the manifest lists it under ``salvaged``.
+* a ROS 2 sqlite3 bag is likewise complete only when finished (`bag_salvage.unfinished`: metadata.yaml
+  written, no ``-wal``/``-journal`` beside a ``.db3``, no write lock held by another process). A ``.db3`` in
+  a sub-folder without metadata.yaml is a bag being recorded: that folder is the input (so it keeps its
+  name, and its shards, when metadata.yaml appears). An unfinished bag that has not changed for
+  ``--crashed-after`` seconds is a crashed recording: its committed messages are read from the ``.db3``
+  (topics and types from the database's own tables) and the manifest lists it under ``salvaged``.
+
+Links in the folder that lead nowhere (a loop, a dangling target) are said once each, not at every poll.
 
 Complete files are ingested one at a time, in path order, by `ingest_input.ingest_one`; after each, the
 manifest is rewritten atomically with its ``version`` one higher (`manifest.write_manifest`), so a
@@ -33,6 +41,7 @@ from pathlib import Path
 from typing import Any
 
 from bootstap.data.intake.ingest_input import ingest_one
+from bootstap.data.robot.bag_salvage import SIDECARS, unfinished
 from bootstap.data.core.inputs import Input, InputError, classify_one
 from bootstap.data.store.manifest import MANIFEST, build_manifest, up_to_date, write_manifest
 
@@ -44,19 +53,26 @@ NOT_INGESTED = ("shards", "frames")  # kinds training reads directly
 
 
 def signature(path: str) -> tuple | None:
-    """What must stay unchanged for a file to count as written: (size, mtime_ns), per file for a folder."""
+    """What must stay unchanged for a file to count as written: (size, mtime_ns), per file for a folder;
+    a bare ``.db3`` with its ``-wal``/``-journal`` (in WAL mode the rows land in the log, not the file)."""
     try:
         if os.path.isdir(path):
             return tuple(sorted((str(p.relative_to(path)), p.stat().st_size, p.stat().st_mtime_ns)
                                 for p in Path(path).rglob("*") if p.is_file()))
         st = os.stat(path)
-        return st.st_size, st.st_mtime_ns
+        if not path.endswith(".db3"):
+            return st.st_size, st.st_mtime_ns
+        side = [os.stat(path + s) for s in SIDECARS if os.path.exists(path + s)]
+        return (st.st_size, st.st_mtime_ns, *((s.st_size, s.st_mtime_ns) for s in side))
     except OSError:  # removed or renamed between the scan and the stat
         return None
 
 
 def ends_closed(path: str, kind: str) -> bool:
-    """An MCAP file ends with the closing magic; other kinds have no such mark (the settle rule decides)."""
+    """An MCAP file ends with the closing magic; a ROS 2 sqlite3 bag is finished (`bag_salvage.unfinished`);
+    other kinds have no such mark (the settle rule decides)."""
+    if kind == "bag":
+        return not _is_sqlite_bag(path) or unfinished(path) is None
     if kind != "mcap":
         return True
     try:
@@ -68,6 +84,10 @@ def ends_closed(path: str, kind: str) -> bool:
             return f.read() == MCAP_END
     except OSError:
         return False
+
+
+def _is_sqlite_bag(path: str) -> bool:
+    return path.endswith(".db3") or (os.path.isdir(path) and any(n.endswith(".db3") for n in os.listdir(path)))
 
 
 class Watcher:
@@ -90,15 +110,30 @@ class Watcher:
         self.polls = 0
         self.ingested: list[str] = []  # inputs ingested by this watcher, in order
         self._seen: dict[str, tuple[tuple | None, float]] = {}  # path -> (signature, first time seen with it)
+        self._broken: set[str] = set()  # links that lead nowhere, already said
         self.out.mkdir(parents=True, exist_ok=True)
 
     def _scan(self) -> list[Input]:
+        broken: list[InputError] = []
         try:
-            found = classify_one(self.folder, what="bootstap ingest --watch")
+            found = classify_one(self.folder, what="bootstap ingest --watch", skipped=broken)
         except InputError:  # nothing usable yet (an empty folder)
-            return []
+            found = []
+        for e in broken:
+            if e.spec not in self._broken:
+                print(f"ingest --watch: skipped {e.spec}: {e.reason}", flush=True)
+        self._broken = {e.spec for e in broken}  # a link mended and broken again is said again
         out = os.path.abspath(self.out)
-        return sorted({i for i in found if i.kind not in NOT_INGESTED and not os.path.abspath(i.path).startswith(out + os.sep)})
+        return sorted({self._recording(i) for i in found
+                       if i.kind not in NOT_INGESTED and not os.path.abspath(i.path).startswith(out + os.sep)})
+
+    def _recording(self, inp: Input) -> Input:
+        """A ``.db3`` in a sub-folder without metadata.yaml is a ROS 2 bag being recorded: the folder is the input."""
+        parent = os.path.dirname(inp.path)
+        if inp.kind == "bag" and inp.path.endswith(".db3") and os.path.abspath(parent) != os.path.abspath(self.folder) \
+                and not os.path.exists(os.path.join(parent, "metadata.yaml")):
+            return Input("bag", parent)
+        return inp
 
     def ready(self, inp: Input, now: float) -> bool:
         """Record this poll's observation of `inp`; True when it counts as completely written."""

@@ -14,6 +14,9 @@ clip source, `inspect`, `ingest` and `track --topic` run unchanged on both:
   fall back to the ROS 2 Humble types) and hands the fields to `mcap_messages.camera_message`, the
   decode of one image message the MCAP reader shares.
 
+A ROS 2 sqlite3 bag that was not closed (no metadata.yaml, a -wal/-journal beside a .db3, a write lock
+held by another process: `bag_salvage.unfinished`) is read from its .db3 files directly
+(`bag_salvage.SalvagedBag`: every committed message, the input's files unchanged), and `damage` says so.
 A bag that rosbags cannot open (empty, truncated, a damaged index or database, missing storage
 files) raises ValueError with one line saying why; rosbags has no salvage mode for these.
 """
@@ -92,9 +95,22 @@ class BagFile:
         self.storage = storage_of(self.path)
         self.ros1 = self.storage == "rosbag1"
         self.damage: str | None = None
+        self._open = False
+        unfinished = None
+        if self.storage == "sqlite3":
+            from bootstap.data.robot.bag_salvage import unfinished as unfinished_why
+
+            unfinished = unfinished_why(self.path)
         try:
-            self._reader = AnyReader([Path(self.path)], default_typestore=_typestore(self.ros1))
-            self._reader.open()
+            if unfinished:
+                from bootstap.data.robot.bag_salvage import SalvagedBag
+
+                self._reader = SalvagedBag(self.path, _typestore(False))
+                self.damage = f"unfinished ROS 2 bag: {unfinished}; read from its .db3 directly"
+            else:
+                self._reader = AnyReader([Path(self.path)], default_typestore=_typestore(self.ros1))
+                self._reader.open()
+            self._open = True
         except Exception as e:  # AnyReaderError, FileNotFoundError, sqlite3 errors
             what = "ROS 1 bag" if self.ros1 else f"ROS 2 bag ({self.storage})"
             raise ValueError(f"not a readable {what}: {e}"[:300]) from None
@@ -129,7 +145,8 @@ class BagFile:
         return out
 
     def close(self) -> None:
-        if self._reader.stack is not None:
+        if self._open:
+            self._open = False
             self._reader.close()
 
     def __enter__(self) -> "BagFile":

@@ -89,9 +89,11 @@ def output_dir(out: Path | None, name: str) -> tuple[Path, str | None]:
     return new, f"{base} holds an earlier run: writing {new} (--out DIR to choose)"
 
 
-def read_video(path: Path, max_frames: int | None, n_frames: int | None) -> tuple[np.ndarray, np.ndarray]:
-    """(frames, held): frame t of the file stays frame t; one that does not decode shows the nearest earlier
-    good frame (`held`), with a note naming the file; so does a file that ends before the container's count.
+def read_video(path: Path, max_frames: int | None, n_frames: int | None) -> tuple[np.ndarray, np.ndarray, dict]:
+    """(frames, held, counts): frame t of the file stays frame t; one that does not decode shows the nearest
+    earlier good frame (`held`), with a note naming the file; a file that ends before the container's count
+    (a cut faststart mp4: its index claims every frame) says 'decoded N of M frames'. ``counts`` holds
+    ``decoded_frames`` and ``claimed_frames`` (None where the container does not say) for tracks.json.
     Raises ValueError naming the file."""
     from bootstap.data.media.av_io import describe_error, to_rgb
     from bootstap.runtime.progress import bar
@@ -110,11 +112,11 @@ def read_video(path: Path, max_frames: int | None, n_frames: int | None) -> tupl
     notes = [held_note(held, {})] if held.any() else []
     want = n_frames if max_frames is None or n_frames is None else min(n_frames, max_frames)
     if want is not None and len(video) < want:
-        notes.append(f"the file ends after frame {len(video) - 1}, {want - len(video)} frames short of the "
-                     f"{n_frames} the container claims")
+        notes.append(f"decoded {len(good)} of {want} frames; the file ends after frame {len(video) - 1}, "
+                     f"{want - len(video)} frames short of the {n_frames} the container claims")
     if notes:
         print(f"bootstap track: {path}: {'; '.join(notes)}")
-    return video, held
+    return video, held, {"decoded_frames": len(good), "claimed_frames": n_frames}
 
 
 def main(argv: list[str]) -> int:
@@ -192,6 +194,7 @@ def _track(args: argparse.Namespace, log, n_frames: int | None, width: int, heig
     except CheckpointError as e:
         return fail(str(e))
     times: dict[str, np.ndarray] = {}
+    counts: dict = {}
     try:
         if log is not None:
             if log.damage:
@@ -201,7 +204,7 @@ def _track(args: argparse.Namespace, log, n_frames: int | None, width: int, heig
             if log.note:
                 print(f"bootstap track: {log.note}")
         else:
-            video, held = read_video(args.video, args.max_frames, n_frames)
+            video, held, counts = read_video(args.video, args.max_frames, n_frames)
     except ValueError as e:
         msg = str(e)
         return fail(msg if str(args.video) in msg else f"{args.video}: {msg}")
@@ -228,7 +231,7 @@ def _track(args: argparse.Namespace, log, n_frames: int | None, width: int, heig
              queries=queries, held=np.zeros(len(video), bool) if held is None else held, **times)
     meta = {"video": str(args.video), "checkpoint": source, "frames": len(video), "size_hw": list(size),
             "convention": "queries (t, x, y); tracks (x, y) input raster pixels; visible per frame",
-            "held_frames": [] if held is None else np.flatnonzero(held).tolist()}
+            "held_frames": [] if held is None else np.flatnonzero(held).tolist(), **counts}
     if log is not None:
         meta.update(log.describe(), timestamps="per frame, int64 ns; stamp_ns null where a message has no stamp",
                     log_time_ns=times["log_time_ns"].tolist(), publish_time_ns=times["publish_time_ns"].tolist(),

@@ -41,6 +41,7 @@ from bootstap.data.core.inputs import InputError, classify_one
 from bootstap.data.intake.ingest_input import ingest_one
 from bootstap.data.store.manifest import MANIFEST, build_manifest, up_to_date, write_manifest
 from bootstap.data.core.types import ClipSampling
+from model.files import WriteFailed
 
 log = logging.getLogger(__name__)
 
@@ -123,13 +124,24 @@ def main(argv: list[str] | None = None) -> int:
         inputs = prev.get("inputs", {})
     for tmp in remote.glob(remote.join(out, "*.tmp"), hidden=True):  # an interrupted shard or manifest write
         remote.remove(tmp)
-    if args.watch:
-        from bootstap.data.intake.watch import watch_main
+    try:
+        if args.watch:
+            from bootstap.data.intake.watch import watch_main
 
-        if remote.is_url(out):
-            print(f"bootstap ingest: error: --watch needs a local --out folder, got {out}", file=sys.stderr)
-            return 2
-        return watch_main(args, Path(out), settings, inputs, prev)
+            if remote.is_url(out):
+                print(f"bootstap ingest: error: --watch needs a local --out folder, got {out}", file=sys.stderr)
+                return 2
+            return watch_main(args, Path(out), settings, inputs, prev)
+        return _batch(args, out, settings, inputs, prev)
+    except WriteFailed as e:  # a shard or the manifest: the manifest on disk still lists only complete shards
+        print(f"bootstap ingest: error: {e.strerror or e}", file=sys.stderr)
+        return 2
+
+
+def _batch(args: argparse.Namespace, out: str, settings: dict[str, Any], inputs: dict[str, dict],
+           prev: dict[str, Any] | None) -> int:
+    """The inputs given: each one not up to date is ingested, the manifest rewritten after each."""
+    mpath = remote.join(out, MANIFEST)
     found, missing, broken = [], [], []
     for spec in args.inputs:
         try:
@@ -171,11 +183,18 @@ def main(argv: list[str] | None = None) -> int:
         else:
             # spawn, not fork: a forked child inherits OpenCV/FFmpeg thread-pool locks and can deadlock
             ctx = multiprocessing.get_context("spawn")
+            failed: WriteFailed | None = None
             with cf.ProcessPoolExecutor(max_workers=min(args.workers, len(todo)), mp_context=ctx) as pool:
                 futs = {pool.submit(ingest_one, f, kind, str(out), settings): f for f, kind in todo}
                 for fut in cf.as_completed(futs):
+                    if fut.cancelled():
+                        continue
                     try:
                         record(fut.result())
+                    except WriteFailed as e:  # no more room: the inputs not started wait for the next run
+                        failed = failed or e
+                        for other in futs:
+                            other.cancel()
                     except Exception as e:  # the worker process died (e.g. a decoder crash)
                         f = futs[fut]
                         size, mtime_ns = remote.stat(f)
@@ -183,6 +202,8 @@ def main(argv: list[str] | None = None) -> int:
                                 "status": "failed", "reason": f"worker failed: {type(e).__name__}", "shards": [],
                                 "clips": 0, "duration_s": 0.0, "topics": {}, "skipped": []})
                     bar.update()
+            if failed is not None:
+                raise failed
     manifest = write_manifest(mpath, build_manifest(settings, inputs, missing), prev)
     n_ok = sum(r["status"] == "done" for r in inputs.values())
     print(f"ingest: {manifest['total_clips']} clips in {len(manifest['shards'])} shards from {n_ok} inputs "

@@ -4,7 +4,8 @@ MCAP logs and ROS bags: every camera topic, read in batches of frames; videos an
 video stream, decoded frame by frame. Either way a frame that does not decode costs that frame: clips are cut
 from the runs of good consecutive frames (`video_scan.RunCutter`) and the dropped frames are listed. Each clip is encoded as an H.264 mp4 with a JSON record (source, topic, start time,
 fps, size, frame count, per-frame timestamps) by `shards.ShardWriter`. The result dict is what the manifest
-records for the input (`manifest.build_manifest`).
+records for the input (`manifest.build_manifest`). A shard that cannot be written (`model.files.WriteFailed`:
+a full disk, a file-size limit) is no fault of the input: `ingest_one` removes the input's shards and raises it.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from bootstap.data.robot.mcap_video import leading_loss, no_keyframe_reason
 from bootstap.data.core.sampling import clip_starts, cut_clip, estimate_fps
 from bootstap.data.store.shards import ShardWriter
 from bootstap.data.core.types import Clip, ClipSampling
+from model.files import WriteFailed
 
 log = logging.getLogger(__name__)
 
@@ -61,7 +63,7 @@ def _ingest_mcap(path: str, s: dict[str, Any], writer: ShardWriter, res: dict[st
     from bootstap.data.media.video_scan import RunCutter
 
     sampling = _sampling(s)
-    with open_recording(path) as mf:  # an MCAP file or a ROS bag
+    with open_recording(path, res["kind"]) as mf:  # an MCAP file or a ROS bag (a bag folder being recorded too)
         streams, skipped, built = discover(mf, s["topics"])
         res["skipped"] += [{"item": f"{path}:{t}", "reason": r} for t, r in skipped]
         if not streams:
@@ -88,6 +90,8 @@ def _ingest_mcap(path: str, s: dict[str, Any], writer: ShardWriter, res: dict[st
                     meta = {"source": path, "topic": st.topic, "schema": st.schema, "clock": idx.clock}
                     made["dur"] += _emit(writer, f"{_slug(st.topic)}_{made['n']:06d}", clip, meta, s["fps"])
                     made["n"] += 1
+                except WriteFailed:
+                    raise
                 except Exception as e:  # e.g. the resolution changes inside the clip
                     res["skipped"].append({"item": f"{st.name}@{sel.timestamps[0]:.3f}s", "reason": av_io.describe_error(e, 200)})
 
@@ -134,6 +138,8 @@ def _ingest_video(path: str, s: dict[str, Any], writer: ShardWriter, res: dict[s
             clip = cut_clip(frames, times[0], sampling, start_index=sel.start, source=path)
             state["dur"] += _emit(writer, f"video_{state['n']:06d}", clip, {"source": path, "topic": None}, s["fps"])
             state["n"] += 1
+        except WriteFailed:
+            raise
         except Exception as e:  # e.g. the frame size changes inside the clip
             res["skipped"].append({"item": f"{path}@{sel.timestamps[0]:.3f}s", "reason": av_io.describe_error(e, 200)})
 
@@ -190,7 +196,8 @@ def _decode_stream(path: str, sampling: ClipSampling, feed_for: Any) -> Any:
 
 
 def ingest_one(path: str, kind: str, out: str, settings: dict[str, Any]) -> dict[str, Any]:
-    """One input -> its shards; never raises (failures come back as status 'skipped')."""
+    """One input -> its shards. The input's failures come back as status 'skipped'; a shard that cannot be
+    written raises `WriteFailed` (after removing this input's shards)."""
     size, mtime_ns = remote.stat(path)
     res: dict[str, Any] = {"input": remote.abspath(path), "kind": kind, "size": size, "mtime_ns": mtime_ns,
                            "status": "done", "shards": [], "clips": 0, "duration_s": 0.0, "topics": {}, "skipped": []}
@@ -201,6 +208,11 @@ def ingest_one(path: str, kind: str, out: str, settings: dict[str, Any]) -> dict
     try:
         (_ingest_mcap if kind in ("mcap", "bag") else _ingest_video)(path, settings, writer, res)
         res["shards"] = writer.finish()
+    except WriteFailed:
+        writer.abort()
+        for sh in writer.written:
+            remote.remove(remote.join(out, sh["name"]))
+        raise
     except Exception as e:
         writer.abort()
         for sh in writer.written:

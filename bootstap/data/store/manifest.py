@@ -25,6 +25,7 @@ from typing import Any
 from bootstap.data.core.inputs import MANIFEST_NAME as MANIFEST
 from bootstap.data.core.inputs import paths_of
 from bootstap.data.core import remote
+from model.files import WriteFailed
 
 
 def is_manifest(path: str | os.PathLike) -> bool:
@@ -45,9 +46,18 @@ def stamp(manifest: dict[str, Any], prev: dict[str, Any] | None) -> dict[str, An
 
 
 def write_manifest(path: str | os.PathLike, manifest: dict[str, Any], prev: dict[str, Any] | None) -> dict[str, Any]:
-    """Stamp (`stamp`) and write atomically; returns what was written (the next call's `prev`)."""
+    """Stamp (`stamp`) and write atomically; returns what was written (the next call's `prev`). A write that
+    fails is `model.files.WriteFailed` naming the manifest; the previous manifest is left as it was."""
     out = stamp(manifest, prev)
-    remote.write_json(path, out, indent=1, sort_keys=True)  # a local temp + rename, or one PUT
+    try:
+        remote.write_json(path, out, indent=1, sort_keys=True)  # a local temp + rename, or one PUT
+    except OSError as e:
+        if not remote.is_url(path):  # a temp file whose clean-up failed too (closing it flushed into the same fault)
+            for tmp in Path(path).parent.glob(f".{Path(path).name}.*.tmp"):
+                tmp.unlink(missing_ok=True)
+        if isinstance(e, WriteFailed):
+            raise
+        raise WriteFailed(e.errno, f"could not write {path}: {e.strerror or e}") from None
     return out
 
 

@@ -24,7 +24,8 @@ as WebDataset does.
   identical to an uninterrupted run. Cost: re-reading (not decoding) that part of the epoch.
 
 Writing (`ShardWriter`): samples go to a temporary ``.NAME.tar.<random>.tmp`` (`model.files.AtomicFile`), renamed to
-``NAME.tar`` only when the shard is complete, so a crash never leaves a partial ``.tar``. An output URL
+``NAME.tar`` only when the shard is complete, so a crash never leaves a partial ``.tar``. A write that fails
+(a full disk, a file-size limit) is `model.files.WriteFailed` naming the shard, and its temporary file is gone. An output URL
 (``s3://bucket/prefix``) gets each shard as one complete upload (`remote.atomic_writer`); shards are read
 from URLs as streams (`remote.open_read`).
 """
@@ -49,6 +50,7 @@ from bootstap.data.core.partition import SlotSource
 from bootstap.data.store.shard_order import epoch_order, joined_order
 from bootstap.data.core.sampling import cut_clip
 from bootstap.data.core.types import Clip, ClipSampling, NoUsableData
+from model.files import WriteFailed
 
 log = logging.getLogger(__name__)
 
@@ -283,21 +285,35 @@ class ShardWriter:
         self._count = 0
 
     def add(self, key: str, members: dict[str, bytes]) -> None:
-        if self._tar is None:
-            self._open()
-        for ext, data in members.items():
-            info = tarfile.TarInfo(f"{key}.{ext}")
-            info.size, info.mode, info.mtime = len(data), 0o644, 0
-            self._tar.addfile(info, io.BytesIO(data))
+        try:
+            if self._tar is None:
+                self._open()
+            for ext, data in members.items():
+                info = tarfile.TarInfo(f"{key}.{ext}")
+                info.size, info.mode, info.mtime = len(data), 0o644, 0
+                self._tar.addfile(info, io.BytesIO(data))
+        except OSError as e:
+            raise self._failed(e) from None
         self._count += 1
         if self._count >= self.max_samples:
             self._close()
 
+    def _failed(self, e: OSError) -> WriteFailed:
+        """The shard in progress is dropped; the error names it (one line)."""
+        path = remote.join(self.out_dir, self._name)
+        self.abort()
+        if isinstance(e, WriteFailed):
+            return e
+        return WriteFailed(e.errno, f"could not write {path}: {e.strerror or e}")
+
     def _close(self) -> None:
         if self._tar is None:
             return
-        self._tar.close()
-        self._f.commit()
+        try:
+            self._tar.close()
+            self._f.commit()
+        except OSError as e:
+            raise self._failed(e) from None
         self.written.append({"name": self._name, "clips": self._count})
         self._tar = self._f = None
 
@@ -307,9 +323,14 @@ class ShardWriter:
 
     def abort(self) -> None:
         """Drop the shard in progress (its .tmp file)."""
-        if self._tar is not None:
-            try:
-                self._tar.close()
-            finally:
-                self._f.abort()
-            self._tar = self._f = None
+        if self._tar is None:
+            return
+        tar, f, self._tar, self._f = self._tar, self._f, None, None
+        try:
+            tar.close()  # closes nothing of the file object; may fail writing its end blocks, as the writes did
+        except OSError:
+            pass  # the shard is being dropped: the error that matters is the one that made us drop it
+        try:
+            f.abort()
+        except OSError:  # closing the file flushed its buffer into the same failing file system
+            Path(f.tmp).unlink(missing_ok=True)

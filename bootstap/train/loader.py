@@ -18,6 +18,15 @@ Skipped items: each batch carries its worker's running skip count and the skip e
 worker (e.g. `NoUsableData`) travels as an item and is raised again, unchanged, in the
 training process, so a user error stays one line.
 
+Stalls (`data.worker_timeout`, seconds; 0 = wait for ever): the training process waits at most that long for
+the next step. When a worker produces nothing for that long (blocked in a decoder, or in a read from storage
+that never answers), `next` raises `DataStall`, one line naming the worker and the input it last opened (each
+worker copies the path it opens, `bootstap.data.core.reading`, into shared memory the training process reads).
+The run stops (exit 2) rather than going on without that worker's input: its state is inside the blocked
+process, so skipping the input could not be resumed exactly. Nothing is saved after the stall; the checkpoints of
+the steps done stay, and rerunning the same command resumes from the last one. `close` then kills workers that
+did not stop (they ignore SIGTERM, below), so none is left blocked behind the run.
+
 Processes: workers are forked where the platform allows (they start in milliseconds and inherit
 the logging set-up), after OpenCV is set to one thread (a forked pool deadlocks); they ignore
 SIGTERM / SIGUSR1, which the training process handles (save, then shut the workers down).
@@ -39,12 +48,30 @@ from torch.utils.data import IterableDataset, get_worker_info
 from torchdata.stateful_dataloader import StatefulDataLoader
 
 from augment import AugmentConfig
+from bootstap.data.core import reading
 from bootstap.data.core.types import SkipLog
 from bootstap.train.batch_types import Batch
 from bootstap.train.batches import BatchMaker, Feed, check_num_workers
 from bootstap.train.train_config import DataConf
 
 log = logging.getLogger(__name__)
+
+SLOT_BYTES = 512  # per worker: the path it last opened (UTF-8, NUL-terminated, cut to fit)
+
+
+class DataStall(ValueError):
+    """A data worker produced nothing for `data.worker_timeout` seconds; one line naming it and its input. A
+    ValueError, which the CLI reports as a problem the user can fix: one line, exit 2."""
+
+
+def _write_slot(buf, worker: int, path: str) -> None:
+    data = path.encode("utf-8", "replace")[:SLOT_BYTES - 1] + b"\0"
+    buf[worker * SLOT_BYTES:worker * SLOT_BYTES + len(data)] = data
+
+
+def _read_slot(buf, worker: int) -> str:
+    raw = bytes(buf[worker * SLOT_BYTES:(worker + 1) * SLOT_BYTES])
+    return raw.split(b"\0", 1)[0].decode("utf-8", "replace")
 
 
 @dataclasses.dataclass
@@ -118,6 +145,7 @@ class StepDataset(IterableDataset):
         self.pending: dict | None = None  # a loaded state, applied when the worker builds its maker
         self.next_step: int | None = None
         self.reported: list[int] = []  # skip entries already sent, per skip log
+        self.reading = None  # shared bytes, SLOT_BYTES per worker: the path each worker last opened (WorkerFeed)
 
     def state_dict(self) -> dict:
         if self.maker is None:
@@ -140,6 +168,8 @@ class StepDataset(IterableDataset):
     def __iter__(self):
         info = get_worker_info()
         worker, count = (info.id, info.num_workers) if info is not None else (0, 1)
+        if self.reading is not None and info is not None:
+            reading.set_hook(lambda path: _write_slot(self.reading, worker, path))
         try:
             if self.maker is None:
                 self.maker = self.spec.build(worker)
@@ -196,11 +226,13 @@ def _context():
 class WorkerFeed:
     """`Feed`'s contract (`next(step)`, `state_dict`, `load_state_dict`, `close`) over N worker processes."""
 
-    def __init__(self, spec: MakerSpec, accum: int, num_workers: int, prefetch: int = 0):
+    def __init__(self, spec: MakerSpec, accum: int, num_workers: int, prefetch: int = 0, timeout: float = 0):
         if num_workers < 1:
             raise ValueError(f"WorkerFeed needs num_workers >= 1, got {num_workers}")
-        self.num_workers = num_workers
+        self.num_workers, self.timeout, self.rank, self.world = num_workers, float(timeout), spec.rank, spec.world
         self.dataset = StepDataset(spec, accum)
+        context = _context()
+        self.dataset.reading = (context or multiprocessing.get_context()).RawArray("c", num_workers * SLOT_BYTES)
         # the loader draws its base seed from this generator, not from the global torch RNG (which
         # a resumed run restores from its checkpoint: a draw there would change the training stream)
         gen = torch.Generator().manual_seed(spec.seed * 1000 + spec.rank)
@@ -208,8 +240,8 @@ class WorkerFeed:
             warnings.filterwarnings("ignore", message=".*set_vital.*")
             self.loader = StatefulDataLoader(self.dataset, batch_size=None, num_workers=num_workers,
                                              collate_fn=_as_is, prefetch_factor=max(1, prefetch),
-                                             snapshot_every_n_steps=1, multiprocessing_context=_context(),
-                                             worker_init_fn=_init_worker, generator=gen)
+                                             snapshot_every_n_steps=1, multiprocessing_context=context,
+                                             worker_init_fn=_init_worker, generator=gen, timeout=self.timeout)
         self._it = None
         self.next_step: int | None = None
         self.worker_skipped = [0] * num_workers
@@ -253,7 +285,12 @@ class WorkerFeed:
             self._start(step)
         if step != self.next_step:
             raise RuntimeError(f"WorkerFeed: asked for step {step}, the next one is {self.next_step}")
-        item = next(self._it)
+        try:
+            item = next(self._it)
+        except RuntimeError as e:  # the loader's own words for an expired `timeout`
+            if self.timeout and str(e).startswith("DataLoader timed out"):
+                raise self._stall(step) from None
+            raise
         if isinstance(item, WorkerFailure):
             log.debug("data worker %d failed:\n%s", item.worker, item.trace)
             item.error.add_note(f"(in data worker {item.worker}; its traceback:\n{item.trace})")
@@ -268,12 +305,29 @@ class WorkerFeed:
         self.next_step += 1
         return item.micro, sum(self.worker_skipped)
 
+    def _stall(self, step: int) -> DataStall:
+        worker = (step - self.dataset.start) % self.num_workers  # worker w makes the steps start + w + kN
+        path = _read_slot(self.dataset.reading, worker)
+        who = f"data worker {worker}" + (f" of rank {self.rank}" if self.world > 1 else "")
+        what = f"last opened {path}" if path else "it has opened no input yet"
+        t = f"{self.timeout:g}"
+        log.debug("%s stalled at step %d", who, step)
+        return DataStall(f"{who} produced nothing for {t} s (data.worker_timeout={t}; {what}); stopping; the last "
+                         "checkpoint is kept: fix or remove that input, or raise data.worker_timeout, and rerun the same "
+                         "command to resume")
+
     def close(self) -> None:
         if self._it is None or self._final is not None:
             return
         self._final = self.state_dict()
-        self._it._shutdown_workers()
+        workers = list(getattr(self._it, "_workers", []))
+        self._it._shutdown_workers()  # asks each worker to stop and waits a few seconds; then SIGTERM
         self._it = None
+        for w in workers:  # a worker blocked in a read ignores both (it ignores SIGTERM: `_init_worker`)
+            if w.is_alive():
+                log.debug("data worker pid %d did not stop; killing it", w.pid)
+                w.kill()
+                w.join(5)
 
 
 def build_feed(d: DataConf, aug: AugmentConfig, image_size: tuple[int, int], n_real: int, n_syn: int, seed: int,
@@ -282,7 +336,7 @@ def build_feed(d: DataConf, aug: AugmentConfig, image_size: tuple[int, int], n_r
     if d.num_workers == 0:
         return Feed(BatchMaker(d, aug, image_size, n_real, n_syn, seed, rank, world), accum, d.prefetch)
     spec = MakerSpec(d, aug, tuple(image_size), n_real, n_syn, seed, rank, world)
-    return WorkerFeed(spec, accum, d.num_workers, d.prefetch)
+    return WorkerFeed(spec, accum, d.num_workers, d.prefetch, d.worker_timeout)
 
 
-__all__ = ["MakerSpec", "StepDataset", "WorkerFeed", "build_feed"]
+__all__ = ["DataStall", "MakerSpec", "StepDataset", "WorkerFeed", "build_feed"]

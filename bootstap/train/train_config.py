@@ -68,6 +68,11 @@ class DataConf:
     # reads its own share of the inputs and prepares max(1, prefetch) steps ahead; a checkpoint resumes only
     # with the same value (the data split depends on it)
     num_workers: int = 0
+    # seconds the training process waits for a data worker's next step (data.num_workers > 0; 0 = for ever): a worker
+    # that produces nothing for that long (a read that never returns) stops the run with exit 2 and one line naming
+    # it and the input it last opened; the checkpoints stay, rerun to resume. Generous, since a worker's first step
+    # also scans its inputs. With num_workers=0 a blocked read is not interrupted (object reads end by data.storage)
+    worker_timeout: float = 600.0
     seed: int = 0
     generator: Dict[str, Any] = field(default_factory=dict)  # SyntheticConfig overrides
     # synthetic-stream curriculum: [{until: STEP, <SyntheticConfig overrides, e.g. length, motion_scale>}, ...];
@@ -218,6 +223,8 @@ def validate(cfg: TrainConf, world_size: int = 1) -> None:
                           "data.real has none (set data.refresh_every=0)")
     if d.num_workers < 0:
         raise ConfigError(f"data.num_workers must be >= 0, got {d.num_workers}")
+    if d.worker_timeout < 0:
+        raise ConfigError(f"data.worker_timeout must be >= 0 (0 = off), got {d.worker_timeout:g}")
     if d.num_queries < 1:
         raise ConfigError(f"data.num_queries must be >= 1, got {d.num_queries}")
     n_points = d.generator.get("num_points")

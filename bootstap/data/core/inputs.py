@@ -14,6 +14,8 @@ shard written by `bootstap ingest`), ``mcap`` (an MCAP log), ``bag`` (a ROS 1 ``
 * A folder is searched recursively: tar shards, MCAP logs, bags and video files in it are inputs of
   their kinds, and every folder that holds images is one ``frames`` input. A ROS 2 bag folder is
   one ``bag`` input (its files are not searched). Symlinked folders are not followed (no loops).
+  A FIFO, socket or device file (a folder's or given by name) is left out with one line, unopened
+  (`special_file`: opening a FIFO nobody writes to blocks for ever).
   A folder made by `bootstap ingest` (one holding ``manifest.json``) gives
   its manifest as its ``shards`` input instead of its tar files (the manifest lists the complete
   shards, and a source re-reading it sees new ones: `manifest.py`, ``data.refresh_every``).
@@ -33,6 +35,7 @@ import glob
 import logging
 import os
 import re
+import stat
 from pathlib import Path
 from typing import Iterable, Sequence
 
@@ -148,6 +151,26 @@ def broken_link(path: str) -> str | None:
     return None
 
 
+_SPECIAL = ((stat.S_ISFIFO, "a FIFO (named pipe)"), (stat.S_ISSOCK, "a socket"), (stat.S_ISCHR, "a character device"),
+            (stat.S_ISBLK, "a block device"))
+
+
+def special_file(path: str) -> str | None:
+    """Why a local path is no regular file (a FIFO, a socket, a device), or None. Opening a FIFO that nobody
+    writes to blocks for ever, and a signal cannot end it (Python retries the interrupted open): such paths are
+    left out at scan time, before any reader touches them."""
+    if remote.is_url(path):
+        return None
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return None  # a missing file or a link that leads nowhere: `broken_link` and the readers say so
+    for test, what in _SPECIAL:
+        if test(mode):
+            return f"is {what}, not a regular file"
+    return None
+
+
 def _walk(folder: str, broken: list[tuple[str, str]] | None = None) -> list[Input]:
     """The inputs under a folder; links that lead nowhere go to `broken` as (path, reason), not into the list."""
     found: list[Input] = []
@@ -169,7 +192,7 @@ def _walk(folder: str, broken: list[tuple[str, str]] | None = None) -> list[Inpu
             kind = ("shards" if ext in SHARD_EXTS else "mcap" if ext in MCAP_EXTS else "bag" if ext in BAG_EXTS
                     else "video" if ext in VIDEO_EXTS else None)
             path = os.path.join(root, name)
-            why = broken_link(path) if kind else None
+            why = (broken_link(path) or special_file(path)) if kind else None
             if why:
                 if broken is not None:
                     broken.append((path, why))
@@ -193,7 +216,14 @@ def classify_one(spec: str | os.PathLike, kinds: Sequence[str] = KINDS, what: st
         found: list[Input] = []
         broken: list[tuple[str, str]] = []
         for hit in hits:
-            found += _walk(hit, broken) if remote.isdir(hit) else [Input(sniff(hit), hit)]
+            if remote.isdir(hit):
+                found += _walk(hit, broken)
+            elif special_file(hit):  # never opened (sniff would block on a FIFO)
+                broken.append((hit, special_file(hit)))
+            else:
+                found.append(Input(sniff(hit), hit))
+        if not found and broken and len(hits) == 1 and not remote.isdir(hits[0]):
+            raise InputError(what, *broken[0])
         for path, why in broken:
             if skipped is not None:
                 skipped.append(InputError(what, path, why))
@@ -270,5 +300,5 @@ def paths_of(specs: Iterable[str | os.PathLike], kinds: Sequence[str], on_missin
 
 
 __all__ = ["Input", "InputError", "KINDS", "MCAP_EXTS", "VIDEO_EXTS", "IMAGE_EXTS", "SHARD_EXTS", "BAG_EXTS", "MCAP_MAGIC",
-           "expand_braces", "expand", "is_bag_dir", "is_bag_folder", "sniff", "classify", "classify_lenient",
+           "expand_braces", "expand", "is_bag_dir", "is_bag_folder", "special_file", "sniff", "classify", "classify_lenient",
            "classify_one", "by_kind", "paths_of"]

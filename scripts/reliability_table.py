@@ -50,6 +50,10 @@ damage seen when the input is opened (a cut file, leading P-frames) must be said
 `track` keeps frame t of the input as frame t: an undecodable frame shows the last good frame before it
 (`held_frames` in tracks.json, `held` in tracks.npz) and its points are marked not visible; frames after a
 file's last good one are not made up, and frames before a video topic's first keyframe are not tracked.
+A camera topic whose frame size changes mid-log (a camera reconfigured) is cut at the change, not resized
+(`bootstap/data/robot/frame_sizes.py`): each part of one size is a segment of its own, no clip spans a
+change, and `inspect`, `ingest` and `train` say the change once per topic with its frame index and time;
+`track` tracks the frames before the first change and says so.
 `-`: the command does not take that input. A cell marked `✗ now: ...` is what this checkout did instead
 when the table was generated (`tests/test_corpus.py` fails there). Regenerate with
 `python scripts/reliability_table.py`; `--check` compares a fresh run with this file.

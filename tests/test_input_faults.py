@@ -117,3 +117,95 @@ def test_track_on_a_truncated_faststart_mp4_says_how_many_frames_decoded(tmp_pat
     assert len(said) == 1 and f"decoded {decoded} of 64 frames" in said[0], res.stdout + res.stderr
     meta = json.loads((tmp_path / "t" / "tracks.json").read_text())
     assert meta["frames"] == decoded and meta["decoded_frames"] == decoded and meta["claimed_frames"] == 64
+
+
+# ------------------------------------------------------------------ a camera topic whose image size changes
+AT = 10  # the first frame of the new size
+
+
+def _resizing_log(path: Path, kind: str = "raw", n: int = 24) -> Path:
+    """/cam/a: frames 0-9 at 48x32, frames 10-23 at 32x24 (0.1 s apart); raw rgb8 or JPEG."""
+    from corpus import ros2_log
+    from media_files import jpeg, raw_fields
+
+    def frame(i):
+        img = pattern(32, 48, i) if i < AT else pattern(24, 32, i)
+        return ("raw", raw_fields(img, "rgb8")) if kind == "raw" else ("compressed", {"format": "jpeg", "data": jpeg(img)})
+
+    return ros2_log(path, {"/cam/a": [frame(i) for i in range(n)]})
+
+
+def _change_text() -> str:
+    from media_files import T0
+
+    return f"frame size changes at frame {AT} (t={T0 / 1e9 + AT / 10:.3f} s) from 48x32 to 32x24"
+
+
+@pytest.mark.parametrize("kind", ["raw", "jpeg"])
+def test_ingest_cuts_a_topic_at_a_size_change_and_says_so_once(tmp_path, kind):
+    from media_files import T0
+
+    from bootstap.data.intake.ingest import main as ingest
+    from bootstap.data.store.shards import iter_samples
+
+    log = _resizing_log(tmp_path / "resize.mcap", kind)
+    out = tmp_path / "shards"
+    assert ingest([str(log), "--out", str(out), "--clip-len", "6", "--workers", "1"]) == 0
+    m = read_manifest(out / "manifest.json")
+    said = [s for s in m["skipped"] if "size" in s["reason"]]
+    assert len(said) == 1 and said[0]["item"] == f"{log}:/cam/a" and _change_text() in said[0]["reason"], m["skipped"]
+    topic = m["inputs"][str(log)]["topics"]["/cam/a"]
+    assert topic["size_changes"] == [{"frame": AT, "time_s": T0 / 1e9 + AT / 10, "from": "48x32", "to": "32x24"}]
+    metas = sorted((json.loads(s["json"]) for sh in m["shards"] for s in iter_samples(str(out / sh["name"]))),
+                   key=lambda r: r["start"])
+    # cut: the segment before the change gives clip 0-5; the one after starts at the change (10-15, 16-21)
+    starts = [round((r["start"] - T0 / 1e9) * 10) for r in metas]
+    assert starts == [0, AT, AT + 6] and [(r["width"], r["height"]) for r in metas] == [(48, 32), (32, 24), (32, 24)]
+
+
+def test_training_clips_never_span_a_size_change(tmp_path):
+    from bootstap.data.core.types import ClipSampling
+    from bootstap.data.robot.mcap_source import McapClipSource
+
+    log = _resizing_log(tmp_path / "resize.mcap")
+    fixed = McapClipSource([str(log)], sampling=ClipSampling(length=6, random_start=False))
+    it = iter(fixed)
+    starts = sorted(round(float(next(it).timestamps[0] - _t0()) * 10) for _ in range(3))
+    assert starts == [0, AT, AT + 6]
+    src = McapClipSource([str(log)], sampling=ClipSampling(length=6, random_start=True), seed=3)
+    it = iter(src)
+    clips = [next(it) for _ in range(30)]
+    sizes = {c.frames.shape[1:3] for c in clips}
+    assert sizes == {(32, 48), (24, 32)}  # both segments are drawn from
+    for c in clips:  # no clip holds frames from both sides of the change
+        idx = np.round((c.timestamps - _t0()) * 10).astype(int)
+        assert idx.max() < AT or idx.min() >= AT, idx
+    items = src.skips.items
+    assert len(items) == 1 and _change_text() in items[0]["reason"], items
+
+
+def _t0() -> float:
+    from media_files import T0
+
+    return T0 / 1e9
+
+
+def test_track_stops_at_a_size_change_and_says_where(tmp_path):
+    log = _resizing_log(tmp_path / "resize.mcap")
+    res = run_cli(["track", str(log), "--grid", "2", "--out", str(tmp_path / "t")], cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-2000:]  # was: 'error: all input arrays must have the same shape'
+    said = [line for line in res.stdout.splitlines() if "frame size changes" in line]
+    assert len(said) == 1 and _change_text() in said[0] and f"tracking frames 0-{AT - 1}" in said[0], res.stdout
+    meta = json.loads((tmp_path / "t" / "tracks.json").read_text())
+    assert meta["frames"] == AT and meta["size_hw"] == [32, 48]
+
+
+def test_inspect_lists_a_size_change(tmp_path, capsys):
+    from bootstap.data.intake.inspect import main as inspect
+
+    log = _resizing_log(tmp_path / "resize.mcap")
+    assert inspect([str(log), "--json"]) == 0
+    (row,) = json.loads(capsys.readouterr().out)["camera_topics"]
+    assert row["size_changes"] == [{"frame": AT, "time_s": _t0() + AT / 10, "from": "48x32", "to": "32x24"}]
+    assert inspect([str(log)]) == 0
+    assert f"/cam/a: {_change_text()}" in capsys.readouterr().out

@@ -58,6 +58,7 @@ def _emit(writer: ShardWriter, key: str, clip: Clip, meta: dict[str, Any], fps: 
 
 
 def _ingest_mcap(path: str, s: dict[str, Any], writer: ShardWriter, res: dict[str, Any]) -> None:
+    from bootstap.data.robot.frame_sizes import describe, segments, size_changes
     from bootstap.data.robot.mcap_reader import build_indexes, discover, read_frames
     from bootstap.data.robot.recording import open_recording
     from bootstap.data.media.video_scan import RunCutter
@@ -74,7 +75,11 @@ def _ingest_mcap(path: str, s: dict[str, Any], writer: ShardWriter, res: dict[st
             res["damage"] = mf.damage
         for st in streams:
             idx = indexes.get(st.topic)
-            has_clip = bool(idx is not None and clip_starts(idx.timestamps, sampling))
+            segs = segments(idx) if idx is not None else []  # one size each: a size change cuts the topic
+            changes = size_changes(idx)
+            has_clip = any(clip_starts(idx.timestamps[a:b], sampling) for a, b in segs)
+            if changes:  # said once; no clip spans a change (frame_sizes.py: cut, not resize)
+                res["skipped"].append({"item": st.name, "reason": f"{describe(changes)}: clips are cut at the change"})
             if not has_clip:
                 res["skipped"].append({"item": st.name, "reason": no_keyframe_reason(idx) or f"too short for a "
                                        f"{sampling.length}-frame clip ({len(idx) if idx else 0} frames)"})
@@ -84,9 +89,9 @@ def _ingest_mcap(path: str, s: dict[str, Any], writer: ShardWriter, res: dict[st
             bad: dict[int, str] = {}  # message ordinal -> why it did not decode (one bad frame costs that frame)
             made = {"n": 0, "dur": 0.0}
 
-            def emit(sel: Any, frames: dict[int, np.ndarray], st=st, idx=idx, made=made) -> None:
+            def emit(sel: Any, frames: dict[int, np.ndarray], ts: np.ndarray, st=st, idx=idx, made=made) -> None:
                 try:
-                    clip = cut_clip(frames, idx.timestamps, sampling, start_index=sel.start, source=st.name)
+                    clip = cut_clip(frames, ts, sampling, start_index=sel.start, source=st.name)
                     meta = {"source": path, "topic": st.topic, "schema": st.schema, "clock": idx.clock}
                     made["dur"] += _emit(writer, f"{_slug(st.topic)}_{made['n']:06d}", clip, meta, s["fps"])
                     made["n"] += 1
@@ -96,7 +101,9 @@ def _ingest_mcap(path: str, s: dict[str, Any], writer: ShardWriter, res: dict[st
                     res["skipped"].append({"item": f"{st.name}@{sel.timestamps[0]:.3f}s", "reason": av_io.describe_error(e, 200)})
 
             if has_clip:  # clips from the runs of good consecutive frames (`video_scan.RunCutter`, as for videos)
-                cutter = RunCutter(idx.timestamps, sampling, emit)
+                cutters = [RunCutter(idx.timestamps[a:b], sampling, lambda sel, fr, ts=idx.timestamps[a:b]: emit(sel, fr, ts))
+                           for a, b in segs]  # frame j of segment k is cutters[k]'s frame j - a
+                seg_lo = np.array([a for a, _ in segs])
                 for lo in range(0, len(idx), BATCH_FRAMES):
                     chunk = range(lo, min(lo + BATCH_FRAMES, len(idx)))
                     try:
@@ -108,11 +115,12 @@ def _ingest_mcap(path: str, s: dict[str, Any], writer: ShardWriter, res: dict[st
                         continue
                     for j in chunk:
                         if int(idx.order[j]) in frames:
-                            cutter.feed(j, frames[int(idx.order[j])])
+                            k = int(np.searchsorted(seg_lo, j, side="right")) - 1
+                            cutters[k].feed(j - segs[k][0], frames[int(idx.order[j])])
             n_clips, dur = made["n"], made["dur"]
             res["topics"][st.topic] = {"schema": st.schema, "encoding": st.encoding, "frames": len(idx) if idx else 0,
                                        "clips": n_clips, "duration_s": round(dur, 6), "clock": idx.clock if idx else None,
-                                       "bad_frames": sorted(bad)}
+                                       "bad_frames": sorted(bad), **({"size_changes": changes} if changes else {})}
             if bad:
                 first = min(bad)
                 res["skipped"].append({"item": st.name, "reason": f"{len(bad)} undecodable frame(s) dropped "

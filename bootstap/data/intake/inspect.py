@@ -4,7 +4,7 @@ MCAP and bags (ROS 1 .bag, ROS 2 .db3 or bag folder; the same columns): per came
 schema, message encoding, pixel encoding/format, message count, frame size, rate (median spacing
 of the chosen clock), time span and which clock was used; topics that cannot be used (depth,
 unsupported, or whose first frames do not decode) with the reason; and any damage (truncated
-recording). Video: codec, size, fps, frames, duration. The frame count of a video is the number
+recording), and where a topic's frame size changes (frame index and time; `frame_sizes.py`). Video: codec, size, fps, frames, duration. The frame count of a video is the number
 of frames that really decode: files up to 128 MB are decoded in full (`video_scan.decode_summary`;
 a truncated or damaged file shows "24 (claims 64)" and a line on the damage); larger files show
 the container's claim and say that they were not decoded. A missing or unreadable file prints one
@@ -28,6 +28,7 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 def describe_recording(path: str, kind: str = "mcap") -> dict[str, Any]:
     """The JSON of an MCAP file (kind 'mcap') or a ROS bag ('bag'); both have the same topic fields."""
+    from bootstap.data.robot.frame_sizes import size_changes
     from bootstap.data.robot.mcap_reader import build_indexes, discover, read_frames
     from bootstap.data.robot.recording import header_of, open_recording
 
@@ -51,6 +52,9 @@ def describe_recording(path: str, kind: str = "mcap") -> dict[str, Any]:
                 fps = estimate_fps(ts)
                 row.update(fps=round(fps, 3) if fps else None, start_s=float(ts[0]), end_s=float(ts[-1]),
                            duration_s=round(float(ts[-1] - ts[0]), 6), clock=idx.clock)
+                changes = size_changes(idx)
+                if changes:
+                    row["size_changes"] = changes
                 if not row["width"]:
                     try:
                         img = next(iter(read_frames(mf, idx, [int(idx.order[0])]).values()))
@@ -142,6 +146,11 @@ def render(d: dict[str, Any]) -> str:
             ("start_s", "start [s]"), ("clock", "clock")]))
     else:
         lines.append("no usable camera topics")
+    from bootstap.data.robot.frame_sizes import describe
+
+    for r in d["camera_topics"]:
+        if r.get("size_changes"):
+            lines.append(f"{r['topic']}: {describe(r['size_changes'])} (clips are cut at the change)")
     for u in d["unusable_topics"]:
         lines.append(f"skipped {u['topic']}: {u['reason']}")
     if d["other_topics"]:

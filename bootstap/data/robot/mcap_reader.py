@@ -13,6 +13,8 @@ Reading follows docs/mcap.md §4 and §8:
 * Frame time (§3): the capture stamp (header.stamp / foxglove timestamp) when it is *sane*,
   else publish_time when it differs from log_time and is sane, else log_time. `clock_is_sane`
   defines "sane". Frames are then sorted by that time with duplicate stamps dropped.
+* Each message's frame size is indexed too, where known without decoding (`frame_sizes`: a size change
+  mid-topic splits it into segments that clips do not span).
 * Depth streams (16UC1/32FC1/compressedDepth encodings, or "depth" in the topic or frame id)
   and undecodable streams are reported with a reason instead of read.
 """
@@ -33,6 +35,7 @@ from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
 from bootstap.data.core import remote
 from bootstap.data.robot.mcap_messages import CameraMessage, camera_kind, camera_message, make_decoder, unsupported_reason
+from bootstap.data.robot.frame_sizes import message_size
 from bootstap.data.robot.mcap_video import PacketDecoder, codec_name, is_keyframe
 from bootstap.data.core.sampling import order_frames
 
@@ -109,6 +112,7 @@ class StreamIndex:
     order: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int64))  # ordinals sorted by time
     timestamps: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))  # float64 s, of `order`
     damage: str | None = None
+    sizes: np.ndarray | None = None  # int [N, 2]: (width, height) per message, 0 where not known (`frame_sizes`)
 
     def finalize(self) -> "StreamIndex":
         times, self.clock = choose_clock(self.stamp_ns, self.publish_ns, self.log_ns)
@@ -267,7 +271,7 @@ def _accumulate(mf: McapFile, topics: set[str] | None) -> tuple[dict[str, dict],
                 if why:
                     bad[topic] = why
                     continue
-                a = acc[topic] = {"schema": schema, "channel": channel, "first": None, "log": [], "pub": [], "stamp": [], "key": []}
+                a = acc[topic] = {"schema": schema, "channel": channel, "first": None, "log": [], "pub": [], "stamp": [], "key": [], "size": []}
             try:
                 cm = mf.decode(schema, channel, msg.data)
             except Exception as e:  # one bad message: leave it out
@@ -281,6 +285,7 @@ def _accumulate(mf: McapFile, topics: set[str] | None) -> tuple[dict[str, dict],
             a["pub"].append(msg.publish_time)
             a["stamp"].append(cm.stamp_ns)
             a["key"].append(is_keyframe(cm.data, cm.fmt) if cm.kind == "video" else True)
+            a["size"].append(message_size(cm))
     except Exception as e:  # indexed read broke part-way: keep what came before
         mf.damage = f"stopped at damaged data ({type(e).__name__}: {e})"[:200]
     return acc, sorted(bad.items())
@@ -289,7 +294,8 @@ def _accumulate(mf: McapFile, topics: set[str] | None) -> tuple[dict[str, dict],
 def _index_from(mf: McapFile, a: dict) -> StreamIndex:
     i64 = lambda k: np.asarray(a[k], dtype=np.int64)  # noqa: E731
     idx = StreamIndex(_info(mf, a["schema"], a["channel"], a["first"]), i64("log"), i64("pub"), i64("stamp"),
-                      np.asarray(a["key"], dtype=bool), damage=mf.damage)
+                      np.asarray(a["key"], dtype=bool), damage=mf.damage,
+                      sizes=np.asarray(a["size"], dtype=np.int64).reshape(-1, 2))
     return idx.finalize()
 
 

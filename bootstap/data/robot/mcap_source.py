@@ -11,6 +11,8 @@ MCAP files and ROS bags (`recording.open_recording` picks the backend per input)
   generator seeded by (seed, epoch, stream, k, repeat), so any item can be rebuilt on demand.
 * Resume: the state is (epoch, position in the epoch's item list); `load_state_dict` makes the
   next clips identical to an uninterrupted run without re-reading anything.
+* A topic whose frame size changes is cut at each change (`frame_sizes.py`): clips are drawn within one
+  segment of one size, never across a change, and the change is said once per stream (in `self.skips`).
 * Bad inputs (not MCAP, damaged, depth, unsupported encodings, undecodable clips) go to
   `self.skips` with one warning line each; a source with no usable stream raises ValueError
   when first iterated; an epoch that yields no clip at all raises too, instead of spinning.
@@ -26,6 +28,7 @@ import numpy as np
 
 from bootstap.data.core.inputs import paths_of
 from bootstap.data.robot.mcap_reader import McapFile, StreamIndex, StreamInfo, build_indexes, discover, read_frames
+from bootstap.data.robot.frame_sizes import describe, segments, size_changes
 from bootstap.data.robot.mcap_video import leading_loss, no_keyframe_reason
 from bootstap.data.robot.recording import RECORDING_KINDS, open_recording
 from bootstap.data.core.partition import SlotSource
@@ -99,7 +102,8 @@ class McapClipSource(SlotSource):
     def _index(self, mine: list[int], built: dict[tuple[str, str], StreamIndex]) -> None:
         """Timestamps and clip starts of the given streams (unusable ones are skipped)."""
         self.indexes: dict[int, StreamIndex] = {}
-        self.starts: dict[int, list[int]] = {}
+        self.starts: dict[int, list[int]] = {}  # stream -> clip start frames (fixed starts)
+        self.spans: dict[int, list[tuple[int, int]]] = {}  # stream -> the [lo, hi) segment of each start
         for path in sorted({self.streams[i].path for i in mine}):
             ids = [i for i in mine if self.streams[i].path == path]
             todo = [self.streams[i].topic for i in ids if (path, self.streams[i].topic) not in built]
@@ -116,12 +120,19 @@ class McapClipSource(SlotSource):
                 lead = leading_loss(idx)
                 if lead:  # a recording that starts inside a group of pictures: say what is lost
                     self.skips.skip(s.name, lead)
-                starts = clip_starts(idx.timestamps, self.sampling)
+                changes = size_changes(idx)
+                if changes:  # cut, not resize: clips come from one segment of one size each
+                    self.skips.skip(s.name, f"{describe(changes)}: clips are cut at the change")
+                starts, spans = [], []
+                for lo, hi in segments(idx):
+                    got = clip_starts(idx.timestamps[lo:hi], self.sampling)
+                    starts += [lo + k for k in got]
+                    spans += [(lo, hi)] * len(got)
                 if not starts:
                     self.skips.skip(s.name, no_keyframe_reason(idx) or f"too short: {len(idx)} frames over "
                                             f"{_span(idx):.2f}s for a {self.sampling.length}-frame clip")
                     continue
-                self.indexes[i], self.starts[i] = idx, starts
+                self.indexes[i], self.starts[i], self.spans[i] = idx, starts, spans
 
     # ---- epochs ----
     def _items(self, epoch: int) -> list[tuple[int, int, int]]:
@@ -141,16 +152,18 @@ class McapClipSource(SlotSource):
         i, k, rep = item
         s, idx = self.streams[i], self.indexes[i]
         rng = np.random.default_rng([self.seed, epoch, i, k, rep])
-        start = None if self.sampling.random_start else self.starts[i][k]
+        lo, hi = self.spans[i][k]  # the whole stream, unless its frame size changes
+        ts = idx.timestamps[lo:hi]
+        start = None if self.sampling.random_start else self.starts[i][k] - lo
         where = s.name
         try:
-            sel = select_indices(idx.timestamps, self.sampling, rng, start)
+            sel = select_indices(ts, self.sampling, rng, start)
             if sel is None:
                 raise ValueError("stream too short for a clip")
             where = f"{s.name}@{sel.timestamps[0]:.3f}s"
-            frames = read_frames(self._file(s.path), idx, idx.order[sel.indices])
-            get = lambda j: frames[int(idx.order[j])]  # noqa: E731
-            return cut_clip(get, idx.timestamps, self.sampling, start_index=sel.start, source=s.name)
+            frames = read_frames(self._file(s.path), idx, idx.order[lo + sel.indices])
+            get = lambda j: frames[int(idx.order[lo + j])]  # noqa: E731
+            return cut_clip(get, ts, self.sampling, start_index=sel.start, source=s.name)
         except Exception as e:
             self.skips.skip(where, f"{type(e).__name__}: {e}"[:200])
             return None

@@ -10,7 +10,10 @@ that order. `times` holds, per frame, `log_time_ns` (when the recorder logged it
 topic of the file shares, for joining tracks with the robot's other topics), `publish_time_ns`, and
 `stamp_ns` (header.stamp / foxglove timestamp; 0 where a message has none), all int64 ns.
 Every failure is a ValueError with one line naming the file (no such topic, several camera
-topics and none chosen, depth or undecodable topic, frame size changing within the topic).
+topics and none chosen, depth or undecodable topic). A topic whose frame size changes is tracked up to
+the first change (`frame_sizes.py`: cut, not resize; `frames` counts that segment), with a note saying
+at which frame and time it changed; for video packets, whose size shows only once decoded, the cut is
+made where the decoded size first differs.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from bootstap.data.robot.frame_sizes import describe as describe_changes, segments, size_changes
 from bootstap.data.robot.mcap_reader import StreamIndex, build_indexes, discover, match_topics, read_frames
 from bootstap.data.robot.mcap_video import leading_loss
 from bootstap.data.robot.recording import open_recording
@@ -38,6 +42,8 @@ class McapTopic:
         try:
             self.index = self._select(topic)
             self.topic = self.index.info.topic
+            self.changes = size_changes(self.index)
+            self.end = segments(self.index)[0][1]  # frames up to the first size change
             self.width, self.height = self.index.info.width, self.index.info.height
             if not self.width:  # compressed images and video packets: the size is in the pixels
                 errors: dict[int, str] = {}
@@ -84,7 +90,7 @@ class McapTopic:
 
     @property
     def frames(self) -> int:
-        return len(self.index)
+        return self.end
 
     @property
     def fps(self) -> float | None:
@@ -96,24 +102,28 @@ class McapTopic:
 
     def read(self, max_frames: int | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """(RGB uint8 [T, H, W, 3] in time order, {'log_time_ns', 'publish_time_ns', 'stamp_ns': int64 [T]})."""
-        order = self.index.order[:max_frames] if max_frames is not None else self.index.order
+        order = self.index.order[: self.end if max_frames is None else min(self.end, max_frames)]
         errors: dict[int, str] = {}
         try:
             got = read_frames(self._mf, self.index, order, on_error=lambda o, e: errors.setdefault(int(o), str(e)))
         except ValueError as e:
             raise ValueError(f"{self.path}: topic {self.topic}: {e}") from None
+        changes = self.changes
+        sizes = [(t, got[int(o)].shape[:2]) for t, o in enumerate(order) if int(o) in got]
+        late = next(((t, hw) for t, hw in sizes if hw != sizes[0][1]), None)
+        if late is not None:  # a size seen only in the decoded pixels (video packets)
+            (t, (h, w)), (h0, w0) = late, sizes[0][1]
+            changes = [{"frame": t, "time_s": float(self.index.timestamps[t]), "from": f"{w0}x{h0}", "to": f"{w}x{h}"}]
+            order = order[:t]
+        cut = f"{describe_changes(changes)}: tracking frames 0-{len(order) - 1}, before the change" if changes else None
         why = {t: f"message {int(o)}: {errors.get(int(o), 'not read')}" for t, o in enumerate(order) if int(o) not in got}
         if len(why) == len(order):
             raise ValueError(f"{self.path}: topic {self.topic}: no frame decodes ({why[0]})")
         stack, self.held = hold_gaps({t: got[int(o)] for t, o in enumerate(order) if int(o) in got}, len(order))
-        notes = [leading_loss(self.index)] + ([held_note(self.held, why)] if why else [])  # frame t stays frame t
+        notes = [leading_loss(self.index)] + ([held_note(self.held, why)] if why else []) + [cut]  # frame t stays frame t
         if any(notes):
             self.note = f"{self.path}: topic {self.topic}: " + "; ".join(n for n in notes if n)
         frames = list(stack)
-        sizes = {f.shape[:2] for f in frames}
-        if len(sizes) > 1:
-            raise ValueError(f"{self.path}: topic {self.topic}: the frame size changes within the topic "
-                             f"({', '.join(f'{w}x{h}' for h, w in sorted(sizes))})")
         times = {"log_time_ns": self.index.log_ns[order], "publish_time_ns": self.index.publish_ns[order],
                  "stamp_ns": self.index.stamp_ns[order]}
         return np.stack(frames), {k: np.asarray(v, np.int64) for k, v in times.items()}

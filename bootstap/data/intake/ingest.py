@@ -67,7 +67,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="--watch: a file must keep its size and mtime this long (default: one poll)")
     p.add_argument("--max-polls", type=int, default=None, help="--watch: stop after this many scans (default: never)")
     p.add_argument("--crashed-after", type=float, default=180.0, metavar="SECONDS",
-                   help="--watch: an MCAP without its footer that has not changed for this long is a crashed "
+                   help="--watch: an MCAP without its footer, or a ROS 2 bag not closed (no metadata.yaml, a -wal "
+                        "beside its .db3, a write lock held), that has not changed for this long is a crashed "
                         "recording: ingest what it holds (default 180)")
     return p
 

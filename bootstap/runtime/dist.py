@@ -46,10 +46,27 @@ def init(backend: str = "auto", device_type: str = "cpu", timeout_min: int = 30)
             os.environ.setdefault("MASTER_PORT", "29500")
         os.environ.setdefault("RANK", str(info.rank))
         os.environ.setdefault("WORLD_SIZE", str(info.world_size))
-        dist.init_process_group(backend, timeout=datetime.timedelta(minutes=timeout_min))
+        timeout = datetime.timedelta(minutes=timeout_min)
+        dist.init_process_group(backend, timeout=timeout, **_attempt_store(info, timeout))
         if device_type == "cuda":
             torch.cuda.set_device(info.local_rank)
     return info
+
+
+def _attempt_store(info: DistInfo, timeout: datetime.timedelta) -> dict[str, Any]:
+    """Under torchrun, the env:// store with a prefix per restart of the worker group.
+
+    The elastic agent serves one TCPStore for the whole job and its workers join it without a per-attempt
+    prefix (torch 2.14), so a group restarted after a rank died read the dead group's keys: rank 0 dialled the
+    old rank 1's gloo port and failed ("Connection refused"), and `--max-restarts` never recovered a run.
+    Keys under `bootstap/attempt-<TORCHELASTIC_RESTART_COUNT>/` are this attempt's only.
+    Elsewhere (SLURM without torchrun, one process): `{}`, torch's own env:// rendezvous."""
+    attempt = os.environ.get("TORCHELASTIC_RESTART_COUNT")
+    if attempt is None:
+        return {}
+    store, _, _ = next(dist.rendezvous("env://", info.rank, info.world_size, timeout=timeout))
+    return {"store": dist.PrefixStore(f"bootstap/attempt-{attempt}", store), "rank": info.rank,
+            "world_size": info.world_size}
 
 
 def barrier() -> None:

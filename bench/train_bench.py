@@ -3,7 +3,9 @@
 One process, one config at a time; every variant is timed in alternation (`alternate`), so the machine's
 drift hits them alike, and the ratios in a row come from the same minutes. A step is what `model_bench`'s
 `train` row is: forward with the per-layer heads, the tracking loss, backward (ours); the official port
-runs its own forward (final heads only) under our loss. Compile time is the first compiled step's wall time.
+runs its own forward (final heads only) under our loss. Compile time is the first compiled step's wall time
+(inductor's on-disk cache makes a second run's first step shorter: clear /tmp/torchinductor_$USER for cold
+figures). `compiled` uses `model.compiling`'s options, `compiled-defaults` inductor's defaults.
 
     python bench/train_bench.py --configs tiny-b4 --reps 5 --threads 2 --reference /tmp/tapnet_ref
     python bench/train_bench.py --configs S-256 --reps 2 --variants eager,compiled --json out.json
@@ -27,12 +29,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from costs import machine_info, measure_ceilings, train_flops  # noqa: E402
 from model_common import CONFIGS, Runner, build_official, build_ours, load_reference, make_inputs  # noqa: E402
 
+from model.compiling import compile_module  # noqa: E402
+
 TRAIN_CONFIGS = {
     "tiny-b4": dict(CONFIGS["tiny"], lru=256, B=4),  # model/weights/ego-small.pt's size, the finetune's batch
     "tiny": dict(CONFIGS["tiny"], lru=256, B=1),
     "S-256": dict(CONFIGS["S-256"], B=1),
 }
-VARIANTS = ("eager", "eager-bf16", "compiled", "compiled-bf16", "official")
+VARIANTS = ("eager", "eager-bf16", "compiled", "compiled-bf16", "compiled-defaults", "official")
 
 
 def batched(c: dict, seed: int = 0):
@@ -53,8 +57,10 @@ def build_variant(name: str, c: dict, ref, sd):
         model = build_ours(c, False)
         model.load_state_dict(sd)
         impl = "ours"
-        if name.startswith("compiled"):
+        if name == "compiled-defaults":  # inductor's own defaults: what trainer.compile did before
             model = torch.compile(model)
+        elif name.startswith("compiled"):
+            model = compile_module(model, torch.device("cpu"))
     s = c["image"]
     return Runner(impl, model, (s / 256, s / 256), (256, 256), bf16)
 

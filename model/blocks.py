@@ -234,8 +234,28 @@ class SelfAttention(nn.Module):
         q, k, v = qkv.permute(2, 0, 3, 1, 4).unbind(0)  # each [M, H, N, d]
         if attn_mask is not None:
             attn_mask = attn_mask.expand(*lead, 1, n, n).reshape(-1, 1, n, n)
-        out = F.scaled_dot_product_attention(q, k, v, attn_mask=attn_mask)
+        out = attention(q, k, v, attn_mask)
         return self.out_proj(out.transpose(1, 2).reshape(*lead, n, c))
+
+
+MATH_ATTENTION_MAX_TOKENS = 256  # CPU: up to this many tokens per frame, plain matmul-softmax-matmul attention
+
+
+def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+    """Softmax attention, [M, H, N, d] -> [M, H, N, d]; mask bool (True: may attend) or None.
+
+    On the CPU, for frames of up to `MATH_ATTENTION_MAX_TOKENS` tokens (the bundled model has 64 + 32), two
+    batched matmuls and a float32 softmax beat the fused flash kernel: forward and backward 27 against 35 ms
+    in float32 and 14 against 49 ms in bf16 at [64, 4, 96, 32] on 2 cores (bench/RESULTS.md). The scores
+    [M, H, N, N] are kept for the backward, which is why long token counts (S-256: 1088) stay on the fused
+    kernel, as every CUDA run does."""
+    n = q.shape[-2]
+    if q.device.type != "cpu" or n > MATH_ATTENTION_MAX_TOKENS:
+        return F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
+    scores = torch.matmul(q, k.transpose(-1, -2)).float() * (q.shape[-1] ** -0.5)
+    if mask is not None:
+        scores = scores.masked_fill(~mask, float("-inf"))
+    return torch.matmul(torch.softmax(scores, dim=-1).to(v.dtype), v)
 
 
 class ViTMLP(nn.Sequential):

@@ -117,7 +117,6 @@ def test_training_gradients_match_sequential_reference(monkeypatch):
         (logits.square().mean() + vis.mean() + tracks.mean()).backward()
         return {k: p.grad.clone() for k, p in m.named_parameters() if p.grad is not None}
 
-    monkeypatch.setattr(scan_mod, "_LinearScan", scan_mod._LinearScan)
     ours = grads()
     import model.blocks as blocks
 

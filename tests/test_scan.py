@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from model.scan import _LinearScan, linear_scan, reference_scan
+from model.scan import linear_scan, reference_scan, scan
 
 
 @pytest.mark.parametrize("T", [1, 2, 48, 250])
@@ -18,8 +18,8 @@ def test_scan_matches_sequential(T, with_h0, decay):
     h0 = torch.randn(2, 3, 5, generator=g, dtype=torch.float64).requires_grad_() if with_h0 else None
     w = torch.randn(shape, generator=g, dtype=torch.float64)
 
-    # the autograd Function directly: linear_scan() itself casts to float32 for the model
-    y = _LinearScan.apply(a, x, h0)
+    # the operator directly: linear_scan() itself casts to float32 for the model
+    y = scan(a, x, h0)
     y_ref = reference_scan(a, x, h0)
     assert torch.allclose(y, y_ref, rtol=1e-12, atol=1e-12)
     grads = torch.autograd.grad((y * w).sum(), [a, x] + ([h0] if with_h0 else []))
@@ -33,7 +33,7 @@ def test_scan_gradient_survives_strong_decay():
     T = 48
     a = torch.full((1, T, 1), 0.3, dtype=torch.float64, requires_grad=True)
     x = torch.ones(1, T, 1, dtype=torch.float64, requires_grad=True)
-    y = _LinearScan.apply(a, x, None)
+    y = scan(a, x, None)
     (gx,) = torch.autograd.grad(y[:, -1].sum(), [x])
     # dL/dx_s = prod_{r>s} a_r = 0.3^(T-1-s): exact, including the tiny early values
     expected = 0.3 ** torch.arange(T - 1, -1, -1, dtype=torch.float64)
@@ -49,26 +49,35 @@ def test_scan_float32_accumulation_for_bf16_inputs():
     assert torch.allclose(y, reference_scan(a.float(), x.float()), atol=1e-6)
 
 
-@pytest.mark.parametrize("with_h0", [False, True])
-def test_compile_path_equals_the_in_place_scan_bit_for_bit(with_h0, monkeypatch):
-    """Under torch.compile the scan runs without `out=` / in-place writes (one graph, no breaks): the same
-    operations in the same order, so values and gradients are identical, not just close."""
+def test_scan_operators_pass_opcheck():
+    """The custom operators' fake (meta) kernels, schemas and autograd registration agree with their real
+    kernels (torch.library.opcheck): what torch.compile relies on to keep each scan one opaque node."""
     g = torch.Generator().manual_seed(1)
+    a = (torch.rand(2, 9, 3, generator=g) * 0.5 + 0.45).requires_grad_()
+    x = torch.randn(2, 9, 3, generator=g).requires_grad_()
+    h0 = torch.randn(2, 3, generator=g).requires_grad_()
+    for args in ((a, x, None), (a, x, h0)):
+        torch.library.opcheck(torch.ops.bootstap.linear_scan.default, args)
+    y = scan(a, x, h0).detach()
+    torch.library.opcheck(torch.ops.bootstap.linear_scan_adjoint.default, (a.detach(), y, h0.detach(), torch.randn_like(y), True))
+
+
+def test_compiled_scan_equals_eager_bit_for_bit():
+    """Compiled, the scan is an opaque operator running the same loops: values and gradients identical."""
+    g = torch.Generator().manual_seed(2)
     a = (torch.rand(2, 17, 3, generator=g) * 0.5 + 0.45).requires_grad_()
     x = torch.randn(2, 17, 3, generator=g).requires_grad_()
-    h0 = torch.randn(2, 3, generator=g).requires_grad_() if with_h0 else None
+    h0 = torch.randn(2, 3, generator=g).requires_grad_()
     w = torch.randn(2, 17, 3, generator=g)
-    inputs = [a, x] + ([h0] if with_h0 else [])
 
-    def run():
-        y = _LinearScan.apply(a, x, h0)
-        return (y, *torch.autograd.grad((y * w).sum(), inputs))
+    def f(a, x, h0):
+        return (scan(torch.sigmoid(a), x * 2, h0) * w).sum()
 
-    eager = run()
-    monkeypatch.setattr(torch.compiler, "is_compiling", lambda: True)
-    functional = run()
-    for e, f in zip(eager, functional):
-        assert torch.equal(e, f)
+    eager = torch.autograd.grad(f(a, x, h0), [a, x, h0])
+    compiled_f = torch.compile(f, backend="aot_eager", fullgraph=True)
+    compiled = torch.autograd.grad(compiled_f(a, x, h0), [a, x, h0])
+    for e, c in zip(eager, compiled):
+        assert torch.equal(e, c)
 
 
 @pytest.mark.slow

@@ -13,10 +13,13 @@ Temporary names end in ``.tmp``, so a start-up clean-up can find what a killed p
 from __future__ import annotations
 
 import json
+import logging
 import os
 import tempfile
 from pathlib import Path
 from typing import Any, BinaryIO, Callable
+
+log = logging.getLogger(__name__)
 
 
 class WriteFailed(OSError):
@@ -91,9 +94,15 @@ class AtomicFile(CommitOnExit):
         return self.path
 
     def abort(self) -> None:
-        if not self.file.closed:
-            self.file.close()
-        self.tmp.unlink(missing_ok=True)
+        """Drop the temporary file. Closing flushes what is buffered; after a failed write that flush fails
+        the same way, and that second error is not the news: the file goes all the same."""
+        try:
+            if not self.file.closed:
+                self.file.close()
+        except OSError as e:  # the caller raises the first failure (WriteFailed), which names the file
+            log.debug("closing the temporary file of %s failed again: %s", self.path, e)
+        finally:
+            self.tmp.unlink(missing_ok=True)
 
 
 def atomic_write(path: str | os.PathLike, data: bytes | str, before_replace: Callable[[Path], None] | None = None) -> Path:

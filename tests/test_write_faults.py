@@ -117,3 +117,30 @@ def test_ingest_and_train_read_past_a_symlink_loop(tmp_path):
     assert res.returncode == 0 and "Traceback" not in res.stderr, res.stderr[-2000:]
     assert "a.mp4: is a symbolic-link loop" in res.stdout + res.stderr
     assert [r["step"] for r in rows(run) if "loss" in r] == [1, 2]
+
+
+def test_an_atomic_file_whose_close_fails_again_leaves_no_temp_file(tmp_path):
+    """A write that fails leaves bytes in the buffer; abort's close flushes them into the same failing file
+    system and raises again. The temporary file must still go, and the error stay one `WriteFailed`."""
+    import pytest
+
+    from model.files import AtomicFile, WriteFailed
+
+    f = AtomicFile(tmp_path / "x.bin")
+
+    class FailingFile:  # buffered bytes that cannot be flushed: every write and close fails like a full disk
+        closed = False
+
+        def write(self, data):
+            raise OSError(28, "No space left on device")
+
+        def close(self):
+            self.closed = True
+            raise OSError(28, "No space left on device")
+
+    real = f.file
+    f.file = FailingFile()
+    with pytest.raises(WriteFailed, match="x.bin.*No space left on device"):
+        f.write(b"abc")
+    real.close()
+    assert list(tmp_path.iterdir()) == []

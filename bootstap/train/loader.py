@@ -248,6 +248,7 @@ class WorkerFeed:
         self.skips = SkipLog("data workers")  # every worker's skip entries, as relayed with the batches
         self._loaded: dict | None = None
         self._final: dict | None = None  # the state at close
+        self._stalled: int | None = None  # the worker that stalled (`_stall`)
 
     def state_dict(self) -> dict:
         if self._final is not None:
@@ -312,6 +313,7 @@ class WorkerFeed:
         what = f"last opened {path}" if path else "it has opened no input yet"
         t = f"{self.timeout:g}"
         log.debug("%s stalled at step %d", who, step)
+        self._stalled = worker
         return DataStall(f"{who} produced nothing for {t} s (data.worker_timeout={t}; {what}); stopping; the last "
                          "checkpoint is kept: fix or remove that input, or raise data.worker_timeout, and rerun the same "
                          "command to resume")
@@ -321,6 +323,16 @@ class WorkerFeed:
             return
         self._final = self.state_dict()
         workers = list(getattr(self._it, "_workers", []))
+        if self._stalled is not None and self._stalled < len(workers):
+            # it cannot answer the stop request: killed first, not after the shutdown's wait (5 s). Its pid leaves
+            # the loader's SIGCHLD watch before, or its death would raise "worker killed" in this process
+            from torch.utils.data import _utils
+
+            if getattr(self._it, "_worker_pids_set", False):
+                _utils.signal_handling._remove_worker_pids(id(self._it))
+                self._it._worker_pids_set = False
+            workers[self._stalled].kill()
+            workers[self._stalled].join(5)
         self._it._shutdown_workers()  # asks each worker to stop and waits a few seconds; then SIGTERM
         self._it = None
         for w in workers:  # a worker blocked in a read ignores both (it ignores SIGTERM: `_init_worker`)

@@ -15,7 +15,11 @@ no branch of their own.
 * **Writing** is atomic from a reader's point of view: a local file is written beside its target and
   renamed (`model.files.AtomicFile`); an object is written to a local temporary file and uploaded in
   one PUT (or one multipart upload, which also appears only when complete) on `commit`.
-* **Options** (`StorageConf`: endpoint, anonymous access, region, free-form fsspec keywords) are set
+* **Stalls**: every request has a timeout (``timeout_s``) and a transient failure of an open or a read is
+  tried ``retries`` more times (`retries.py`); then a `RemoteError` names the URL, and the sources skip
+  and count the object. Local files get no timeout (a FIFO among the inputs is left out at scan time,
+  `inputs.special_file`).
+* **Options** (`StorageConf`: endpoint, anonymous access, region, timeouts, free-form fsspec keywords) are set
   once per process by `configure`, which also exports them (`ENV_VAR`, JSON) so that worker
   processes started later see the same. Credentials never come from the config: a key, secret,
   token or password there is refused (`check_no_secrets`), because configs are saved with the run
@@ -36,6 +40,7 @@ import tempfile
 from dataclasses import dataclass, field
 from typing import Any, BinaryIO, Dict, Iterator, Optional
 
+from bootstap.data.core import reading, retries
 from model.files import AtomicFile, CommitOnExit, atomic_write, atomic_write_json
 
 ENV_VAR = "BOOTSTAP_STORAGE"
@@ -69,11 +74,19 @@ class StorageConf:
     endpoint_url: Optional[str] = None  # S3-compatible server (MinIO, Ceph, ...); null: AWS_ENDPOINT_URL or AWS
     anon: bool = False  # anonymous access (public buckets)
     region: Optional[str] = None  # S3 region; null: AWS_REGION / AWS_DEFAULT_REGION / the client's default
+    # seconds a request may go without an answer (to connect, or between bytes of a read) before its try fails
+    # (http(s):// and s3:// clients; other stores only retry); then `retries` more tries, then the object is skipped
+    timeout_s: float = 60.0
+    retries: int = 2
     options: Dict[str, Any] = field(default_factory=dict)  # more fsspec filesystem keywords, passed as given
 
     def __post_init__(self) -> None:
         check_no_secrets(self.options, "data.storage.options")
         check_endpoint(self.endpoint_url, "data.storage.endpoint_url")
+        if not self.timeout_s > 0:
+            raise ValueError(f"data.storage.timeout_s must be > 0, got {self.timeout_s:g}")
+        if self.retries < 0:
+            raise ValueError(f"data.storage.retries must be >= 0, got {self.retries}")
 
 
 def check_endpoint(url: str | None, where: str) -> None:
@@ -135,7 +148,7 @@ def current() -> StorageConf:
 def storage_options(protocol: str) -> dict[str, Any]:
     """fsspec keywords for one protocol from the current `StorageConf`."""
     c = current()
-    opts: dict[str, Any] = {}
+    opts: dict[str, Any] = retries.client_timeouts(protocol, c.timeout_s)
     if protocol in ("s3", "s3a"):
         if c.endpoint_url:
             opts["endpoint_url"] = c.endpoint_url
@@ -198,14 +211,22 @@ def _errors(url: str) -> Iterator[None]:
         raise RemoteError(describe(url, e)) from None
 
 
+def _patient(url: str, fn: Any) -> Any:
+    """``fn()`` with the configured retries (`retries.retrying`); a `RemoteError` naming ``url`` after the last."""
+    c = current()
+    return retries.retrying(url, fn, c.timeout_s, c.retries, describe, RemoteError)
+
+
 def open_read(path: str | os.PathLike) -> BinaryIO:
-    """A seekable binary stream of a local file or an object (block-cached range requests)."""
+    """A seekable binary stream of a local file or an object (block-cached range requests; each open and read
+    with the configured timeout and retries)."""
+    reading.opening(path)  # named in a data worker's stall message (bootstap/train/loader.py)
     if not is_url(path):
         return open(path, "rb")
     fs, p = fs_of(path)
-    with _errors(path):
-        block = int(current().options.get("default_block_size") or BLOCK_SIZE)
-        return fs.open(p, "rb", block_size=block, cache_type="blockcache")
+    block = int(current().options.get("default_block_size") or BLOCK_SIZE)
+    f = _patient(path, lambda: fs.open(p, "rb", block_size=block, cache_type="blockcache"))
+    return retries.PatientReader(f, lambda fn: _patient(path, fn))
 
 
 def read_bytes(path: str | os.PathLike) -> bytes:
@@ -223,18 +244,18 @@ def glob(pattern: str, hidden: bool = False) -> list[str]:
     if not is_url(pattern):
         return sorted(_glob.glob(pattern, recursive=True, include_hidden=hidden))
     fs, p = fs_of(pattern)
-    with _errors(pattern):
-        fs.invalidate_cache()  # see objects written by other processes since the last listing
-        return sorted(_url(fs, protocol_of(pattern), h) for h in fs.glob(p))
+    fs.invalidate_cache()  # see objects written by other processes since the last listing
+    return sorted(_url(fs, protocol_of(pattern), h) for h in _patient(pattern, lambda: fs.glob(p)))
 
 
 def exists(path: str | os.PathLike) -> bool:
     if not is_url(path):
         return os.path.exists(path)
     fs, p = fs_of(path)
-    with _errors(path):
-        fs.invalidate_cache()
-        return bool(fs.exists(p))
+    fs.invalidate_cache()
+    # http(s): strict, else fsspec answers False for a timeout or a refused connection ("does not exist")
+    kw = {"strict": True} if protocol_of(path) in ("http", "https") else {}
+    return bool(_patient(path, lambda: fs.exists(p, **kw)))
 
 
 def isdir(path: str | os.PathLike) -> bool:
@@ -280,8 +301,7 @@ def stat(path: str | os.PathLike) -> tuple[int, int]:
         st = os.stat(path)
         return st.st_size, st.st_mtime_ns
     fs, p = fs_of(path)
-    with _errors(path):
-        info = fs.info(p)
+    info = _patient(path, lambda: fs.info(p))
     when = info.get("LastModified") or info.get("mtime") or info.get("created") or info.get("updated")
     if hasattr(when, "timestamp"):
         ns = int(when.timestamp() * 1e9)

@@ -39,18 +39,38 @@ log = logging.getLogger("bootstap")
 
 
 class _Stop:
-    """SIGTERM / SIGUSR1 (preemption): finish the step, save, exit cleanly."""
+    """SIGTERM / SIGUSR1 (preemption): finish the step, save, exit cleanly.
+
+    SIGUSR2 joins them only when a Python handler for it is installed already: submitit's (the Hydra
+    submitit launcher has SLURM send USR2 `signal_delay_s` before the time limit), which requeues the job
+    and exits at once. Here the step is saved first, then `after_save` runs that handler, so the requeued
+    job loses no step. `close` puts the previous handlers back."""
 
     def __init__(self):
         self.requested = None
-        for sig in (signal.SIGTERM, signal.SIGUSR1):
+        self._previous: dict[signal.Signals, object] = {}
+        usr2 = signal.getsignal(signal.SIGUSR2)
+        for sig in (signal.SIGTERM, signal.SIGUSR1) + ((signal.SIGUSR2,) if callable(usr2) else ()):
             try:
-                signal.signal(sig, self._handle)
+                self._previous[sig] = signal.signal(sig, self._handle)
             except ValueError:  # not the main thread
                 pass
 
     def _handle(self, signum, frame):
         self.requested = signal.Signals(signum).name
+
+    def after_save(self) -> None:
+        """A SIGUSR2 goes on to the handler it displaced (submitit: requeue the job, exit)."""
+        handler = self._previous.get(signal.SIGUSR2)
+        if self.requested == "SIGUSR2" and callable(handler):
+            log.warning("SIGUSR2: handing over to the handler installed before training (%s)",
+                        getattr(handler, "__qualname__", handler))
+            handler(signal.SIGUSR2, None)
+
+    def close(self) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous = {}
 
 
 def seed_everything(seed: int) -> None:
@@ -165,6 +185,7 @@ def _train(cfg: TrainConf, run_dir: Path, config_yaml: str, device: torch.device
             save()
         if reason is not None:
             log.warning("%s: saved step %d, exiting; rerun to continue", reason, state.step)
+            stop.after_save()
         else:
             final = sharding.plain_model(state.teacher.module, info.rank)  # a collective under FSDP
             if info.is_main:
@@ -175,6 +196,7 @@ def _train(cfg: TrainConf, run_dir: Path, config_yaml: str, device: torch.device
     finally:
         feed.close()
         logger.close()
+        stop.close()
     return last
 
 

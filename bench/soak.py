@@ -204,7 +204,11 @@ def table(samples: list[dict], verdict: dict, info: dict) -> str:
         lines.append(f"| {name} | {first} | {last} | {v['slope_per_h']:+.1f} | {'**GROWTH**' if v['growth'] else 'no' if key not in ('pss_mib', 'metrics_kib') else 'not judged'} |")
     lines += ["", f"Ended: {info['ended']} at step {info['step']} after {info['minutes']:.1f} min; "
               f"{info['logs_added']} logs added while training, manifest version {info['manifest_version']}; "
-              f"train exit code {info['train_rc']}, watcher exit code {info['watch_rc']}."]
+              f"train exit code {info['train_rc']}, watcher exit code {info['watch_rc']}; "
+              f"{info.get('refresh_lines', '?')} shard refreshes logged."]
+    if info.get("gaps"):
+        lines.append("No samples between minutes " + ", ".join(f"{a:.1f}-{b:.1f}" for a, b in info["gaps"])
+                     + ": the sampler and the run were stopped then (SIGSTOP from outside; the machine is shared).")
     return "\n".join(lines) + "\n"
 
 
@@ -223,7 +227,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-count-rise", type=int, default=8, help="fds / threads rise over the second half that counts")
     p.add_argument("--workdir", type=Path, default=None, help="default: outputs/soak/<time>")
     p.add_argument("--keep", action="store_true", help="keep shards, logs and the run folder afterwards")
+    p.add_argument("--render", type=Path, default=None, metavar="SUMMARY",
+                   help="only rewrite the table of a finished run from its summary.json (with these thresholds)")
     args = p.parse_args(argv)
+    if args.render is not None:
+        done = json.loads(args.render.read_text())
+        args.sample_every = float(done["info"]["args"]["sample_every"])
+        log = args.render.parent / "train.log"
+        if "refresh_lines" not in done["info"] and log.is_file():
+            done["info"]["refresh_lines"] = sum("shards: refresh at step" in line for line in log.read_text().splitlines())
+        report(args.render.parent, done["samples"], done["info"], args)
+        return 0
 
     work = args.workdir or ROOT / "outputs" / "soak" / time.strftime("%Y%m%d-%H%M%S")
     rec, shards, run, tmp = work / "rec", work / "shards", work / "run", work / "tmp"
@@ -261,7 +275,7 @@ def main(argv: list[str] | None = None) -> int:
             if now >= next_add:
                 added += 1
                 write_log(rec / f"log-{added:03d}.mcap", added, args.frames)
-                next_add += args.add_every
+                next_add = max(next_add + args.add_every, now + args.add_every / 2)  # no burst after a stall
             if now >= next_sample:
                 version, n_shards = manifest_state(shards)
                 tree = process_tree(train.pid)
@@ -271,7 +285,8 @@ def main(argv: list[str] | None = None) -> int:
                                 "metrics_kib": _size(run / "metrics.jsonl") / 1024,
                                 "watcher_rss_mib": process_tree(watch.pid)["rss_mib"]})
                 print(json.dumps(samples[-1]), flush=True)
-                next_sample += args.sample_every
+                while next_sample <= now:  # a sampler that was stopped (SIGSTOP) skips what it missed
+                    next_sample += args.sample_every
             time.sleep(min(1.0, max(0.05, min(next_sample, next_add) - time.monotonic())))
     finally:
         if train.poll() is None:
@@ -284,30 +299,50 @@ def main(argv: list[str] | None = None) -> int:
         for f in logs:
             f.close()
 
-    if len(samples) < 2:
-        raise SystemExit(f"soak: only {len(samples)} sample(s); run longer (train log: {work / 'train.log'})")
     info = {"ended": ended, "step": last_step(run / "metrics.jsonl"), "minutes": (time.monotonic() - t0) / 60,
             "logs_added": added, "manifest_version": manifest_state(shards)[0], "train_rc": train.returncode,
-            "watch_rc": watch.returncode, "args": {k: str(v) for k, v in vars(args).items()}}
+            "watch_rc": watch.returncode, "refresh_lines": sum("shards: refresh at step" in line for line in
+                                                               (work / "train.log").read_text().splitlines()),
+            "args": {k: str(v) for k, v in vars(args).items()}}
+    verdict = report(work, samples, info, args)
+    if not args.keep:
+        import shutil
+
+        for d in (rec, shards, run / "checkpoints", tmp):
+            shutil.rmtree(d, ignore_errors=True)
+    return 0 if train.returncode == 0 and not any(v["growth"] for v in verdict.values()) else 1
+
+
+def drop_catch_up(samples: list[dict], every_s: float) -> list[dict]:
+    """Samples taken less than half an interval after the previous one (a sampler catching up after it was
+    stopped, as by a SIGSTOP to every Python process of a shared machine) say nothing new: leave them out."""
+    kept: list[dict] = []
+    for s in samples:
+        if not kept or (s["minute"] - kept[-1]["minute"]) * 60 >= every_s / 2:
+            kept.append(s)
+    return kept
+
+
+def report(work: Path, samples: list[dict], info: dict, args: argparse.Namespace) -> dict:
+    """samples.csv, summary.json and table.md in `work`; prints the table and what grew. Returns the verdict."""
+    samples = drop_catch_up(samples, args.sample_every)
+    if len(samples) < 2:
+        raise SystemExit(f"soak: only {len(samples)} sample(s); run longer (train log: {work / 'train.log'})")
+    gaps = [(a["minute"], b["minute"]) for a, b in zip(samples, samples[1:])
+            if (b["minute"] - a["minute"]) * 60 > 1.5 * args.sample_every]
+    info = {**info, "gaps": gaps}
     verdict = judge(samples, args.max_rss_slope, args.max_disk_slope, args.max_count_rise)
     with open(work / "samples.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=FIELDS)
         w.writeheader()
         w.writerows({k: s[k] for k in FIELDS} for s in samples)
     (work / "summary.json").write_text(json.dumps({"info": info, "growth": verdict, "samples": samples}, indent=1))
-    (work / "table.md").write_text(table(samples, verdict, info))
-    print(table(samples, verdict, info))
-    refreshes = sum("shards: refresh at step" in line for line in (work / "train.log").read_text().splitlines())
-    print(f"train log: {refreshes} refresh line(s); work folder {work}")
-    if not args.keep:
-        import shutil
-
-        for d in (rec, shards, run / "checkpoints", tmp):
-            shutil.rmtree(d, ignore_errors=True)
+    text = table(samples, verdict, info)
+    (work / "table.md").write_text(text)
+    print(text)
     growth = [k for k, v in verdict.items() if v["growth"]]
-    if growth:
-        print("growth flagged: " + ", ".join(growth))
-    return 0 if train.returncode == 0 and not growth else 1
+    print("growth flagged: " + ", ".join(growth) if growth else "no growth flagged")
+    return verdict
 
 
 if __name__ == "__main__":

@@ -7,6 +7,9 @@ cells where the code disagrees with `✗ now: ...`, so the file says what the ch
 
   python scripts/reliability_table.py            # rewrite docs/reliability.md
   python scripts/reliability_table.py --check    # exit 1 when the committed file is not what a run gives
+
+The script owns the file down to the line `KEEP_BELOW`; the hand-written sections after that line (the soak
+run of `bench/soak.py`) are kept as they are when it rewrites the table, and `--check` compares only its part.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ for p in (REPO, REPO / "tests"):
 
 from corpus import CLIP_LEN, COMMANDS, GOOD_FRAMES, Case, H, N, W, make_corpus
 
+KEEP_BELOW = "<!-- scripts/reliability_table.py writes the file above this line and keeps what follows -->"
 _NOW = re.compile(r" ✗ now: [^|]*?(?= \|)")  # a note runs to the cell's end
 
 HEAD = f"""# Reliability: damaged inputs, command by command
@@ -104,19 +108,25 @@ def run() -> str:
         return render(cases, observed).replace(d, "<corpus>")  # the temporary folder is no part of the table
 
 
+def split_kept(text: str) -> tuple[str, str]:
+    """(the generated part, the kept part from the newline before `KEEP_BELOW` on; "" when there is none)."""
+    i = text.find("\n" + KEEP_BELOW)
+    return (text, "") if i < 0 else (text[:i], text[i:])
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--check", action="store_true", help="compare a fresh run with the committed file")
     args = p.parse_args(argv)
     text = run()
+    old, kept = split_kept(DOC.read_text() if DOC.exists() else "")
     if args.check:
-        old = DOC.read_text() if DOC.exists() else ""
         if old != text:
             sys.stdout.writelines(difflib.unified_diff(old.splitlines(True), text.splitlines(True), str(DOC), "now"))
             return 1
         print(f"{DOC} is up to date")
         return 0
-    DOC.write_text(text)
+    DOC.write_text(text + kept)
     print(f"wrote {DOC}")
     return 0
 

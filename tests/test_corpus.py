@@ -75,7 +75,7 @@ def test_the_committed_table_is_the_corpus():
         import reliability_table
     finally:
         sys.path.pop(0)
-    committed = (REPO / "docs" / "reliability.md").read_text()
+    committed, _ = reliability_table.split_kept((REPO / "docs" / "reliability.md").read_text())  # the soak run aside
     assert reliability_table.strip_observations(committed) == reliability_table.render(reliability_table.expected_cases())
 
 

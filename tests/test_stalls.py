@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import contextlib
 import http.server
-import io
 import os
 import signal
 import socket

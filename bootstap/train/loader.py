@@ -314,9 +314,9 @@ class WorkerFeed:
         t = f"{self.timeout:g}"
         log.debug("%s stalled at step %d", who, step)
         self._stalled = worker
-        return DataStall(f"{who} produced nothing for {t} s (data.worker_timeout={t}; {what}); stopping; the last "
-                         "checkpoint is kept: fix or remove that input, or raise data.worker_timeout, and rerun the same "
-                         "command to resume")
+        return DataStall(f"{who} produced nothing for {t} s (data.worker_timeout={t}; {what}); stopping; the "
+                         "last checkpoint is kept: fix or remove that input, or raise data.worker_timeout, and rerun "
+                         "the same command to resume")
 
     def close(self) -> None:
         if self._it is None or self._final is not None:

@@ -300,5 +300,5 @@ def paths_of(specs: Iterable[str | os.PathLike], kinds: Sequence[str], on_missin
 
 
 __all__ = ["Input", "InputError", "KINDS", "MCAP_EXTS", "VIDEO_EXTS", "IMAGE_EXTS", "SHARD_EXTS", "BAG_EXTS", "MCAP_MAGIC",
-           "expand_braces", "expand", "is_bag_dir", "is_bag_folder", "special_file", "sniff", "classify", "classify_lenient",
-           "classify_one", "by_kind", "paths_of"]
+           "expand_braces", "expand", "is_bag_dir", "is_bag_folder", "special_file", "sniff", "classify",
+           "classify_lenient", "classify_one", "by_kind", "paths_of"]

@@ -7,8 +7,11 @@
 * SIGTERM to every process at once, as SLURM does on preemption (the torchrun agent, both ranks and their
   DataLoader workers): every rank saves the same step, one complete checkpoint, and the next start resumes
   from it and ends as an uninterrupted run.
+* USR2 with a handler already installed for it (submitit's requeue): the step is saved first, then that
+  handler runs.
 
-Every torchrun of 2 ranks takes 15-60 s here, so these are `slow`; the fault hook itself has a fast test.
+Every torchrun of 2 ranks takes 15-60 s here, so these are `slow`; the fault hook and the USR2 hand-over have
+fast tests.
 """
 
 from __future__ import annotations
@@ -198,6 +201,37 @@ sys.exit(main(["train", *sys.argv[2:]]))
 """
 
 
+def test_stop_takes_usr2_over_only_from_an_installed_handler_and_hands_it_back():
+    """In-process: USR2 sets the stop flag instead of running the displaced handler; `after_save` runs it;
+    `close` restores every handler. Without a Python handler for USR2 the trainer leaves USR2 alone."""
+    from bootstap.train.loop import _Stop
+
+    calls = []
+    before = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGUSR1, signal.SIGUSR2)}
+    try:
+        signal.signal(signal.SIGUSR2, lambda signum, frame: calls.append(signum))
+        handler = signal.getsignal(signal.SIGUSR2)
+        stop = _Stop()
+        os.kill(os.getpid(), signal.SIGUSR2)
+        assert stop.requested == "SIGUSR2" and calls == []  # saved first: nothing handed over yet
+        stop.after_save()
+        assert calls == [signal.SIGUSR2]
+        stop.close()
+        assert signal.getsignal(signal.SIGUSR2) is handler and signal.getsignal(signal.SIGTERM) == before[signal.SIGTERM]
+
+        signal.signal(signal.SIGUSR2, signal.SIG_DFL)
+        stop = _Stop()
+        assert signal.getsignal(signal.SIGUSR2) == signal.SIG_DFL  # no handler to hand over to: not taken
+        os.kill(os.getpid(), signal.SIGUSR1)
+        assert stop.requested == "SIGUSR1"
+        stop.after_save()  # only USR2 is handed over
+        stop.close()
+    finally:
+        for sig, h in before.items():
+            signal.signal(sig, h)
+
+
+@pytest.mark.slow
 def test_usr2_under_a_requeue_handler_saves_first_then_hands_over(tmp_path):
     """The Hydra submitit launcher's USR2 (signal_delay_s before the time limit) requeues and exits at once:
     the trainer saves the step in progress first, then calls the handler it displaced."""

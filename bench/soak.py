@@ -21,11 +21,13 @@ Growth is judged on the second half of the samples (the first half holds the war
 epoch, the page cache): an RSS slope (least squares; trainer tree and watcher) above ``--max-rss-slope``
 MiB/h, a disk slope (tmp dir, run dir without `metrics.jsonl`) above ``--max-disk-slope`` MiB/h, and fds or
 threads that rise at every sample of the second half (or end above where they started by more than
-``--max-count-rise``) are flagged. PSS and `metrics.jsonl` (which grows by design) are shown, not judged. Writes `samples.csv`, `summary.json`
-and `table.md` (the markdown that `docs/reliability.md` "Soak run" shows) into the work folder.
+``--max-count-rise``) are flagged. PSS and `metrics.jsonl` (which grows by design) are shown, not judged.
+Writes `samples.csv`, `summary.json` and `table.md` (the markdown that `docs/reliability.md` "Soak run"
+shows) into the work folder; the exit code is 1 when the trainer failed or something grew.
 
-    nice -n 10 python bench/soak.py --steps 2000 --minutes 60            # the documented run
-    python bench/soak.py --steps 60 --minutes 2 --sample-every 10 --add-every 30   # a 2-minute trial
+    nice -n 10 python bench/soak.py --steps 100000 --minutes 35 --workdir outputs/soak/main   # docs/reliability.md
+    python bench/soak.py --steps 600 --minutes 2 --sample-every 10 --add-every 30             # a 2-minute trial
+    python bench/soak.py --render outputs/soak/main/summary.json                              # the table again
 """
 
 from __future__ import annotations
@@ -200,8 +202,9 @@ def table(samples: list[dict], verdict: dict, info: dict) -> str:
               "| quantity | first | last | slope per hour | growth? |", "|---|---|---|---|---|"]
     for key, name in names.items():
         v = verdict[key]
-        first, last = (f"{v['first']:.1f}", f"{v['last']:.1f}") if isinstance(v["first"], float) else (v["first"], v["last"])
-        lines.append(f"| {name} | {first} | {last} | {v['slope_per_h']:+.1f} | {'**GROWTH**' if v['growth'] else 'no' if key not in ('pss_mib', 'metrics_kib') else 'not judged'} |")
+        first, last = (f"{v[k]:.1f}" if isinstance(v[k], float) else v[k] for k in ("first", "last"))
+        said = "**GROWTH**" if v["growth"] else "not judged" if key in ("pss_mib", "metrics_kib") else "no"
+        lines.append(f"| {name} | {first} | {last} | {v['slope_per_h']:+.1f} | {said} |")
     lines += ["", f"Ended: {info['ended']} at step {info['step']} after {info['minutes']:.1f} min; "
               f"{info['logs_added']} logs added while training, manifest version {info['manifest_version']}; "
               f"train exit code {info['train_rc']}, watcher exit code {info['watch_rc']}; "
@@ -235,7 +238,8 @@ def main(argv: list[str] | None = None) -> int:
         args.sample_every = float(done["info"]["args"]["sample_every"])
         log = args.render.parent / "train.log"
         if "refresh_lines" not in done["info"] and log.is_file():
-            done["info"]["refresh_lines"] = sum("shards: refresh at step" in line for line in log.read_text().splitlines())
+            lines = log.read_text().splitlines()
+            done["info"]["refresh_lines"] = sum("shards: refresh at step" in line for line in lines)
         report(args.render.parent, done["samples"], done["info"], args)
         return 0
 

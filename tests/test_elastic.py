@@ -217,7 +217,8 @@ def test_stop_takes_usr2_over_only_from_an_installed_handler_and_hands_it_back()
         stop.after_save()
         assert calls == [signal.SIGUSR2]
         stop.close()
-        assert signal.getsignal(signal.SIGUSR2) is handler and signal.getsignal(signal.SIGTERM) == before[signal.SIGTERM]
+        assert signal.getsignal(signal.SIGUSR2) is handler
+        assert signal.getsignal(signal.SIGTERM) == before[signal.SIGTERM]
 
         signal.signal(signal.SIGUSR2, signal.SIG_DFL)
         stop = _Stop()
@@ -247,6 +248,7 @@ def test_usr2_under_a_requeue_handler_saves_first_then_hands_over(tmp_path):
     out, _ = proc.communicate(timeout=300)
     assert proc.returncode == 17, out[-3000:]
     step = rows(run)[-1]["step"]
-    assert f"SIGUSR2 received: saved step {step}, exiting" in out and f"requeue after step-{step:07d}" in out, out[-3000:]
+    assert f"SIGUSR2 received: saved step {step}, exiting" in out, out[-3000:]
+    assert f"requeue after step-{step:07d}" in out, out[-3000:]  # the handler ran after the save
     assert "Traceback" not in out and step < 500
     assert [s for s, _ in ckpt.complete_checkpoints(run / "checkpoints")] == [step]

@@ -69,3 +69,13 @@ def test_cross_field_checks_say_what_to_change(tmp_path):
         typed(["augment.crop_area=[0.9,0.2]"])
     with pytest.raises(ConfigError, match="data.num_workers must be >= 0, got -1"):
         validate(typed(["data.num_workers=-1"]))
+
+
+def test_trainer_compile_takes_auto_true_false_and_names_a_bad_value():
+    from bootstap.train.train_config import compile_setting
+
+    assert [compile_setting(typed([f"trainer.compile={v}"]).trainer.compile) for v in ("auto", "true", "false")] == \
+        ["auto", True, False]
+    assert compile_setting(typed([]).trainer.compile) == "auto"
+    with pytest.raises(ConfigError, match="trainer.compile must be auto, true or false, got 'sometimes'"):
+        validate(typed(["trainer.compile=sometimes"]))

@@ -15,7 +15,8 @@ from bootstap.runtime import sharding
 from bootstap.runtime.dist import DistInfo
 from bootstap.train.state import TrainState
 from bootstap.train.teacher import EmaTeacher
-from bootstap.train.train_config import TrainConf
+from bootstap.train.train_config import TrainConf, compile_setting
+from model import compiling
 from model.weights import DEFAULT, load_model
 
 log = logging.getLogger("bootstap")
@@ -33,6 +34,29 @@ def autocast_dtype(precision: str, device: torch.device) -> torch.dtype | None:
     if precision == "bf16" or (precision == "auto" and device.type == "cuda"):
         return torch.bfloat16
     return None
+
+
+CPU_COMPILE_MIN_STEPS = 2000
+
+
+def compile_decision(cfg: TrainConf, device: torch.device) -> tuple[bool, str]:
+    """(compile?, why) for trainer.compile. `auto` compiles on CUDA, and on the CPU only for runs of at least
+    `CPU_COMPILE_MIN_STEPS` steps: there the first step of each clip length pays ~1.5-2 min of compilation
+    for ~0.1-0.15 s saved a step at the bundled size (bench/RESULTS.md), so shorter runs end sooner eager.
+    FSDP runs stay eager under auto (compile with FSDP is untested here)."""
+    setting = compile_setting(cfg.trainer.compile)
+    if setting is True:
+        return True, "trainer.compile=true"
+    if setting is False:
+        return False, "trainer.compile=false"
+    if cfg.dist.fsdp:
+        return False, "auto: FSDP runs eager"
+    if device.type == "cuda":
+        return True, "auto: CUDA"
+    if cfg.trainer.steps >= CPU_COMPILE_MIN_STEPS:
+        return True, f"auto: a CPU run of {cfg.trainer.steps} >= {CPU_COMPILE_MIN_STEPS} steps"
+    return False, (f"auto: a CPU run of {cfg.trainer.steps} < {CPU_COMPILE_MIN_STEPS} steps, where compiling "
+                   "costs more than it saves; trainer.compile=true forces it")
 
 
 def build_model(cfg: TrainConf):
@@ -76,8 +100,11 @@ def build_state(cfg: TrainConf, info: DistInfo, device: torch.device) -> tuple[T
              student.image_size)
     teacher = EmaTeacher(student).to(device)  # before any DDP wrapping; pretraining keeps it too: it is exported
     wrapped = sharding.wrap(student, teacher.module, info.enabled, cfg.dist.fsdp, device, info.local_rank)
-    if cfg.trainer.compile:
-        wrapped = torch.compile(wrapped)
+    use, why = compile_decision(cfg, device)
+    log.info("trainer.compile: %s (%s)", "on" if use else "off", why)
+    if use:
+        wrapped = compiling.compile_module(wrapped, device, "student")
+        compiling.compile_in_place(teacher.module, device, "teacher")  # its state-dict keys stay as they are
     o = cfg.optim
     opt = build_optimizer(student, o.lr, o.weight_decay, o.betas, o.eps, o.decay_norm_and_bias)
     gen = torch.Generator().manual_seed(cfg.trainer.seed * 1000 + info.rank)

@@ -138,7 +138,7 @@ class TrainerConf:
     keep_last: int = 2
     max_nonfinite: int = 5
     seed: int = 0
-    compile: bool = False
+    compile: str = "auto"  # auto (CUDA: on; CPU: on for runs of >= 2000 steps) | true | false (bootstap/train/build.py)
     threads: int = 0  # torch intra-op threads; 0 = the free cores (bootstap/runtime/threads.py), or OMP_NUM_THREADS
     init_checkpoint_required: bool = False  # fail instead of falling back to a random model
     stop_after: Optional[int] = None  # save and exit after this many steps in this process (time-sliced runs)
@@ -200,6 +200,13 @@ def register() -> None:
 
 class ConfigError(ValueError):
     pass
+
+
+def compile_setting(value) -> bool | str | None:
+    """trainer.compile as True, False or "auto"; None for anything else. A YAML/CLI `true` arrives as a bool
+    or, through the str field, as "True"."""
+    text = str(value).strip().lower()
+    return {"true": True, "false": False, "auto": "auto"}.get(text)
 
 
 def validate(cfg: TrainConf, world_size: int = 1) -> None:
@@ -266,7 +273,9 @@ def validate(cfg: TrainConf, world_size: int = 1) -> None:
             raise ConfigError(str(e)) from None
         if not Path(path).is_file():
             raise ConfigError(f"model.checkpoint {cfg.model.checkpoint!r} does not exist")
-    if cfg.dist.fsdp and cfg.trainer.compile:
+    if compile_setting(t.compile) is None:
+        raise ConfigError(f"trainer.compile must be auto, true or false, got {t.compile!r}")
+    if cfg.dist.fsdp and compile_setting(t.compile) is True:
         raise ConfigError("dist.fsdp=true with trainer.compile=true is untested; drop one")
     if t.steps < 1:
         raise ConfigError(f"trainer.steps must be >= 1, got {t.steps}")

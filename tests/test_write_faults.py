@@ -144,3 +144,45 @@ def test_an_atomic_file_whose_close_fails_again_leaves_no_temp_file(tmp_path):
         f.write(b"abc")
     real.close()
     assert list(tmp_path.iterdir()) == []
+
+
+_EXPORT_UNDER_A_LIMIT = """
+import resource, signal, sys
+from model import TAPNext
+from model.checkpoint import export_all
+from model.files import WriteFailed
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+limit = int(sys.argv[2])
+resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+model = TAPNext(image_size=(32, 32), width=32, num_heads=2, lru_width=32, depth=1)
+try:
+    export_all(model, sys.argv[1], {"step": 2})
+except WriteFailed as e:
+    print(e)
+    sys.exit(2)
+"""
+
+
+def test_an_export_write_that_fails_names_the_file_and_never_looks_complete(tmp_path):
+    """An export that fails part-way (a file-size limit below the largest export file) is one WriteFailed line
+    naming the file; the folder has no COMPLETE marker (the previous one is removed first), so nothing loads a
+    half-written export as a finished one, and no temporary file is left."""
+    import subprocess
+    import sys
+
+    from train_runs import cli_env
+
+    from model import TAPNext
+    from model.checkpoint import EXPORT_MARKER, export_all
+
+    out = tmp_path / "export"
+    export_all(TAPNext(image_size=(32, 32), width=32, num_heads=2, lru_width=32, depth=1), out, {"step": 1})
+    sizes = sorted(p.stat().st_size for p in out.iterdir() if p.name != EXPORT_MARKER)
+    limit = sizes[-1] // 2  # the largest file cannot be written, smaller ones can
+    res = subprocess.run([sys.executable, "-c", _EXPORT_UNDER_A_LIMIT, str(out), str(limit)], env=cli_env(),
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2, res.stderr[-2000:]
+    lines = res.stdout.strip().splitlines()
+    assert len(lines) == 1 and "File too large" in lines[0] and str(out) in lines[0], res.stdout
+    assert not (out / EXPORT_MARKER).exists()
+    assert [p.name for p in out.iterdir() if p.name.startswith(".")] == []

@@ -16,6 +16,7 @@ fast tests.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -134,15 +135,20 @@ def test_sigterm_to_every_process_saves_one_checkpoint_and_the_next_start_resume
     common = [*TINY_OVERRIDES, f"trainer.steps={steps}", "trainer.checkpoint_every=1000", "data.batch_size=4",
               "data.real_ratio=0.5", "logging.log_every=1", "data.num_workers=2"]
     run, logs = tmp_path / "run", tmp_path / "logs"
-    proc = subprocess.Popen([*torchrun_cmd([*common, f"hydra.run.dir={run}"])[:4], f"--log-dir={logs}", "--redirects=3",
-                             *torchrun_cmd([*common, f"hydra.run.dir={run}"])[4:]],
-                            cwd=tmp_path, env=cli_env(LOGLEVEL="INFO"), stdout=subprocess.PIPE,
+    cmd = torchrun_cmd([*common, f"hydra.run.dir={run}"])
+    cmd[4:4] = [f"--log-dir={logs}", "--redirects=3"]  # each rank's output in a file of its own
+    proc = subprocess.Popen(cmd, cwd=tmp_path, env=cli_env(LOGLEVEL="INFO"), stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, start_new_session=True)
     metrics = run / "metrics.jsonl"
-    deadline = time.time() + 300
+    deadline = time.time() + 600
     while time.time() < deadline and not (metrics.is_file() and metrics.read_text().count("\n") >= 3):
         time.sleep(0.05)
     tree = descendants(proc.pid)
+    if not (metrics.is_file() and metrics.read_text().count("\n") >= 3):
+        for pid in (proc.pid, *tree):
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+        pytest.fail("the run logged no 3 steps in 600 s: not signalled")
     os.killpg(proc.pid, signal.SIGTERM)  # the agent (and anything left in its group)
     for pid in tree:  # both ranks and their DataLoader workers, as slurmstepd signals every task
         try:

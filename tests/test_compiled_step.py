@@ -149,3 +149,18 @@ def test_bf16_resume_equals_uninterrupted(tmp_path):
 def test_compiled_resume_equals_uninterrupted(tmp_path):
     out = _resume_equals_uninterrupted(tmp_path, ["trainer.compile=true"])
     assert "trainer.compile: on (trainer.compile=true)" in out
+
+
+@pytest.mark.parametrize("precision, device, width, native, expected", [
+    ("auto", CUDA, 32, False, torch.bfloat16),
+    ("auto", CPU, 128, True, torch.bfloat16),  # the bundled size on a CPU with AVX512-BF16 / AMX
+    ("auto", CPU, 32, True, None),  # a width where bf16 is not measured to pay
+    ("auto", CPU, 768, False, None),  # emulated bf16
+    ("fp32", CUDA, 768, True, None),
+    ("bf16", CPU, 32, False, torch.bfloat16),
+])
+def test_precision_auto_takes_bf16_where_it_pays(monkeypatch, precision, device, width, native, expected):
+    from bootstap.train import build
+
+    monkeypatch.setattr(build, "cpu_has_native_bf16", lambda: native)
+    assert build.autocast_dtype(precision, device, width) is expected

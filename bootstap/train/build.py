@@ -30,8 +30,32 @@ def pick_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def autocast_dtype(precision: str, device: torch.device) -> torch.dtype | None:
-    if precision == "bf16" or (precision == "auto" and device.type == "cuda"):
+CPU_BF16_MIN_WIDTH = 128
+
+
+def cpu_has_native_bf16() -> bool:
+    """The CPU computes bf16 dot products natively (AVX512-BF16 or AMX): there bf16 matmuls run at 2.3-2.9x
+    fp32 (bench/RESULTS.md); elsewhere they are emulated and slower."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = next((line.split(":", 1)[1].split() for line in f if line.startswith("flags")), [])
+    except OSError:
+        return False
+    return "avx512_bf16" in flags or "amx_bf16" in flags
+
+
+def autocast_dtype(precision: str, device: torch.device, width: int | None = None) -> torch.dtype | None:
+    """trainer.precision -> the autocast dtype (None: fp32). `auto`: bf16 on CUDA, and on a CPU with native
+    bf16 for models of width >= `CPU_BF16_MIN_WIDTH` (the bundled size's step 1.45-1.52x faster, its
+    200-step pretraining curve on fp32's: bench/RESULTS.md); fp32 otherwise. The teacher stays fp32 either
+    way, the heads and the scan accumulate in fp32."""
+    if precision == "bf16":
+        return torch.bfloat16
+    if precision != "auto":
+        return None
+    if device.type == "cuda":
+        return torch.bfloat16
+    if device.type == "cpu" and width is not None and width >= CPU_BF16_MIN_WIDTH and cpu_has_native_bf16():
         return torch.bfloat16
     return None
 

@@ -110,7 +110,9 @@ def _train(cfg: TrainConf, run_dir: Path, config_yaml: str, device: torch.device
     seed_everything(t.seed)
     state, source = build_state(cfg, info, device)
     core = sharding.unwrap(state.student)
-    scfg = StepConfig.from_conf(cfg, autocast_dtype(t.precision, device))
+    amp = autocast_dtype(t.precision, device, getattr(core, "width", None))
+    log.info("trainer.precision=%s: %s", t.precision, "bf16 autocast" if amp is not None else "fp32")
+    scfg = StepConfig.from_conf(cfg, amp)
     per_rank = cfg.data.batch_size // info.world_size
     n_real = round(per_rank * cfg.data.real_ratio) if cfg.mode == "finetune" else 0
     # every rank gets the same data seed: the sources split their items by (rank, worker) index,

@@ -133,7 +133,7 @@ class LoggingConf:
 class TrainerConf:
     steps: int = 30
     device: str = "auto"  # auto | cpu | cuda
-    precision: str = "auto"  # auto (bf16 on CUDA, fp32 on CPU) | fp32 | bf16
+    precision: str = "auto"  # auto (bf16 on CUDA, and on CPUs with native bf16 from width 128; else fp32) | fp32 | bf16
     checkpoint_every: int = 10
     keep_last: int = 2
     max_nonfinite: int = 5

@@ -198,7 +198,15 @@ def _readme_hydra_lines():
 @pytest.mark.parametrize("words", _readme_hydra_lines(), ids=lambda w: " ".join(w)[:60])
 def test_readme_hydra_examples_compose_as_printed(words, capsys):
     """Every Hydra command line in the README passes the override checks and composes (`--cfg job`)."""
-    args = [w for w in words if w != "-m" and not w.startswith("hydra/launcher=")]  # the SLURM line: no plugin here
+    # the SLURM lines: no submitit plugin here, so its launcher group and keys cannot compose
+    args, skip = [], False
+    for w in words:
+        if skip:
+            skip = False
+        elif w in ("--cfg", "-p"):  # the line's own inspection flags: replaced by `--cfg job` below
+            skip = True
+        elif w != "-m" and not w.startswith(("hydra/launcher=", "hydra.launcher.")):
+            args.append(w)
     try:
         rc = cli([*args, "--cfg", "job"])
     except SystemExit as e:

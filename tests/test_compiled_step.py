@@ -136,6 +136,7 @@ def _resume_equals_uninterrupted(tmp_path, extra):
     return res.stdout + res.stderr
 
 
+@pytest.mark.slow  # three CLI runs, ~80 s on the shared machine
 def test_bf16_resume_equals_uninterrupted(tmp_path):
     _resume_equals_uninterrupted(tmp_path, ["trainer.precision=bf16"])
     fp32 = tmp_path / "fp32"

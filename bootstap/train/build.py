@@ -46,7 +46,7 @@ def cpu_has_native_bf16() -> bool:
 
 def autocast_dtype(precision: str, device: torch.device, width: int | None = None) -> torch.dtype | None:
     """trainer.precision -> the autocast dtype (None: fp32). `auto`: bf16 on CUDA, and on a CPU with native
-    bf16 for models of width >= `CPU_BF16_MIN_WIDTH` (the bundled size's step 1.45-1.52x faster, its
+    bf16 for models of width >= `CPU_BF16_MIN_WIDTH` (the bundled size's step 1.45-1.58x faster, its
     200-step pretraining curve on fp32's: bench/RESULTS.md); fp32 otherwise. The teacher stays fp32 either
     way, the heads and the scan accumulate in fp32."""
     if precision == "bf16":

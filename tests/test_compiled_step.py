@@ -165,3 +165,22 @@ def test_precision_auto_takes_bf16_where_it_pays(monkeypatch, precision, device,
 
     monkeypatch.setattr(build, "cpu_has_native_bf16", lambda: native)
     assert build.autocast_dtype(precision, device, width) is expected
+
+
+@pytest.mark.slow
+def test_clip_lengths_of_a_curriculum_compile_at_most_twice():
+    """Three clip lengths (a curriculum's 4 -> 6 -> 8 frames) through one compiled model: the first length is
+    compiled statically, the second once more with the length dynamic, the third reuses that graph."""
+    import torch._dynamo
+
+    torch._dynamo.reset()
+    torch.manual_seed(0)
+    m = TAPNext(image_size=(32, 32), width=32, num_heads=2, lru_width=32, depth=1).eval()
+    compiled = compiling.compile_module(m, CPU, "model")
+    q = torch.tensor([[[0.0, 10.0, 12.0], [1.0, 20.0, 5.0]]])
+    before = compiling.compiled_graphs()
+    with torch.no_grad():
+        for t in (4, 6, 8, 6):
+            video = torch.rand(1, t, 32, 32, 3) * 2 - 1
+            assert torch.allclose(compiled(video, q)[0], m(video, q)[0], atol=1e-3)
+    assert compiling.compiled_graphs() - before == 2

@@ -30,7 +30,22 @@ CPU_OPTIONS = {"realize_opcount_threshold": 4, "cpp.max_horizontal_fusion_size":
 
 
 def options_for(device: torch.device) -> dict:
-    return dict(CPU_OPTIONS) if device.type == "cpu" else {}
+    """The inductor options for `device`, less any this torch does not have (older releases lack some)."""
+    if device.type != "cpu":
+        return {}
+    from torch._inductor import config
+
+    known = {}
+    for key, value in CPU_OPTIONS.items():
+        obj = config
+        *path, last = key.split(".")
+        for part in path:
+            obj = getattr(obj, part, None)
+        if obj is not None and hasattr(obj, last):
+            known[key] = value
+        else:
+            log.info("inductor option %s is not in this torch; compiling without it", key)
+    return known
 
 
 def unavailable(device: torch.device) -> str | None:

@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 from train_runs import TINY_OVERRIDES, cli_env, free_port, losses, torchrun
 
 from bootstap.train import checkpointing as ckpt
@@ -41,6 +42,7 @@ def test_ranks_read_disjoint_real_clips_through_the_batch_maker(tmp_path):
     assert seen[0] and seen[1] and not seen[0] & seen[1]
 
 
+@pytest.mark.slow  # three 2-rank runs, ~50 s: the default suite keeps the gloo DDP run
 def test_fsdp_two_ranks_resume_equals_uninterrupted_and_exports(tmp_path):
     from model.checkpoint import load_checkpoint
 
@@ -56,6 +58,7 @@ def test_fsdp_two_ranks_resume_equals_uninterrupted_and_exports(tmp_path):
     assert load_checkpoint(full / "export" / "teacher.pt").config.width == 32
 
 
+@pytest.mark.slow  # ~45 s; tests/test_elastic.py's 2-rank, 2-worker restart (slow too) checks the same identity
 def test_two_ranks_with_two_workers_each_resume_equals_uninterrupted(tmp_path):
     """DDP over gloo, every rank a loader of 2 worker processes (data.num_workers=2): 2 + 2 steps == 4."""
     common = [*TINY_OVERRIDES, "trainer.steps=4", "data.batch_size=4", "data.real_ratio=0.5", "data.num_workers=2",

@@ -213,7 +213,7 @@ def test_a_data_state_resumes_only_with_its_num_workers(tmp_path):
         WorkerFeed(spec, accum=1, num_workers=1).load_state_dict(inline.state_dict())
 
 
-@pytest.mark.parametrize("num_workers", [1, 2])
+@pytest.mark.parametrize("num_workers", [1, pytest.param(2, marks=pytest.mark.slow)])  # 2: ~30 s more
 def test_cli_stop_and_resume_equals_uninterrupted_with_workers(tmp_path, num_workers):
     """3 steps + resume == 6 uninterrupted steps: the losses, and the whole data state at the end."""
     common = [*TINY_OVERRIDES, "trainer.steps=6", "trainer.checkpoint_every=100", "data.real_ratio=0.5",

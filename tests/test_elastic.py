@@ -21,12 +21,11 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 import torch
-from train_runs import REPO, TINY_OVERRIDES, cli_env, rows
+from train_runs import REPO, TINY_OVERRIDES, cli_env, rows, wait_for_rows
 
 from bootstap.train import checkpointing as ckpt
 from model.checkpoint import EXPORT_FILES, EXPORT_MARKER, load_checkpoint
@@ -139,12 +138,9 @@ def test_sigterm_to_every_process_saves_one_checkpoint_and_the_next_start_resume
     cmd[4:4] = [f"--log-dir={logs}", "--redirects=3"]  # each rank's output in a file of its own
     proc = subprocess.Popen(cmd, cwd=tmp_path, env=cli_env(LOGLEVEL="INFO"), stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, start_new_session=True)
-    metrics = run / "metrics.jsonl"
-    deadline = time.time() + 600
-    while time.time() < deadline and not (metrics.is_file() and metrics.read_text().count("\n") >= 3):
-        time.sleep(0.05)
+    started = wait_for_rows(run, 3, timeout=600)
     tree = descendants(proc.pid)
-    if not (metrics.is_file() and metrics.read_text().count("\n") >= 3):
+    if not started:
         for pid in (proc.pid, *tree):
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
@@ -246,10 +242,7 @@ def test_usr2_under_a_requeue_handler_saves_first_then_hands_over(tmp_path):
     proc = subprocess.Popen([sys.executable, "-c", REQUEUE, str(run), *TINY_OVERRIDES, "trainer.steps=500",
                              "trainer.checkpoint_every=1000", "logging.log_every=1", f"hydra.run.dir={run}"],
                             cwd=tmp_path, env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    metrics = run / "metrics.jsonl"
-    deadline = time.time() + 300
-    while time.time() < deadline and not (metrics.is_file() and metrics.read_text().count("\n") >= 2):
-        time.sleep(0.05)
+    wait_for_rows(run, 2, timeout=300)
     proc.send_signal(signal.SIGUSR2)
     out, _ = proc.communicate(timeout=300)
     assert proc.returncode == 17, out[-3000:]

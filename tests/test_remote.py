@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from http_ranges import send_ranged
 from media_files import NS, pattern, ros2_rgb_stream, write_mp4, write_ros2
 from train_runs import TINY_OVERRIDES, free_port, losses, run_cli
 
@@ -354,20 +355,10 @@ def test_https_style_urls_read_by_range_requests(media):
                 self.send_error(404)
                 return None
             data = path.read_bytes()
-            rng = self.headers.get("Range")
-            if rng:
-                lo, hi = rng.removeprefix("bytes=").split("-")
-                lo, hi = int(lo), min(int(hi) if hi else len(data) - 1, len(data) - 1)
-                ranges.append((lo, hi))
-                self.send_response(206)
-                self.send_header("Content-Range", f"bytes {lo}-{hi}/{len(data)}")
-                data = data[lo:hi + 1]
-            else:
-                self.send_response(200)
-            self.send_header("Content-Length", str(len(data)))
-            self.send_header("Accept-Ranges", "bytes")
-            self.end_headers()
-            return io.BytesIO(data)
+            body, span = send_ranged(self, data)
+            if span is not None:
+                ranges.append(span)
+            return io.BytesIO(body)
 
     server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Ranged)
     threading.Thread(target=server.serve_forever, daemon=True).start()

@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 
 import pytest
+from http_ranges import send_ranged
 from media_files import pattern, write_mp4
 from train_runs import TINY_OVERRIDES, cli_env, losses, rows, run_cli
 
@@ -104,18 +105,8 @@ def stalling_server(root: Path):
                 state["held"] += 1
                 release.wait()  # the connection stays open, nothing is sent
                 return
-            if rng:
-                lo, hi = rng.removeprefix("bytes=").split("-")
-                lo, hi = int(lo), min(int(hi) if hi else len(data) - 1, len(data) - 1)
-                self.send_response(206)
-                self.send_header("Content-Range", f"bytes {lo}-{hi}/{len(data)}")
-                data = data[lo:hi + 1]
-            else:
-                self.send_response(200)
-            self.send_header("Content-Length", str(len(data)))
-            self.send_header("Accept-Ranges", "bytes")
-            self.end_headers()
-            self.wfile.write(data)
+            body, _ = send_ranged(self, data)
+            self.wfile.write(body)
 
     server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Handler)
     server.daemon_threads = True

@@ -8,7 +8,7 @@ import sys
 
 import pytest
 import torch
-from train_runs import TINY_OVERRIDES, cli_env, losses, run_cli
+from train_runs import TINY_OVERRIDES, cli_env, losses, run_cli, wait_for_rows
 
 from bootstap.train import checkpointing as ckpt
 
@@ -88,20 +88,16 @@ def test_evaluation_hook_panels_and_best_checkpoint(tmp_path):
 
 def test_sigterm_saves_a_checkpoint_and_exits_cleanly(tmp_path):
     import signal
-    import time
 
     run = tmp_path / "run"
     env = cli_env()
     proc = subprocess.Popen([sys.executable, "-m", "bootstap.cli", "train", *TINY_OVERRIDES, "trainer.steps=500",
                              "trainer.checkpoint_every=1000", f"hydra.run.dir={run}"], cwd=tmp_path, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    metrics = run / "metrics.jsonl"
-    deadline = time.time() + 120
-    while time.time() < deadline and not (metrics.is_file() and metrics.read_text().count("\n") >= 2):
-        time.sleep(0.2)
+    wait_for_rows(run, 2, timeout=120, poll=0.2)
     proc.send_signal(signal.SIGTERM)
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 0, out[-3000:]
     assert "SIGTERM received" in out
-    steps = [json.loads(line)["step"] for line in metrics.read_text().splitlines()]
+    steps = [json.loads(line)["step"] for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert ckpt.latest(run / "checkpoints").name == f"step-{steps[-1]:07d}"

@@ -44,3 +44,16 @@ def rows(run_dir: Path) -> list[dict]:
 
 def losses(run_dir: Path) -> list[float]:
     return [r["loss"] for r in rows(run_dir) if "loss" in r]
+
+
+def wait_for_rows(run_dir: Path, n: int, timeout: float, poll: float = 0.05) -> bool:
+    """Wait until the run's metrics.jsonl has `n` rows (a training that is under way); False on timeout."""
+    import time
+
+    metrics = Path(run_dir) / "metrics.jsonl"
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        if metrics.is_file() and metrics.read_text().count("\n") >= n:
+            return True
+        time.sleep(poll)
+    return False

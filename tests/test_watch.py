@@ -140,6 +140,32 @@ def test_watcher_thread_files_appearing_restart_and_stop(tmp_path):
     assert (out / "manifest.json").read_text() == text  # and keeps the version
 
 
+def test_the_stop_signal_handler_takes_no_lock(tmp_path):
+    """The SIGTERM/SIGINT handler runs in the main thread between any two bytecodes, also while that thread
+    holds the stop event's lock inside `Event.wait` (poll sleep). `Event.set` there waited on that lock for
+    ever: a watcher in CI printed "stopping after the current file" and never stopped. The handler must not
+    take it; the loop still ends within a poll slice."""
+    (tmp_path / "rec").mkdir()
+    w = Watcher(tmp_path / "rec", tmp_path / "out", SETTINGS, poll_seconds=30.0)
+    done = threading.Event()
+    with w.stop._cond:  # what the main thread holds at such a moment
+        th = threading.Thread(target=lambda: (w.on_signal(signal.SIGTERM, None), done.set()), daemon=True)
+        th.start()
+        finished = done.wait(5)
+    th.join(5)
+    assert finished, "the signal handler waited on the stop event's lock"
+    t0 = time.monotonic()
+    assert w.run() == 0 and w.polls == 0  # a stop asked before the loop: no poll, the manifest written
+    assert time.monotonic() - t0 < 5 and manifest(tmp_path / "out")["total_clips"] == 0
+
+    late = Watcher(tmp_path / "rec", tmp_path / "out2", SETTINGS, poll_seconds=30.0)
+    timer = threading.Timer(0.3, late.on_signal, (signal.SIGTERM, None))
+    timer.start()
+    t0 = time.monotonic()
+    assert late.run() == 0 and late.polls == 1  # asked during the 30 s poll sleep: it ends within a slice
+    assert time.monotonic() - t0 < 5
+
+
 def test_cli_watch_max_polls_and_sigterm(tmp_path):
     src, out = tmp_path / "rec", tmp_path / "out"
     src.mkdir()

@@ -26,7 +26,10 @@ with the same path, size and mtime is not ingested again, so a restarted watcher
 stopped; a changed file is ingested again.
 
 Stopping: SIGINT / SIGTERM (or `Watcher.stop` set from another thread, or ``--max-polls``) finish the
-file in progress, write the manifest and return 0. Only local folders are watched.
+file in progress, write the manifest and return 0. The signal handler only sets a flag: it runs in the
+main thread between any two bytecodes, also while that thread holds the stop event's lock in its poll
+sleep, so `Event.set` there could wait for ever; the sleep is cut into slices of at most
+``STOP_SLICE`` seconds that look at the flag. Only local folders are watched.
 """
 
 from __future__ import annotations
@@ -50,6 +53,7 @@ log = logging.getLogger(__name__)
 MCAP_END = b"\x89MCAP0\r\n"  # the magic that closes a finished MCAP file, after the footer
 CRASHED_AFTER = 180.0  # s: an MCAP without its footer that has not changed for this long is a crashed recording
 NOT_INGESTED = ("shards", "frames")  # kinds training reads directly
+STOP_SLICE = 0.2  # s: the longest a signalled watcher sleeps before it sees the stop
 
 
 def signature(path: str) -> tuple | None:
@@ -107,6 +111,7 @@ class Watcher:
         self.clock = clock
         self.crashed_after = float(crashed_after)
         self.stop = threading.Event()
+        self.signalled: str | None = None  # set by `on_signal`; no lock taken
         self.polls = 0
         self.ingested: list[str] = []  # inputs ingested by this watcher, in order
         self._seen: dict[str, tuple[tuple | None, float]] = {}  # path -> (signature, first time seen with it)
@@ -147,12 +152,28 @@ class Watcher:
         # no closing magic: still being written, unless unchanged for crashed_after (a crashed recorder's log)
         return ends_closed(inp.path, inp.kind) or now - old[1] >= self.crashed_after
 
+    def on_signal(self, signum, frame) -> None:
+        """The SIGINT / SIGTERM handler: a flag and a line, nothing that takes a lock the main thread may hold."""
+        self.signalled = signal.Signals(signum).name
+        try:  # straight to fd 1: a print here could meet the main thread inside a print (a reentrant call)
+            os.write(1, f"ingest --watch: {self.signalled}: stopping after the current file\n".encode())
+        except OSError:  # stdout closed: nobody to tell, and the stop still happens
+            pass
+
+    def stopping(self) -> bool:
+        return self.signalled is not None or self.stop.is_set()
+
+    def _sleep(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while not self.stopping() and (left := end - time.monotonic()) > 0:
+            self.stop.wait(min(left, STOP_SLICE))
+
     def poll(self) -> list[str]:
-        """One scan; ingests every complete new file (stopping early when `stop` is set). Returns their paths."""
+        """One scan; ingests every complete new file (stopping early when asked to). Returns their paths."""
         self.polls += 1
         done = []
         for inp in self._scan():
-            if self.stop.is_set():
+            if self.stopping():
                 break
             key = os.path.abspath(inp.path)
             try:
@@ -180,11 +201,11 @@ class Watcher:
 
     def run(self) -> int:
         """Poll until `stop` is set or `max_polls` polls are done; the manifest is written before returning."""
-        while not self.stop.is_set():
+        while not self.stopping():
             self.poll()
             if self.max_polls is not None and self.polls >= self.max_polls:
                 break
-            self.stop.wait(self.poll_seconds)
+            self._sleep(self.poll_seconds)
         self.manifest = write_manifest(self.out / MANIFEST, build_manifest(self.settings, self.inputs, []), self.manifest)
         return 0
 
@@ -201,11 +222,7 @@ def watch_main(args, out: Path, settings: dict[str, Any], inputs: dict[str, dict
                 crashed_after=args.crashed_after)
     handlers = {}
     if threading.current_thread() is threading.main_thread():
-        def on_signal(signum, frame):
-            print(f"ingest --watch: {signal.Signals(signum).name}: stopping after the current file", flush=True)
-            w.stop.set()
-
-        handlers = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        handlers = {s: signal.signal(s, w.on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     print(f"ingest --watch: watching {args.watch} every {w.poll_seconds:g} s -> {out}", flush=True)
     try:
         rc = w.run()

@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 from typing import Any, Callable
 
+from bootstap.cli import help_text
 from bootstap.cli.overrides import CONF_DIR
 
 
@@ -57,6 +58,8 @@ def run_app(config_name: str, prog: str, argv: list[str] | None, task: Callable[
 
     if argv is not None:
         sys.argv = [prog, *argv]
+    if help_text.wants_help(sys.argv[1:]):
+        return help_text.print_help(str(CONF_DIR), config_name, sys.argv[1:])
     state: dict[str, int] = {"rc": 0}
 
     @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name=config_name)

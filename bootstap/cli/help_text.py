@@ -8,7 +8,10 @@ composed config knows, so the help cannot drift from the configs:
     ${bootstap_key:optim.lr,'text'}     one line: the key, its value in the composed config, the text
 
 Values are those of the composed config, so `bootstap train experiment=debug --help` shows
-the preset's. Hydra's template also runs `string.Template` over the result: no `$` here.
+the preset's. `print_help` composes the config and prints the resolved template itself: Hydra's own
+`--help` also formats every config group of Hydra's (launchers, sweepers, ...) and of the app for
+``$APP_CONFIG_GROUPS``, which these templates do not use, and that took ~90 % of its 5-8 s here.
+The templates therefore use no ``$`` placeholders (`print_help` refuses one).
 """
 
 from __future__ import annotations
@@ -56,6 +59,32 @@ def groups_block(*, _root_: Any) -> str:
         names = [f"{c}*" if c == chosen else c for c in group_choices(group)]
         lines.append(f"  {group.ljust(width)}{', '.join(names)}")
     return "\n".join(lines) + "\n  (* = selected now; pick another with group=option)"
+
+
+HELP_FLAGS = ("--help", "-h")
+
+
+def wants_help(argv: list[str]) -> bool:
+    """``--help`` among plain overrides (other flags, such as ``-m`` or ``--cfg``, go to Hydra as they are)."""
+    flags = [a for a in argv if a.startswith("-")]
+    return bool(flags) and all(a in HELP_FLAGS for a in flags)
+
+
+def print_help(config_dir: str, config_name: str, argv: list[str]) -> int:
+    """``<app> [overrides] --help``: the app's help template, resolved on the composed config."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    register()
+    overrides = [a for a in argv if a not in HELP_FLAGS]
+    with initialize_config_dir(version_base="1.3", config_dir=config_dir, job_name=config_name):
+        cfg = compose(config_name, overrides=overrides, return_hydra_config=True)
+    OmegaConf.set_readonly(cfg, False)
+    text = cfg.hydra.help.template
+    if "$" in text:
+        raise ValueError(f"conf/hydra/help for {config_name}: a '$' placeholder in the template (not supported)")
+    print(text)
+    return 0
 
 
 def register() -> None:

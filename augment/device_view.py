@@ -70,6 +70,11 @@ def view_crop(video: np.ndarray, params: ViewParams) -> tuple[np.ndarray, np.nda
     return crop, params.matrices @ translate_matrix(x0, y0)
 
 
+def forget_warnings() -> None:
+    """A new run says these again, also in a long-lived process (a Hydra sweep runs its jobs in one)."""
+    _warned.clear()
+
+
 def _warn_once(msg: str) -> None:
     if msg not in _warned:
         _warned.add(msg)

@@ -129,6 +129,22 @@ def test_a_preset_without_paths_names_the_key_to_set(captured_train, tmp_path, c
     assert not (tmp_path / "run").exists()
 
 
+def test_a_run_leaves_the_root_logger_as_it_found_it(tmp_path, capsys):
+    """In one process, after a run (done, or refused with its folder removed) the root logger has the
+    handlers and level it had before: a later record went to the finished run's app.log, recreated
+    even where that folder had been removed (FileNotFoundError from a logging call in a later test)."""
+    import logging
+
+    root = logging.getLogger()
+    before = (list(root.handlers), root.level)
+    assert cli(["train", "data=real_videos", f"hydra.run.dir={tmp_path / 'refused'}"]) == 2
+    assert cli(["train", "experiment=debug", "eval=none", "trainer.steps=1", f"hydra.run.dir={tmp_path / 'ran'}"]) == 0
+    assert (list(root.handlers), root.level) == before
+    assert not (tmp_path / "refused").exists()
+    logging.getLogger("bootstap").warning("after the runs")
+    assert "after the runs" not in (tmp_path / "ran" / "app.log").read_text()
+
+
 OUTSIDE = re.compile(r"(?:^|[\s'\"=\[(,`])((?:\.\./|~/|/(?:work|tmp|root|home|Users)/)\S*|\S*shared/data\S*)")
 PATHLIKE = re.compile(r"\.(?:mp4|mov|mkv|npz|pt|pth|pkl|mcap|tar|json|png|jpg)$")
 

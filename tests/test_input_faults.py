@@ -30,6 +30,8 @@ def _limit_file_size(limit: int):
 
 
 def _ingest(args: list[str], cwd: Path, limit: int | None = None) -> subprocess.CompletedProcess:
+    if limit is None:
+        return run_cli(["ingest", *args], cwd)
     return subprocess.run([sys.executable, "-m", "bootstap.cli", "ingest", *args], cwd=cwd, env=cli_env(),
                           capture_output=True, text=True, timeout=300,
                           preexec_fn=None if limit is None else _limit_file_size(limit))

@@ -1,10 +1,9 @@
 """A recording too short for a clip costs exactly itself: one line naming it, the good inputs still train."""
 
 import json
-import subprocess
-import sys
 
 from media_files import pattern, ros2_rgb_stream, write_mp4, write_ros2
+from train_runs import run_cli
 
 TINY = ["trainer.steps=2", "optim.warmup_steps=0", "data.batch_size=2", "data.num_queries=8", "data.clip_len=6",
         "data.syn_clip_len=4", "model.random_init=true", "model.width=32", "model.depth=1", "model.num_heads=2",
@@ -13,8 +12,7 @@ TINY = ["trainer.steps=2", "optim.warmup_steps=0", "data.batch_size=2", "data.nu
 
 
 def train(*args, run):
-    return subprocess.run([sys.executable, "-m", "bootstap.cli", "train", *TINY, f"hydra.run.dir={run}", *args],
-                          capture_output=True, text=True, timeout=300)
+    return run_cli(["train", *TINY, f"hydra.run.dir={run}", *args], run.parent)
 
 
 def test_short_mcap_alone_is_one_line_with_the_fix(tmp_path):

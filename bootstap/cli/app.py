@@ -12,6 +12,7 @@ folder that nothing was written to is removed; ``HYDRA_FULL_ERROR=1`` shows the 
 
 from __future__ import annotations
 
+import logging
 import os
 import sys
 from pathlib import Path
@@ -53,6 +54,7 @@ def run_app(config_name: str, prog: str, argv: list[str] | None, task: Callable[
     from hydra.core.hydra_config import HydraConfig
 
     from bootstap.cli.run_folder import discard_if_fresh
+    from augment.device_view import forget_warnings as forget_view_warnings
     from bootstap.data.sources import forget_warnings
     from model.files import WriteFailed
 
@@ -66,6 +68,7 @@ def run_app(config_name: str, prog: str, argv: list[str] | None, task: Callable[
     def _app(dcfg: Any) -> None:
         run_dir = Path(HydraConfig.get().runtime.output_dir)
         forget_warnings()
+        forget_view_warnings()
         try:
             rc = task(dcfg, run_dir)
             state["rc"] = rc if isinstance(rc, int) else 0  # tasks may return their result
@@ -77,11 +80,29 @@ def run_app(config_name: str, prog: str, argv: list[str] | None, task: Callable[
             print(f"{prog}: error: {msg}", file=sys.stderr)
             state["rc"] = 2
 
+    root = logging.getLogger()
+    before = (list(root.handlers), root.level)
     try:
         _app()
     except SystemExit as e:  # Hydra's own exits (bad override syntax, --help, --cfg)
         return e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+    finally:
+        _restore_logging(root, *before)
     return state["rc"]
+
+
+def _restore_logging(root: logging.Logger, handlers: list[logging.Handler], level: int) -> None:
+    """Hydra points the root logger at the run's app.log and console for the job and leaves them there. In a
+    long-lived process (a notebook, a test session, a sweep's next job) the next record would go to a
+    finished run's file, reopened even after that folder was removed; put back what was there before."""
+    for h in list(root.handlers):
+        if h not in handlers:
+            root.removeHandler(h)
+            h.close()
+    for h in handlers:
+        if h not in root.handlers:
+            root.addHandler(h)
+    root.setLevel(level)
 
 
 __all__ = ["CONF_DIR", "UserError", "run_app", "typed"]

@@ -55,7 +55,7 @@ def s3_server():
         boto3.client("s3", endpoint_url=endpoint).create_bucket(Bucket=BUCKET)
         yield endpoint
     os.environ.pop(remote.ENV_VAR, None)  # set by remote.configure, here and in the ingest runs
-    remote._CONF = None
+    remote.forget()
     s3fs.S3FileSystem.clear_instance_cache()
     server.stop()
 

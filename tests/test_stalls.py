@@ -41,10 +41,10 @@ from bootstap.train.train_config import ConfigError, DataConf, TrainConf, valida
 def _storage_defaults():
     """Each test configures its own storage options; none leak into the next (or into CLI subprocesses)."""
     os.environ.pop(remote.ENV_VAR, None)
-    remote._CONF = None
+    remote.forget()
     yield
     os.environ.pop(remote.ENV_VAR, None)
-    remote._CONF = None
+    remote.forget()
 
 
 @contextlib.contextmanager

@@ -51,7 +51,8 @@ POINTS = {
     **{f"export:{name}": (lambda name: lambda run: any((run / "export").glob(f".{name}.*.tmp"))
                           and not (run / "export" / EXPORT_MARKER).exists())(name) for name in EXPORT_FILES},
 }
-DEFAULT = ("logged:3", "ckpt_before_prune:6", "export:teacher_ckpt.npz")  # the three traces of issue 18
+DEFAULT = ("ckpt_before_prune:6",)  # of the three traces of issue 18 (with logged:3, export:teacher_ckpt.npz), the
+# one in the default suite; every point runs with -m slow
 
 
 @pytest.fixture(scope="module")

@@ -86,6 +86,7 @@ def test_evaluation_hook_panels_and_best_checkpoint(tmp_path):
     assert (run / "panels" / "step-0000002.png").is_file()
 
 
+@pytest.mark.slow  # the default suite sends SIGTERM to a whole process group with workers (test_workers)
 def test_sigterm_saves_a_checkpoint_and_exits_cleanly(tmp_path):
     import signal
 

@@ -197,6 +197,15 @@ def test_help_names_groups_choices_keys_and_examples(command, keys, capsys):
         assert "debug, default*, finetune_ego, finetune_real" in out
 
 
+def test_help_with_an_override_that_does_not_compose_is_one_line(capsys):
+    from bootstap.cli import train_cmd  # past the CLI's own override check, as a Python caller would be
+
+    for overrides, says in ((["model=nope"], "Could not find 'model/nope'"), (["optim.lr=[1,"], "no viable alternative")):
+        assert train_cmd.main([*overrides, "--help"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("bootstap train: error: ") and says in err and "\n" not in err, err
+
+
 def _readme_hydra_lines():
     import shlex
 

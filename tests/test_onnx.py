@@ -47,12 +47,14 @@ def exported(tmp_path_factory):
     return model, out, rc, buf.getvalue()
 
 
+@pytest.mark.slow  # the module's one dynamo export: 23-66 s
 def test_cli_export_online_writes_a_checked_graph(exported):
     _, out, rc, stdout = exported
     assert rc == 0 and out.is_file()
     assert "dynamo exporter, opset 18" in stdout and "check (onnxruntime vs PyTorch" in stdout
 
 
+@pytest.mark.slow  # the module's one dynamo export: 23-66 s
 def test_graph_signature(exported):
     import onnx
 
@@ -96,6 +98,7 @@ def onnx_online(path, video, queries_txy):
     return [np.stack([o[i][0] for o in out]) for i in range(3)], runner
 
 
+@pytest.mark.slow  # the module's one dynamo export: 23-66 s
 def test_onnxruntime_matches_the_pytorch_online_tracker(exported):
     model, out, _, _ = exported
     video = frames()
@@ -117,6 +120,7 @@ def test_onnxruntime_matches_the_pytorch_online_tracker(exported):
     assert np.abs(vis[:, 2:] - off[2][0, :, 2:, 0].numpy()).max() < 1e-4
 
 
+@pytest.mark.slow  # the module's one dynamo export: 23-66 s
 def test_dynamic_batch_and_queries(exported):
     _, out, _, _ = exported
     video = frames(t=3, seed=1)

@@ -61,7 +61,7 @@ def run_app(config_name: str, prog: str, argv: list[str] | None, task: Callable[
     if argv is not None:
         sys.argv = [prog, *argv]
     if help_text.wants_help(sys.argv[1:]):
-        return help_text.print_help(str(CONF_DIR), config_name, sys.argv[1:])
+        return help_text.print_help(str(CONF_DIR), config_name, sys.argv[1:], prog)
     state: dict[str, int] = {"rc": 0}
 
     @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name=config_name)

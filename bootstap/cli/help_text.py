@@ -16,6 +16,7 @@ The templates therefore use no ``$`` placeholders (`print_help` refuses one).
 
 from __future__ import annotations
 
+import sys
 from typing import Any
 
 KEY_WIDTH = 34
@@ -70,17 +71,24 @@ def wants_help(argv: list[str]) -> bool:
     return bool(flags) and all(a in HELP_FLAGS for a in flags)
 
 
-def print_help(config_dir: str, config_name: str, argv: list[str]) -> int:
-    """``<app> [overrides] --help``: the app's help template, resolved on the composed config."""
+def print_help(config_dir: str, config_name: str, argv: list[str], prog: str) -> int:
+    """``<app> [overrides] --help``: the app's help template, resolved on the composed config; an override
+    that does not compose is one line and exit code 2."""
     from hydra import compose, initialize_config_dir
+    from hydra.errors import HydraException
     from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
 
     register()
     overrides = [a for a in argv if a not in HELP_FLAGS]
-    with initialize_config_dir(version_base="1.3", config_dir=config_dir, job_name=config_name):
-        cfg = compose(config_name, overrides=overrides, return_hydra_config=True)
-    OmegaConf.set_readonly(cfg, False)
-    text = cfg.hydra.help.template
+    try:
+        with initialize_config_dir(version_base="1.3", config_dir=config_dir, job_name=config_name):
+            cfg = compose(config_name, overrides=overrides, return_hydra_config=True)
+        OmegaConf.set_readonly(cfg, False)
+        text = cfg.hydra.help.template
+    except (HydraException, OmegaConfBaseException) as e:
+        print(f"{prog}: error: {str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__}", file=sys.stderr)
+        return 2
     if "$" in text:
         raise ValueError(f"conf/hydra/help for {config_name}: a '$' placeholder in the template (not supported)")
     print(text)

@@ -23,7 +23,7 @@ import logging
 import re
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterable
 
 from corpus import CLIP_LEN, GOOD_FRAMES, Case, Expect, clips_avoiding
 
@@ -215,11 +215,16 @@ def train_cells(cases: list[Case], good: Path, work: Path, tag: str) -> dict[str
 
 
 # ----------------------------------------------------------------------------- the matrix
-def run_matrix(cases: list[Case], good: Path, work: Path) -> dict[tuple[str, str], Observed]:
+def run_matrix(cases: list[Case], good: Path, work: Path, commands: Iterable[str] | None = None
+               ) -> dict[tuple[str, str], Observed]:
+    """Every cell of `cases` for `commands` (None: all of them)."""
     work.mkdir(parents=True, exist_ok=True)
     cells: dict[tuple[str, str], Observed] = {}
+    wanted = None if commands is None else set(commands)
 
     def takes(cmd: str, pred: Callable[[Expect], bool] = lambda e: True) -> list[Case]:
+        if wanted is not None and cmd not in wanted:
+            return []
         return [c for c in cases if cmd in c.expect and pred(c.expect[cmd])]
 
     for c in takes("inspect"):
@@ -228,8 +233,9 @@ def run_matrix(cases: list[Case], good: Path, work: Path) -> dict[tuple[str, str
         cells[c.kind, "track"] = track_cell(c, work)
     for c in takes("eval"):
         cells[c.kind, "eval"] = eval_cell(c, work)
-    for kind, obs in ingest_cells(takes("ingest"), good, work).items():
-        cells[kind, "ingest"] = obs
+    if takes("ingest"):
+        for kind, obs in ingest_cells(takes("ingest"), good, work).items():
+            cells[kind, "ingest"] = obs
     stops = lambda e: e.outcome == "error"
     for cmd, fn in (("eval-unlabeled", eval_unlabeled_cells), ("train", train_cells)):
         alone = takes(cmd, stops)
@@ -241,7 +247,7 @@ def run_matrix(cases: list[Case], good: Path, work: Path) -> dict[tuple[str, str
         else:
             groups = {"all": takes(cmd, lambda e: not stops(e))}
         for tag, group in groups.items():
-            for kind, obs in fn(group, good, work, tag).items():
+            for kind, obs in (fn(group, good, work, tag) if group else {}).items():
                 cells[kind, cmd] = obs
     return cells
 

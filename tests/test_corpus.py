@@ -3,7 +3,8 @@
 A bad input costs exactly its bad part, says so in one line naming the file (and the topic or the
 clip), and the good video beside it still flows: its clips are in the ingest manifest and in
 eval-unlabeled's metrics, and training takes its steps on it. Each cell is one test id
-(``kind-command``); the whole matrix runs once per session, in this process (tests/corpus_cells.py),
+(``kind-command``); the matrix runs once per session, in this process (tests/corpus_cells.py; its train
+column, 14 training runs, with ``-m slow``),
 and the same cells are the table of docs/reliability.md (scripts/reliability_table.py).
 """
 
@@ -31,23 +32,45 @@ def _ids() -> list[tuple[str, str]]:
 CELLS = _ids()
 
 
-@pytest.fixture(scope="session")
-def matrix(tmp_path_factory):
+def _run(tmp_path_factory, name: str, commands):
     import torch
 
     before = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        root = tmp_path_factory.mktemp("corpus")
+        root = tmp_path_factory.mktemp(name)
         cases = {c.kind: c for c in make_corpus(root / "in")}
-        return cases, root / "in" / "good.mp4", run_matrix(list(cases.values()), root / "in" / "good.mp4", root / "work")
+        return cases, run_matrix(list(cases.values()), root / "in" / "good.mp4", root / "work", commands)
     finally:
         torch.set_num_threads(before)
 
 
-@pytest.mark.parametrize("kind, cmd", CELLS, ids=[f"{k}-{c}" for k, c in CELLS])
+@pytest.fixture(scope="session")
+def matrix(tmp_path_factory):
+    return _run(tmp_path_factory, "corpus", [c for c in COMMANDS if c != "train"])
+
+
+@pytest.fixture(scope="session")
+def train_matrix(tmp_path_factory):
+    return _run(tmp_path_factory, "corpus_train", ["train"])
+
+
+FAST_CELLS = [(k, c) for k, c in CELLS if c != "train"]
+TRAIN_CELLS = [(k, c) for k, c in CELLS if c == "train"]
+
+
+@pytest.mark.parametrize("kind, cmd", FAST_CELLS, ids=[f"{k}-{c}" for k, c in FAST_CELLS])
 def test_cell(matrix, kind, cmd):
-    cases, _, cells = matrix
+    cases, cells = matrix
+    problems = check_cell(cases[kind], cmd, cells[kind, cmd])
+    assert not problems, "; ".join(problems) + f" | lines naming it: {cells[kind, cmd].lines[:3]}"
+
+
+@pytest.mark.slow  # 14 training runs, 25-55 s; training past bad inputs is also in test_short_inputs, test_write_faults,
+# test_stalls and test_workers by default
+@pytest.mark.parametrize("kind, cmd", TRAIN_CELLS, ids=[f"{k}-{c}" for k, c in TRAIN_CELLS])
+def test_train_cell(train_matrix, kind, cmd):
+    cases, cells = train_matrix
     problems = check_cell(cases[kind], cmd, cells[kind, cmd])
     assert not problems, "; ".join(problems) + f" | lines naming it: {cells[kind, cmd].lines[:3]}"
 

@@ -55,6 +55,25 @@ def test_compile_falls_back_to_eager_in_one_line_without_a_compiler(monkeypatch,
                      "trainer.compile: no C++ compiler on PATH (inductor needs g++ or clang++; set CXX); the teacher runs eager"]
 
 
+def test_a_checkpoint_of_a_compiled_student_resumes_eager_and_back():
+    """The saved student keys are the model's own, compiled or not: a run of 100,000 steps (compiled under
+    auto) resumed with fewer steps (eager) failed on `_orig_mod.`-prefixed keys (scripts/gpu_pretrain.sh's
+    time-budget resume). Checkpoints written with the prefix before the fix still load."""
+    from bootstap.train.state import ModuleState
+
+    tiny = dict(image_size=(32, 32), width=32, depth=1, num_heads=2, lru_width=32)
+    torch.manual_seed(0)
+    eager = TAPNext(**tiny)
+    compiled = torch.compile(TAPNext(**tiny))  # wrapping compiles nothing until it is called
+    saved = ModuleState(compiled).state_dict()
+    assert set(saved) == set(eager.state_dict())
+    ModuleState(eager).load_state_dict(saved)
+    ModuleState(compiled).load_state_dict(ModuleState(eager).state_dict())
+    legacy = {f"_orig_mod.{k}": v for k, v in eager.state_dict().items()}
+    ModuleState(eager).load_state_dict(legacy)
+    assert all(torch.equal(a, b) for a, b in zip(eager.state_dict().values(), compiled.state_dict().values()))
+
+
 def _batch(step: int) -> Batch:
     g = torch.Generator().manual_seed(step)
     b, t, q = 2, 6, 5

@@ -19,12 +19,13 @@ from model.checkpoint import FORMATS, CheckpointError, build_from_config, export
 
 def load_training_checkpoint(path: Path, which: str = "teacher"):
     """The teacher (or student) of a `bootstap train/pretrain` checkpoint directory."""
+    from bootstap.runtime.sharding import own_keys
     from bootstap.train import checkpointing as ckpt
 
     if (path / "checkpoints").is_dir():  # a run directory: its newest complete checkpoint
         path = ckpt.latest(path / "checkpoints") or path
     state = ckpt.load(path)
-    sd = state[which]
+    sd = own_keys(state[which])  # a compiled student saved before its keys were the model's own
     # the stored config is exact (forget-gate clip, query broadcasting, ...); older checkpoints: inferred
     cfg = state.get("model_config") or dataclasses.asdict(infer_config(sd, str(path)))
     return build_from_config(cfg, sd, str(path), use_checkpointing=False)

@@ -45,8 +45,34 @@ def is_sharded(model: nn.Module) -> bool:
     return any(hasattr(p, "to_local") for p in model.parameters())
 
 
+WRAPPER_PREFIXES = ("_orig_mod.", "module.")  # torch.compile's and DDP's
+
+
+def bare(model: nn.Module) -> nn.Module:
+    """`model` without its torch.compile / DDP wrappers, so that saved keys are the model's own whichever
+    way a run wraps it (a compiled run resumed eager, a DDP run resumed in one process)."""
+    from torch.nn.parallel import DistributedDataParallel as DDP
+
+    while True:
+        inner = getattr(model, "_orig_mod", None) or (model.module if isinstance(model, DDP) else None)
+        if inner is None:
+            return model
+        model = inner
+
+
+def own_keys(sd: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """Keys saved through a wrapper before `bare` existed, without its prefixes."""
+    out = {}
+    for k, v in sd.items():
+        while k.startswith(WRAPPER_PREFIXES):
+            k = k.split(".", 1)[1]
+        out[k] = v
+    return out
+
+
 def full_state_dict(model: nn.Module) -> dict[str, torch.Tensor]:
-    """Plain tensors on the CPU (a collective under FSDP: every rank must call it)."""
+    """Plain tensors on the CPU under the model's own keys (a collective under FSDP: every rank must call it)."""
+    model = bare(model)
     if not is_sharded(model):
         return {k: v.detach().cpu() for k, v in model.state_dict().items()}
     from torch.distributed.checkpoint.state_dict import StateDictOptions, get_model_state_dict
@@ -56,6 +82,7 @@ def full_state_dict(model: nn.Module) -> dict[str, torch.Tensor]:
 
 
 def load_full_state_dict(model: nn.Module, sd: dict[str, torch.Tensor]) -> None:
+    model, sd = bare(model), own_keys(sd)
     if not is_sharded(model):
         model.load_state_dict(sd)
         return

@@ -233,8 +233,9 @@ def run_matrix(cases: list[Case], good: Path, work: Path, commands: Iterable[str
         cells[c.kind, "track"] = track_cell(c, work)
     for c in takes("eval"):
         cells[c.kind, "eval"] = eval_cell(c, work)
-    if takes("ingest"):
-        for kind, obs in ingest_cells(takes("ingest"), good, work).items():
+    ingest = takes("ingest")
+    if ingest:
+        for kind, obs in ingest_cells(ingest, good, work).items():
             cells[kind, "ingest"] = obs
     stops = lambda e: e.outcome == "error"
     for cmd, fn in (("eval-unlabeled", eval_unlabeled_cells), ("train", train_cells)):

@@ -76,7 +76,6 @@ def print_help(config_dir: str, config_name: str, argv: list[str], prog: str) ->
     that does not compose is one line and exit code 2."""
     from hydra import compose, initialize_config_dir
     from hydra.errors import HydraException
-    from omegaconf import OmegaConf
     from omegaconf.errors import OmegaConfBaseException
 
     register()
@@ -84,7 +83,6 @@ def print_help(config_dir: str, config_name: str, argv: list[str], prog: str) ->
     try:
         with initialize_config_dir(version_base="1.3", config_dir=config_dir, job_name=config_name):
             cfg = compose(config_name, overrides=overrides, return_hydra_config=True)
-        OmegaConf.set_readonly(cfg, False)
         text = cfg.hydra.help.template
     except (HydraException, OmegaConfBaseException) as e:
         print(f"{prog}: error: {str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__}", file=sys.stderr)

@@ -32,13 +32,11 @@ def wrap(student: nn.Module, teacher: nn.Module, enabled: bool, fsdp: bool, devi
 
 
 def unwrap(model):
-    """The TAPNext inside DDP / torch.compile wrappers (anything with `.module` / `._orig_mod`)."""
-    while not hasattr(model, "image_size"):
-        inner = getattr(model, "module", None) or getattr(model, "_orig_mod", None)
-        if inner is None:
-            raise TypeError(f"{type(model).__name__} is not a TAPNext (no image_size)")
-        model = inner
-    return model
+    """The TAPNext inside DDP / torch.compile wrappers (`bare`), or a TypeError."""
+    core = bare(model)
+    if not hasattr(core, "image_size"):
+        raise TypeError(f"{type(core).__name__} is not a TAPNext (no image_size)")
+    return core
 
 
 def is_sharded(model: nn.Module) -> bool:

@@ -1,6 +1,7 @@
 # bootstap pretrain: supervised TAPNext training on the built-in generator (or Kubric / TAP-Vid).
 defaults:
   - train_groups  # the shared groups: conf/train_groups.yaml
+  - eval: pretrain  # a group option (conf/eval/pretrain.yaml): eval=none on the command line wins
   - _self_
   - experiment: default  # last, so `experiment=...` presets override this file
   - override hydra/help: pretrain  # `--help`: conf/hydra/help/pretrain.yaml
@@ -17,10 +18,6 @@ optim:
 trainer:
   steps: 2000
   checkpoint_every: 100
-eval:
-  every: 250
-  best_metric: eval/labeled/average_jaccard
-
 hydra:
   run:
     dir: outputs/pretrain/${now:%Y-%m-%d_%H-%M-%S}

@@ -1,4 +1,5 @@
-# The config groups `bootstap train` and `bootstap pretrain` share, with their defaults. Each primary
+# The config groups `bootstap train` and `bootstap pretrain` share, with their defaults (`eval` is each
+# primary config's own choice). Each primary
 # config (train.yaml, pretrain.yaml) includes this list, then its own keys, then `experiment`.
 defaults:
   - train_schema
@@ -12,4 +13,3 @@ defaults:
   - dist: single
   - logging: default
   - trainer: default
-  - eval: default

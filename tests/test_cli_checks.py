@@ -245,3 +245,54 @@ def test_readme_set_up_is_two_commands_with_the_cpu_install_as_a_note():
     assert re.findall(r"```bash\n(.*?)```", setup, re.S) == ["pip install -e . && bootstap train\n",
                                                              "pip install -e '.[test]' && python -m pytest\n"]
     assert "--index-url https://download.pytorch.org/whl/cpu" in setup and "minutes" in setup
+
+
+def test_ci_runs_the_readme_test_command_in_a_new_environment():
+    """CI on the machine's own Python passed with scipy installed by hand; a new environment cannot."""
+    ci = (REPO / ".ci" / "run").read_text()
+    assert "python3 -m venv" in ci and "--system-site-packages" not in ci
+    assert re.search(r"mktemp -d", ci) and 'source "$venv/bin/activate"' in ci
+    activate, test = ci.index('source "$venv/bin/activate"'), ci.index("pip install -e '.[test]' && python -m pytest")
+    assert activate < test  # the README's own line, with the new environment's pip and python
+
+
+# ----------------------------------------------------------------------------- 4. a group on the command line
+PRESETS = sorted(p.stem for p in (REPO / "conf" / "experiment").glob("*.yaml"))
+
+
+@pytest.mark.parametrize("app", ["train", "pretrain"])
+@pytest.mark.parametrize("preset", PRESETS)
+def test_eval_none_on_the_command_line_wins_over_every_preset(app, preset):
+    """A preset that wrote eval keys merged them over the group chosen on the command line: eval=none still
+    evaluated every 50 steps. Presets now select their eval group option, which the command line replaces."""
+    from hydra import compose, initialize_config_dir
+
+    from bootstap.train.train_config import register
+
+    register()
+    with initialize_config_dir(version_base="1.3", config_dir=str(REPO / "conf")):
+        chosen = compose(app, [f"experiment={preset}", "eval=none"])
+        preset_eval = compose(app, [f"experiment={preset}"])
+    assert (chosen.eval.every, chosen.eval.labeled, chosen.eval.unlabeled_clips) == (0, None, 0)
+    text = (REPO / "conf" / "experiment" / f"{preset}.yaml").read_text()
+    assert not re.search(r"^eval:", text, re.M), f"{preset}.yaml writes eval keys; select an eval option instead"
+    if re.search(r"override /eval: ", text):  # the preset's own choice is kept when nothing is chosen
+        assert preset_eval.eval.labeled == "generator"
+
+
+def test_a_preset_run_with_eval_none_evaluates_nothing(tmp_path):
+    from train_runs import run_cli
+
+    r = run_cli(["train", "experiment=finetune_ego", "eval=none", "trainer.steps=2",
+                 "eval.every=1", "data.batch_size=2", "data.clip_len=4", "data.syn_clip_len=4", "logging.log_every=1",
+                 f"hydra.run.dir={tmp_path / 'run'}"], cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "step 2/2" in r.stdout + r.stderr and "eval step" not in r.stdout + r.stderr
+
+
+def test_the_main_job_scores_the_bundled_model_on_its_own_domain(captured_train, tmp_path):
+    """The first run evaluated the camera-motion model on sprite clips (AJ 4.3 against static 2.9): it now
+    scores it on the generator's camera-only clips, with static and Lucas-Kanade beside it."""
+    assert cli(["train", f"hydra.run.dir={tmp_path / 'run'}"]) == 0
+    e = captured_train["cfg"].eval
+    assert e.labeled == "generator" and e.generator["num_layers"] == 0 and e.baselines == ["static", "lk"]

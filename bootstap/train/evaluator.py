@@ -25,7 +25,7 @@ def build_eval_sets(cfg: TrainConf, image_size) -> EvalSets:
     e = cfg.eval
     if e.labeled == "generator":
         gcfg = dataclasses.replace(generator_config(cfg.data, image_size, max(cfg.data.num_queries, 64)),
-                                   length=e.clip_len)  # a fixed length: numbers compare across runs
+                                   **{**e.generator, "length": e.clip_len})  # a fixed length: runs compare
         labeled = [with_benchmark_queries(c, e.query_mode) for c in validation_set(gcfg, e.num_videos)]
     elif e.labeled:
         from bootstap.data.labeled.tapvid import iter_tapvid

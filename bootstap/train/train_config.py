@@ -159,6 +159,9 @@ class EvalConf:
     # reference trackers scored once on the same labeled clips, logged as eval/labeled/<name>/*: static | lk
     baselines: List[str] = field(default_factory=lambda: ["static"])
     best_mode: str = "max"
+    # SyntheticConfig overrides of the generator's validation clips, over data.generator's: the main job scores
+    # the bundled camera-motion model on camera-only clips (conf/eval/default.yaml), whatever the stream trains on
+    generator: Dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass

@@ -5,6 +5,8 @@
 #     'data.real=[/data/wrist_videos,/logs/run.mcap]' 'data.held_out=[/data/held_out.mp4]'
 # The synthetic stream is the pretraining domain (camera-only generator clips), so the model keeps
 # what it learned there; evaluation runs on its validation split at eval.clip_len frames.
+defaults:
+  - override /eval: finetune_ego
 experiment:
   name: finetune_ego
 data:
@@ -23,11 +25,5 @@ ema:
 trainer:
   steps: 100
   checkpoint_every: 50
-eval:
-  every: 50
-  labeled: generator
-  num_videos: 4
-  num_queries: 32
-  unlabeled_clips: 2
 logging:
   log_every: 5

@@ -8,6 +8,7 @@
 experiment:
   name: finetune_real
 defaults:
+  - override /eval: finetune_real
   - override /data: real_videos
 data:
   batch_size: 4
@@ -24,12 +25,6 @@ ema:
 trainer:
   steps: 150
   checkpoint_every: 50
-eval:
-  every: 50
-  labeled: generator
-  num_videos: 4
-  unlabeled_clips: 2
-  num_queries: 32
 logging:
   log_every: 5
   panel_every: 50

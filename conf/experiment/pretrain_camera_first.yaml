@@ -4,6 +4,8 @@
 # Short probes (scripts/pretrain_probe.py) found that the network leaves the "static" answer on
 # camera-only clips (no sprites) at T=2 with large motion, and stays at it otherwise; so it starts
 # there and adds sprites, length and realistic motion in stages. Resumable; trainer.stop_after=N.
+defaults:
+  - override /eval: pretrain_camera_first
 experiment:
   name: pretrain_camera_first
   notes: 64x64, width 128, depth 4, per-layer loss; camera-only T=2 -> sprites -> T=8
@@ -32,11 +34,5 @@ trainer:
   steps: 2600
   checkpoint_every: 100
   keep_last: 3
-eval:
-  every: 500
-  labeled: generator
-  num_videos: 8
-  num_queries: 64
-  best_metric: eval/labeled/average_jaccard
 logging:
   log_every: 10

@@ -8,6 +8,8 @@
 # Score it on a labeled set while it trains (a TAP-Vid pickle, e.g. from scripts/make_real_texture_set.py
 # --layers 0 0 on videos the training never sees): eval.labeled=/data/camera_only.pkl
 # Resumable: the same hydra.run.dir continues; trainer.stop_after=N for time slices.
+defaults:
+  - override /eval: pretrain_ego
 experiment:
   name: pretrain_ego
   notes: 64x64, width 128, depth 4, per-layer loss; camera-only clips, T 2 -> 24
@@ -39,12 +41,5 @@ trainer:
   steps: 1450
   checkpoint_every: 100
   keep_last: 2
-eval:
-  every: 250
-  labeled: generator
-  num_videos: 8
-  num_queries: 64
-  baselines: [static, lk]
-  best_metric: eval/labeled/average_jaccard
 logging:
   log_every: 10

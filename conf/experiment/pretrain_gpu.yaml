@@ -4,6 +4,8 @@
 #   bootstap pretrain experiment=pretrain_gpu trainer.device=cuda hydra.run.dir=runs/pretrain_gpu
 # Camera-only short clips first (the one signal this network picks up fast, docs/results.md §1.1),
 # then sprites and longer clips. Resumable like every run.
+defaults:
+  - override /eval: pretrain_gpu
 experiment:
   name: pretrain_gpu
   notes: 64x64, width 128, depth 4, per-layer loss; batch 64 x 64 queries; camera-only -> 4 sprites, T 4 -> 16
@@ -35,12 +37,5 @@ trainer:
   checkpoint_every: 250
   keep_last: 2
   precision: auto
-eval:
-  every: 1000
-  labeled: generator
-  num_videos: 16
-  num_queries: 64
-  baselines: [static, lk]
-  best_metric: eval/labeled/average_jaccard
 logging:
   log_every: 50

@@ -8,6 +8,8 @@
 #     hydra.run.dir=runs/robust
 # Without data.texture_videos it trains on the built-in generator's textures. Resumable: the same
 # hydra.run.dir continues; trainer.stop_after=N for time slices. What the bundled ego-robust.pt is: README.
+defaults:
+  - override /eval: pretrain_robust
 experiment:
   name: pretrain_robust
   notes: ego-small + camera nuisances over the clip, T 24 -> 96
@@ -64,12 +66,5 @@ trainer:
   steps: 340
   checkpoint_every: 25
   keep_last: 2
-eval:
-  every: 100
-  labeled: generator
-  num_videos: 8
-  num_queries: 64
-  baselines: [static]
-  best_metric: eval/labeled/average_jaccard
 logging:
   log_every: 10

@@ -1,6 +1,8 @@
 # @package _global_
 # The bundled small model (model/weights/small-synthetic.pt): `bootstap pretrain experiment=pretrain_small`.
 # Time-sliced on a CPU: add trainer.stop_after=N and rerun the same command with the same hydra.run.dir.
+defaults:
+  - override /eval: pretrain_small
 experiment:
   name: pretrain_small
   notes: 64x64, width 128, depth 4, per-layer loss, clip-length and motion curriculum
@@ -28,11 +30,5 @@ trainer:
   steps: 3000
   checkpoint_every: 100
   keep_last: 3
-eval:
-  every: 500
-  labeled: generator
-  num_videos: 8
-  num_queries: 64
-  best_metric: eval/labeled/average_jaccard
 logging:
   log_every: 10

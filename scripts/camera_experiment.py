@@ -69,6 +69,19 @@ def _adapt(log: str, *extra: str) -> list[str]:
             "eval.every=50", f"eval.labeled={OUT / 'sets' / 'all.pkl'}", "eval.num_videos=6", *extra]
 
 
+REFINE = ("pseudo_label.refine.kind=zncc", "pseudo_label.cycle_filter=false", "pseudo_label.frame_min_score=0.7",
+          "pseudo_label.track_min_score=0.7")
+
+
+def _oracle(tex: str, steps: int, *extra: str, eval_every: int = 50) -> list[str]:
+    return ["pretrain", "model.checkpoint=bundled:ego-small", "model.random_init=false", "data.synthetic=realtex",
+            f"data.texture_videos={tex}", "data.batch_size=4", "data.num_queries=32", "data.clip_len=16",
+            "+data.generator={num_layers: 0, camera_tilt: 0.08, blur_samples: 3, motion_blur: true}",
+            *_target_overrides(), "optim.lr=1e-4", "optim.warmup_steps=10", f"trainer.steps={steps}",
+            "trainer.checkpoint_every=50", f"eval.every={eval_every}", f"eval.labeled={OUT / 'sets' / 'all.pkl'}",
+            "eval.num_videos=6", *extra]
+
+
 def runs(videos: Path) -> dict[str, list[str]]:
     tex = "[" + ",".join(str(videos / v) for v in TRAIN_SIDE) + "]"
     return {
@@ -84,13 +97,18 @@ def runs(videos: Path) -> dict[str, list[str]]:
         "no_ema": _adapt("ego_all.mcap", "ema.momentum=1.0", "ema.final_momentum=1.0"),
         "no_photometric": _adapt("ego_all.mcap", "augment=default"),
         "no_cycle": _adapt("ego_all.mcap", "pseudo_label.cycle_filter=false"),
+        # issue 29: the teacher's tracks refined on the clean full-resolution frames (model.refine), the
+        # network's cycle filter off (it dropped 3 of 4 refined tracks that were as good as the kept ones: audit)
+        # and the match-score filter in its place
+        "adapt_refine": _adapt("ego_all.mcap", *REFINE),
+        "adapt_refine_s1": _adapt("ego_all.mcap", *REFINE, "trainer.seed=1", "data.seed=1"),
+        "no_score_filter": _adapt("ego_all.mcap", *REFINE, "pseudo_label.score_filter=false"),
+        "no_photometric_refine": _adapt("ego_all.mcap", *REFINE, "augment=default"),
+        # a real ceiling: the oracle's exact labels for 4x the steps (eval every 100 to see where it stops rising)
+        "oracle_long": _oracle(tex, 4 * STEPS, eval_every=100),
+        "oracle_long_s1": _oracle(tex, 4 * STEPS, "trainer.seed=1", "data.seed=1", eval_every=100),
         # labels in the target domain: the training side's real textures under the target conditions
-        "oracle": ["pretrain", "model.checkpoint=bundled:ego-small", "model.random_init=false", "data.synthetic=realtex",
-                   f"data.texture_videos={tex}", "data.batch_size=4", "data.num_queries=32", "data.clip_len=16",
-                   "+data.generator={num_layers: 0, camera_tilt: 0.08, blur_samples: 3, motion_blur: true}",
-                   *_target_overrides(), "optim.lr=1e-4", "optim.warmup_steps=10", f"trainer.steps={STEPS}",
-                   "trainer.checkpoint_every=50", "eval.every=50", f"eval.labeled={OUT / 'sets' / 'all.pkl'}",
-                   "eval.num_videos=6"],
+        "oracle": _oracle(tex, STEPS),
     }
 
 

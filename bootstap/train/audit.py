@@ -11,7 +11,11 @@ the student's view) on fixed clips of those logs and logs, under `audit/*` (px a
     teacher_median_px, student_median_px, student_within4   every track: the teacher's label against the
                                       student's prediction on its own view (is the teacher ahead?)
     static_median_px, static_within4  the query point held still, for scale
-    keep_rate
+    keep_rate                         the share of tracks kept
+    with pseudo_label.refine (the teacher's tracks refined on the full-resolution frames):
+    raw_median_px, raw_within4        the network's labels before the refinement, on the same frames
+    frame_keep_rate                   the share of labelled frames that supervise (track and score filters)
+    score_spearman                    rank correlation of the match score with the refined label's error
 
 Errors are over the frames a label supervises (after the student's query frame, called visible by the
 teacher, inside the view). The clips, views and queries are drawn once from `trainer.seed`, so the rows
@@ -35,6 +39,7 @@ from bootstap.train.batches import prepare_real
 from bootstap.train.pseudo_labels import PseudoLabelConfig, make_pseudo_labels
 from model.files import AtomicFile
 from model.frames import resize_frames, to_model_range
+from model.refine import pad_views
 
 log = logging.getLogger(__name__)
 SUFFIX = ".truth.npz"
@@ -133,7 +138,8 @@ class PseudoLabelAudit:
         self.image_size = tuple(image_size)
         pipe = ViewPipeline(dataclasses.replace(augment, out_size=self.image_size))
         rng = np.random.default_rng([seed, 31337])
-        self.items = [prepare_real(c.frames, self.image_size, pipe, rng) for c in clips]
+        side = pseudo_label.refine.size if pseudo_label.refine.enabled else 0
+        self.items = [prepare_real(c.frames, self.image_size, pipe, rng, refine_side=side) for c in clips]
         self.seed = seed
 
     @torch.no_grad()
@@ -144,14 +150,16 @@ class PseudoLabelAudit:
         gen = torch.Generator().manual_seed(self.seed)
         was_training = student.training
         student.eval()
-        kept, dropped, t_all, s_all, static, keep = [], [], [], [], [], []
+        kept, dropped, t_all, s_all, static, keep, raw, scores = [], [], [], [], [], [], [], []
         try:
             for clip, item in zip(self.clips, self.items):
                 tv = to_model_range(item["teacher"][None], dev)
                 sv = to_model_range(item["student"][None], dev)
                 mats = torch.from_numpy(item["matrices"][None]).to(dev)
+                frames, hw = pad_views([item["refine"]]) if "refine" in item else (None, None)
                 pl = make_pseudo_labels(lambda v, q: teacher(v, q), tv, mats, self.image_size, self.num_queries,
-                                        self.cfg, gen, bin_size, bins_y=teacher.num_bins[0])
+                                        self.cfg, gen, bin_size, bins_y=teacher.num_bins[0],
+                                        refine_frames=frames, refine_hw=hw)
                 pred = student(sv, pl.query_points)[0]  # [1, T, Q, 2] (y, x) student px
                 gt = self._truth_in_view(clip, item["matrices"], pl.query_points[0].cpu().numpy())  # [T, Q, 2] (y, x)
                 t = gt.shape[0]
@@ -165,16 +173,25 @@ class PseudoLabelAudit:
                 e_static = np.linalg.norm((pl.query_points[0, None, :, 1:].cpu().numpy() - gt) * scale, axis=-1)
                 w_keep = pl.track_weight[0].cpu().numpy() > 0
                 keep.append(w_keep.mean())
-                kept.append(e_label[mask & w_keep[None]])
-                dropped.append(e_label[mask & ~w_keep[None]])
+                supervised = pl.targets.coord_mask[0].cpu().numpy() > 0  # kept tracks, frames the filters pass
+                kept.append(e_label[mask & supervised])
+                dropped.append(e_label[mask & ~supervised])
+                if pl.raw_yx is not None:
+                    raw.append(np.linalg.norm((pl.raw_yx[0].cpu().numpy() - gt) * scale, axis=-1)[mask])
+                    scores.append(pl.score[0].cpu().numpy()[mask])
                 t_all.append(e_label[mask])
                 s_all.append(e_student[mask])
                 static.append(e_static[mask])
         finally:
             student.train(was_training)
         out = {"audit/keep_rate": float(np.mean(keep))}
-        for name, errs in (("kept", kept), ("dropped", dropped), ("teacher", t_all), ("student", s_all),
-                           ("static", static)):
+        n_kept, n_all = sum(len(k) for k in kept), sum(len(k) for k in kept) + sum(len(d) for d in dropped)
+        out["audit/frame_keep_rate"] = n_kept / n_all if n_all else float("nan")
+        groups = [("kept", kept), ("dropped", dropped), ("teacher", t_all), ("student", s_all), ("static", static)]
+        if raw:
+            groups.append(("raw", raw))
+            out["audit/score_spearman"] = spearman(np.concatenate(scores), np.concatenate(t_all))
+        for name, errs in groups:
             e = np.concatenate(errs)
             out[f"audit/{name}_median_px"] = float(np.median(e)) if len(e) else float("nan")
             out[f"audit/{name}_within4"] = float((e < 4).mean()) if len(e) else float("nan")
@@ -198,6 +215,25 @@ class PseudoLabelAudit:
         xy_view = np.einsum("tij,ntj->nti", mats, xy_teacher)
         xy_view = xy_view[..., :2] / xy_view[..., 2:3]
         return xy_view.transpose(1, 0, 2)[..., ::-1]
+
+
+def spearman(a: np.ndarray, b: np.ndarray) -> float:
+    """Spearman's rank correlation (ties get their mean rank); nan for fewer than 3 pairs."""
+    if len(a) < 3:
+        return float("nan")
+
+    def ranks(x):
+        order = np.argsort(x, kind="stable")
+        r = np.empty(len(x))
+        r[order] = np.arange(len(x))
+        _, inv, counts = np.unique(x, return_inverse=True, return_counts=True)
+        sums = np.bincount(inv, weights=r)
+        return sums[inv] / counts[inv]
+
+    ra, rb = ranks(np.asarray(a, np.float64)), ranks(np.asarray(b, np.float64))
+    ra, rb = ra - ra.mean(), rb - rb.mean()
+    den = np.sqrt((ra * ra).sum() * (rb * rb).sum())
+    return float((ra * rb).sum() / den) if den > 0 else float("nan")
 
 
 def build_audit(cfg, image_size) -> PseudoLabelAudit | None:

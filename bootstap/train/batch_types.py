@@ -33,6 +33,9 @@ class RealBatch:
     weight: torch.Tensor  # [B]: 0 for a bad clip (kept in the batch so ranks stay in step)
     frame_valid: torch.Tensor  # bool [B, T]: False on padded frames (data.pad_short), never supervised
     student_source: StudentSource | None = None  # set instead of student_video when the device renders it
+    # the clean frames at pseudo_label.refine.size (model.refine.refine_view), zero-padded to the batch's largest
+    refine_frames: torch.Tensor | None = None  # uint8 [B, T, H, W] gray
+    refine_hw: torch.Tensor | None = None  # int64 [B, 2]: each clip's (h, w) within refine_frames
 
 
 @dataclasses.dataclass

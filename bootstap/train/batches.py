@@ -24,6 +24,7 @@ from bootstap.train.batch_types import Batch, RealBatch, SynBatch
 from bootstap.train.device_views import deferred_real_batch, prepare_real_deferred
 from bootstap.train.checkpointing import ResumeError
 from model.frames import queries_to_model, resize_frames, to_model_range, tracks_to_model
+from model.refine import pad_views, refine_view
 
 log = logging.getLogger(__name__)
 
@@ -71,8 +72,9 @@ def build_syn_source(d: DataConf, image_size: tuple[int, int], seed: int, rank: 
 
 
 def prepare_real(frames: np.ndarray, image_size: tuple[int, int], pipeline: ViewPipeline,
-                 rng: np.random.Generator, valid: np.ndarray | None = None) -> dict[str, np.ndarray]:
-    """Teacher view, student view, teacher->student matrices and the real-frame mask of one clip."""
+                 rng: np.random.Generator, valid: np.ndarray | None = None, refine_side: int = 0) -> dict[str, np.ndarray]:
+    """Teacher view, student view, teacher->student matrices and the real-frame mask of one clip; with
+    refine_side > 0 also the clean gray frames the teacher's refinement matches on (`model.refine`)."""
     teacher = resize_frames(frames, image_size)
     view, params = pipeline(frames, rng)
     matrices = params.matrices_from(image_size)  # the teacher is the full-frame resize of the clip
@@ -80,8 +82,18 @@ def prepare_real(frames: np.ndarray, image_size: tuple[int, int], pipeline: View
     if not ok:  # weight 0 and finite placeholders: the clip stays in the batch, nothing propagates
         matrices = np.broadcast_to(np.eye(3), matrices.shape).copy()
     frame_valid = np.ones(len(frames), bool) if valid is None else np.asarray(valid, bool)
-    return {"teacher": teacher, "student": view, "matrices": matrices.astype(np.float32), "weight": float(ok),
-            "frame_valid": frame_valid}
+    out = {"teacher": teacher, "student": view, "matrices": matrices.astype(np.float32), "weight": float(ok),
+           "frame_valid": frame_valid}
+    if refine_side:
+        out["refine"] = refine_view(frames, refine_side)
+    return out
+
+
+def add_refine_views(batch: RealBatch, items: list[dict]) -> RealBatch:
+    """The items' refinement frames, padded to one size, on the batch (when they were prepared)."""
+    if items and "refine" in items[0]:
+        batch.refine_frames, batch.refine_hw = pad_views([i["refine"] for i in items])
+    return batch
 
 
 def prepare_syn(clip: LabeledClip, image_size: tuple[int, int], num_queries: int) -> dict[str, np.ndarray]:
@@ -117,8 +129,9 @@ class BatchMaker:
     """Draws per-rank batches: `real` real clips + `syn` synthetic clips each step."""
 
     def __init__(self, d: DataConf, aug: AugmentConfig, image_size: tuple[int, int], n_real: int, n_syn: int,
-                 seed: int, rank: int = 0, world: int = 1, worker: int | None = None):
+                 seed: int, rank: int = 0, world: int = 1, worker: int | None = None, refine_side: int = 0):
         self.image_size, self.n_real, self.n_syn = tuple(image_size), n_real, n_syn
+        self.refine_side = refine_side  # > 0: real clips also carry their clean frames at that long side
         self.num_queries = d.num_queries
         self.pipeline = ViewPipeline(dataclasses.replace(aug, out_size=tuple(image_size)))
         self.defer_views = aug.device != "cpu"  # the training process renders them (train.device_views)
@@ -166,7 +179,7 @@ class BatchMaker:
             clips = [self._next("real") for _ in range(self.n_real)]
             self.last_clips = [f"{c.source}@{c.start:g}" for c in clips]
             prep = prepare_real_deferred if self.defer_views else prepare_real
-            items = [prep(c.frames, self.image_size, self.pipeline, self.rng, c.valid) for c in clips]
+            items = [prep(c.frames, self.image_size, self.pipeline, self.rng, c.valid, self.refine_side) for c in clips]
             self.bad_clips += sum(1 for i in items if i["weight"] == 0)
             real = deferred_real_batch(items, self.image_size) if self.defer_views else RealBatch(
                 teacher_video=video(np.stack([i["teacher"] for i in items])),
@@ -174,6 +187,7 @@ class BatchMaker:
                 matrices=torch.from_numpy(np.stack([i["matrices"] for i in items])),
                 weight=torch.tensor([i["weight"] for i in items], dtype=torch.float32),
                 frame_valid=torch.from_numpy(np.stack([i["frame_valid"] for i in items])))
+            real = add_refine_views(real, items)  # deferred or not
         if self.n_syn:
             items = [prepare_syn(self._next("syn"), self.image_size, self.num_queries) for _ in range(self.n_syn)]
             if self.syn_nuisance is not None:

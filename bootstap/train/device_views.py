@@ -18,10 +18,11 @@ from augment import ViewPipeline
 from augment.device_view import render_device, render_views, view_crop
 from bootstap.train.batch_types import Batch, RealBatch, StudentSource
 from model.frames import resize_frames, to_model_range
+from model.refine import refine_view
 
 
 def prepare_real_deferred(frames: np.ndarray, image_size: tuple[int, int], pipeline: ViewPipeline,
-                          rng: np.random.Generator, valid: np.ndarray | None = None) -> dict:
+                          rng: np.random.Generator, valid: np.ndarray | None = None, refine_side: int = 0) -> dict:
     """`prepare_real` without the student render: teacher view, source crop, its matrices, labels."""
     teacher = resize_frames(frames, image_size)
     params = pipeline.sample(rng, frames.shape[1:3], len(frames))
@@ -34,9 +35,12 @@ def prepare_real_deferred(frames: np.ndarray, image_size: tuple[int, int], pipel
         matrices = np.broadcast_to(np.eye(3), matrices.shape).copy()
     q = np.full(len(frames), -1) if params.jpeg_quality is None else np.asarray(params.jpeg_quality)
     frame_valid = np.ones(len(frames), bool) if valid is None else np.asarray(valid, bool)
-    return {"teacher": teacher, "crop": crop, "crop_matrices": crop_mats, "quality": q.astype(np.int64),
-            "matrices": matrices.astype(np.float32), "weight": float(ok), "frame_valid": frame_valid,
-            "antialias": params.antialias}
+    out = {"teacher": teacher, "crop": crop, "crop_matrices": crop_mats, "quality": q.astype(np.int64),
+           "matrices": matrices.astype(np.float32), "weight": float(ok), "frame_valid": frame_valid,
+           "antialias": params.antialias}
+    if refine_side:
+        out["refine"] = refine_view(frames, refine_side)
+    return out
 
 
 def deferred_real_batch(items: list[dict], image_size: tuple[int, int]) -> RealBatch:

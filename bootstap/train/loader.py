@@ -86,10 +86,11 @@ class MakerSpec:
     seed: int
     rank: int = 0
     world: int = 1
+    refine_side: int = 0
 
     def build(self, worker: int | None = None) -> BatchMaker:
         return BatchMaker(self.data, self.augment, self.image_size, self.n_real, self.n_syn, self.seed, self.rank,
-                          self.world, worker=worker)
+                          self.world, worker=worker, refine_side=self.refine_side)
 
 
 @dataclasses.dataclass
@@ -343,11 +344,13 @@ class WorkerFeed:
 
 
 def build_feed(d: DataConf, aug: AugmentConfig, image_size: tuple[int, int], n_real: int, n_syn: int, seed: int,
-               rank: int, world: int, accum: int):
-    """`Feed` (in this process, `data.num_workers=0`) or `WorkerFeed` (`data.num_workers` processes)."""
+               rank: int, world: int, accum: int, refine_side: int = 0):
+    """`Feed` (in this process, `data.num_workers=0`) or `WorkerFeed` (`data.num_workers` processes).
+    refine_side > 0: real clips carry their clean frames at that long side (pseudo_label.refine)."""
     if d.num_workers == 0:
-        return Feed(BatchMaker(d, aug, image_size, n_real, n_syn, seed, rank, world), accum, d.prefetch)
-    spec = MakerSpec(d, aug, tuple(image_size), n_real, n_syn, seed, rank, world)
+        return Feed(BatchMaker(d, aug, image_size, n_real, n_syn, seed, rank, world, refine_side=refine_side),
+                    accum, d.prefetch)
+    spec = MakerSpec(d, aug, tuple(image_size), n_real, n_syn, seed, rank, world, refine_side)
     return WorkerFeed(spec, accum, d.num_workers, d.prefetch, d.worker_timeout)
 
 

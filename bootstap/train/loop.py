@@ -118,7 +118,8 @@ def _train(cfg: TrainConf, run_dir: Path, config_yaml: str, device: torch.device
     # every rank gets the same data seed: the sources split their items by (rank, worker) index,
     # and the BatchMaker mixes the rank into its own augmentation generator
     feed = build_feed(cfg.data, cfg.augment, core.image_size, n_real, per_rank - n_real, cfg.data.seed,
-                      info.rank, info.world_size, cfg.optim.accum_steps)  # in this process or data.num_workers
+                      info.rank, info.world_size, cfg.optim.accum_steps,  # in this process or data.num_workers
+                      refine_side=cfg.pseudo_label.refine.size if cfg.pseudo_label.refine.enabled else 0)
     rank_parts = {"data": feed, "rng": RngState(state.generator)}
 
     if info.is_main:

@@ -17,6 +17,7 @@ from augment.affine import inside_view, warp_points
 from bootstap.train.losses import Targets
 from model.frames import from_model_range
 from model.heads import tracker_certainty
+from model.refine import RefineConfig, refine_model_tracks
 
 TeacherFn = Callable[[torch.Tensor, torch.Tensor], tuple]  # (video, queries) -> (tracks, logits, vis, ...)
 
@@ -34,8 +35,15 @@ class PseudoLabelConfig:
     margin: float = 1.0  # student-view margin (pixels): inside is [margin, W - margin) (augment.inside_view)
     cycle_filter: bool = True
     cycle_threshold: float = 4.0  # bins
+    # the teacher's tracks refined on the clean full-resolution frames (model.refine), and the match score's filter
+    refine: RefineConfig = dataclasses.field(default_factory=RefineConfig)
+    score_filter: bool = True  # with refine: frames and tracks whose match is weak supervise nothing
+    frame_min_score: float = 0.5  # a frame's label counts when its ZNCC score is at least this
+    track_min_score: float = 0.5  # a track counts when its mean score over the frames it labels is at least this
 
     def __post_init__(self) -> None:
+        if isinstance(self.refine, dict):
+            self.refine = RefineConfig(**self.refine)
         if self.query_sampling not in ("uniform", "grid", "features"):
             raise ValueError(f"pseudo_label.query_sampling must be uniform, grid or features, got {self.query_sampling!r}")
         for name in ("p_first", "p_same_query", "ignore_low", "ignore_high"):
@@ -46,6 +54,9 @@ class PseudoLabelConfig:
             raise ValueError(f"pseudo_label.ignore_low {self.ignore_low} > ignore_high {self.ignore_high}")
         if self.cycle_threshold <= 0 or self.certainty_radius <= 0:
             raise ValueError("pseudo_label.cycle_threshold and certainty_radius must be > 0")
+        for name in ("frame_min_score", "track_min_score"):
+            if not -1.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"pseudo_label.{name} must lie in [-1, 1] (a ZNCC score), got {getattr(self, name)}")
 
 
 def sample_queries(b: int, t: int, q: int, size: tuple[int, int], cfg: PseudoLabelConfig, gen: torch.Generator,
@@ -157,24 +168,48 @@ class PseudoLabels:
     targets: Targets  # in student-view pixels
     track_weight: torch.Tensor  # [B, Q]: 0 = dropped track
     stats: dict[str, float]
+    raw_yx: torch.Tensor | None = None  # [B, T, Q, 2] the network's labels before refinement (student px)
+    score: torch.Tensor | None = None  # [B, T, Q] the refinement's match score (ZNCC) per label
 
 
 @torch.no_grad()
 def make_pseudo_labels(teacher: TeacherFn, teacher_video: torch.Tensor, matrices: torch.Tensor,
                        student_size: tuple[int, int], num_queries: int, cfg: PseudoLabelConfig,
                        gen: torch.Generator, bin_size=(1.0, 1.0), clip_weight: torch.Tensor | None = None,
-                       bins_y: int | None = None, frame_valid: torch.Tensor | None = None) -> PseudoLabels:
-    """Teacher queries -> teacher tracks -> student queries and targets in the student's view.
+                       bins_y: int | None = None, frame_valid: torch.Tensor | None = None,
+                       refine_frames: torch.Tensor | None = None, refine_hw: torch.Tensor | None = None) -> PseudoLabels:
+    """Teacher queries -> teacher tracks (refined on the full-resolution frames with `cfg.refine`) -> student
+    queries and targets in the student's view.
 
-    frame_valid [B, T] (bool): padded frames are never a student query frame and never supervised."""
+    frame_valid [B, T] (bool): padded frames are never a student query frame and never supervised.
+    refine_frames [B, T, H, W] uint8 gray, refine_hw [B, 2]: the clean frames the refinement matches on."""
     b, t, h, w, _ = teacher_video.shape
     dev = teacher_video.device
     q_teacher = sample_queries(b, t, num_queries, (h, w), cfg, gen, teacher_video).to(dev)
     tv = run_teacher(teacher, teacher_video, q_teacher, cfg, bin_size, bins_y)
+    raw_s = score = None
+    good = torch.ones_like(tv.confident)
+    refine_stats: dict[str, float] = {}
+    if cfg.refine.enabled:
+        if refine_frames is None or refine_hw is None:
+            raise ValueError("pseudo_label.refine.kind=zncc needs the full-resolution frames of the real stream "
+                             "(RealBatch.refine_frames); they are fed when the trainer's feed is built with it")
+        raw_s = warp_yx(tv.tracks, matrices)
+        refined, score = refine_model_tracks(refine_frames, refine_hw, tv.tracks, q_teacher, (h, w), cfg.refine)
+        moved = ((refined - tv.tracks) / refined.new_tensor(bin_size)).norm(dim=-1)
+        tv = dataclasses.replace(tv, tracks=refined)
+        labels = tv.confident & tv.known
+        if cfg.score_filter:
+            good = score >= cfg.frame_min_score
+            mean = (score * labels).sum(1) / labels.sum(1).clamp_min(1)
+            good = good & (mean >= cfg.track_min_score)[:, None, :]
+        refine_stats = {"refine_score": (score * labels).sum().item() / max(labels.sum().item(), 1),
+                        "refine_moved_bins": (moved * labels).sum().item() / max(labels.sum().item(), 1),
+                        "refine_good_rate": (good & labels).sum().item() / max(labels.sum().item(), 1)}
     yx_s = warp_yx(tv.tracks, matrices)
     inside = inside_view(yx_s.flip(-1), student_size, margin=cfg.margin)  # the one border rule; NaN is outside
     valid = torch.ones(b, t, dtype=torch.bool, device=dev) if frame_valid is None else frame_valid.to(dev).bool()
-    cand = tv.confident & inside & tv.known & valid[:, :, None]
+    cand = tv.confident & inside & tv.known & valid[:, :, None] & good
     tq = q_teacher[..., 0].round().long()
     t_s = _pick_student_frames(cand, tq, cfg.p_same_query, gen)
     has_cand = cand.any(1)
@@ -215,8 +250,8 @@ def make_pseudo_labels(teacher: TeacherFn, teacher_video: torch.Tensor, matrices
     frames = torch.arange(t, device=dev)[None, :, None]
     after = frames >= t_s[:, None, :]
     vis_target = tv.confident & inside & after
-    coord_mask = (vis_target & (frames > t_s[:, None, :]) & ~tv.ignore).float()
-    vis_mask = (~after | (tv.known & ~tv.ignore)).float()
+    coord_mask = (vis_target & (frames > t_s[:, None, :]) & ~tv.ignore & good).float()
+    vis_mask = (~after | (tv.known & ~tv.ignore & (good | ~tv.confident))).float()
     coord_mask = coord_mask * valid[:, :, None]
     vis_mask = vis_mask * valid[:, :, None]
     weight = keep.float()
@@ -228,6 +263,7 @@ def make_pseudo_labels(teacher: TeacherFn, teacher_video: torch.Tensor, matrices
         "keep_rate": weight.mean().item(),
         "cycle_reject_rate": ((cycle_checked & ~keep).sum() / cycle_checked.sum().clamp_min(1)).item(),
         "teacher_visible": tv.confident.float().mean().item(),
+        **refine_stats,
     }
     queries = torch.cat([t_s[..., None].float(), q_yx_student], -1)
-    return PseudoLabels(queries, targets, weight, stats)
+    return PseudoLabels(queries, targets, weight, stats, raw_s, score)

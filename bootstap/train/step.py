@@ -80,7 +80,7 @@ def _micro_loss(state: TrainState, batch: Batch, cfg: StepConfig, metrics: dict)
         teacher_fn = lambda v, q: _teacher_call(state.teacher, v, q, cfg.autocast_dtype)  # noqa: E731
         pl = make_pseudo_labels(teacher_fn, r.teacher_video, r.matrices, tuple(r.student_video.shape[2:4]),
                                 cfg.num_queries, cfg.pseudo_label, state.generator, bs, r.weight, nb[0],
-                                r.frame_valid)
+                                r.frame_valid, r.refine_frames, r.refine_hw)
         with _autocast(dev, cfg.autocast_dtype):
             out = state.student(r.student_video, pl.query_points, return_intermediates=cfg.loss.per_layer)
         terms = tracking_loss(out, pl.targets, nb, bs, cfg.loss)

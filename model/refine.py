@@ -86,12 +86,12 @@ def refine_view(frames: np.ndarray, size: int) -> np.ndarray:
 
 
 def pad_views(views: list[np.ndarray]) -> tuple[torch.Tensor, torch.Tensor]:
-    """Clips of different sizes in one batch: uint8 [B, T, H, W] (zero-padded) and each clip's (h, w) [B, 2]."""
+    """Clips of different sizes in one batch: uint8 [B, T, H, W] and each clip's (h, w) [B, 2]. The padding
+    repeats the edge pixels, which is what the matcher's samples past a frame's edge read anyway (a padded
+    clip refines exactly as it does alone)."""
     h = max(v.shape[1] for v in views)
     w = max(v.shape[2] for v in views)
-    out = np.zeros((len(views), views[0].shape[0], h, w), np.uint8)
-    for i, v in enumerate(views):
-        out[i, :, :v.shape[1], :v.shape[2]] = v
+    out = np.stack([np.pad(v, ((0, 0), (0, h - v.shape[1]), (0, w - v.shape[2])), mode="edge") for v in views])
     return torch.from_numpy(out), torch.tensor([v.shape[1:3] for v in views], dtype=torch.int64)
 
 

@@ -14,7 +14,7 @@ the per-layer loss heads and activation checkpointing (conf/model/tapnext_b.yaml
 recomputes the forward. T=2, 4, 8 are counted too to show the count is linear in T.
 GPU clips/s = 0.4 x peak / FLOPs per clip; cores per GPU = GPU clips/s / (data clips/s of one core).
 
-Data rows: the trainer's feed (`bootstap.train.loader.build_feed`) making steps of one real clip
+Data rows: the trainer's feed (`bootstap.train.feed.loader.build_feed`) making steps of one real clip
 (decode at data.max_side=480, teacher resize, student view) or one synthetic clip (the generator at
 256x256 + model-size targets). workers=0 is the training process itself; workers=k is data.num_workers=k
 (torchdata's StatefulDataLoader over per-worker batch makers, each source split by worker, 2 steps
@@ -44,7 +44,7 @@ import data_bench  # noqa: E402
 from costs import forward_flops  # noqa: E402
 
 from augment import AugmentConfig  # noqa: E402
-from bootstap.train.loader import build_feed  # noqa: E402
+from bootstap.train.feed.loader import build_feed  # noqa: E402
 from bootstap.train.train_config import DataConf  # noqa: E402
 
 B = dict(width=768, lru=768, heads=12, depth=12, Q=256, image=256)
@@ -102,7 +102,7 @@ def _one_thread() -> None:
 
 
 def _feed(videos: Path | None, t: int, device: str, real: bool, workers: int):
-    """The trainer's own feed (`bootstap.train.loader.build_feed`): in this process for 0 workers, else
+    """The trainer's own feed (`bootstap.train.feed.loader.build_feed`): in this process for 0 workers, else
     torchdata's StatefulDataLoader over per-worker batch makers, 2 steps prepared ahead."""
     d = DataConf(real=[str(videos)] if real else [], clip_len=t, num_queries=B["Q"], num_workers=workers,
                  prefetch=2 if workers else 0)
@@ -145,7 +145,7 @@ def measure(videos, t: int, device: str, real: bool, workers: int, clips: int) -
 
 def gpu_render(videos, clips: int, device: str = "cuda") -> list[dict]:
     """The device share of augment.device=cuda: render_student_views on `device`, per real clip."""
-    from bootstap.train.device_views import render_student_views
+    from bootstap.train.feed.device_views import render_student_views
 
     dev = torch.device(device)
     sync = torch.cuda.synchronize if dev.type == "cuda" else (lambda: None)

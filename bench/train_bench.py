@@ -5,7 +5,7 @@ drift hits them alike, and the ratios in a row come from the same minutes. A ste
 `train` row is: forward with the per-layer heads, the tracking loss, backward (ours); the official port
 runs its own forward (final heads only) under our loss. Compile time is the first compiled step's wall time
 (inductor's on-disk cache makes a second run's first step shorter: clear /tmp/torchinductor_$USER for cold
-figures). `compiled` uses `model.compiling`'s options, `compiled-defaults` inductor's defaults.
+figures). `compiled` uses `model.ops.compiling`'s options, `compiled-defaults` inductor's defaults.
 
     python bench/train_bench.py --configs tiny-b4 --reps 5 --threads 2 --reference /tmp/tapnet_ref
     python bench/train_bench.py --configs S-256 --reps 2 --variants eager,compiled --json out.json
@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from costs import machine_info, measure_ceilings, train_flops  # noqa: E402
 from model_common import CONFIGS, Runner, build_official, build_ours, load_reference, make_inputs  # noqa: E402
 
-from model.compiling import compile_module  # noqa: E402
+from model.ops.compiling import compile_module  # noqa: E402
 
 TRAIN_CONFIGS = {
     "tiny-b4": dict(CONFIGS["tiny"], lru=256, B=4),  # model/weights/ego-small.pt's size, the finetune's batch

@@ -3,7 +3,7 @@
 Parameter names and shapes equal the official PyTorch port (method.md §A.2) so official
 state dicts load strictly. The layout differs: activations stay [B, T, N, C] end to end
 (the official port rearranges to (b n) t c and back in every block), the scan has a
-correct backward (`model.scan`), attention is fused (`scaled_dot_product_attention`) and
+correct backward (`model.ops.scan`), attention is fused (`scaled_dot_product_attention`) and
 the gates are plain batched matmuls.
 """
 
@@ -16,7 +16,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from model.scan import linear_scan
+from model.ops.scan import linear_scan
 
 _MAX_SQRT_GRADIENT = 1000.0
 

@@ -55,6 +55,7 @@ class StepResult:
     tracks: np.ndarray  # float32 [Q, 2] (x, y) input pixels
     visible: np.ndarray  # bool [Q]
     visible_prob: np.ndarray  # float32 [Q]
+    score: np.ndarray | None = None  # float32 [Q]: the refinement's match score (nan before a query frame)
 
 
 @dataclasses.dataclass
@@ -84,6 +85,7 @@ class OnlineSession:
         self._pending: list[tuple[int, np.ndarray, bool]] = []  # (id, (t, x, y), passive) before frame 0
         self._state = None
         self._next_id = 0
+        self._refine = tracker.refiner.session() if getattr(tracker, "refiner", None) is not None else None
         if queries_txy is not None:
             self.add_queries(queries_txy)
 
@@ -104,6 +106,8 @@ class OnlineSession:
         """
         q = check_queries(points_txy, self.next_frame)
         ids = np.arange(self._next_id, self._next_id + len(q), dtype=np.int64)
+        if self._refine is not None:  # templates are taken at each query's frame
+            self._refine.add(ids, q)
         if self._state is None:
             self._pending += [(int(i), p, bool(passive)) for i, p in zip(ids, q)]
             self._next_id += len(q)
@@ -127,6 +131,8 @@ class OnlineSession:
         unknown = ids - set(self.ids.tolist())
         if unknown:
             raise ValueError(f"no track with id {min(unknown)} (current ids: {self.ids.tolist()})")
+        if self._refine is not None:
+            self._refine.remove(sorted(ids))
         if self._state is None:
             self._pending = [p for p in self._pending if p[0] not in ids]
             return
@@ -161,9 +167,13 @@ class OnlineSession:
         cols = sorted((s.id, j) for j, s in enumerate(self._slots) if s.kind == "track")
         j = torch.tensor([c[1] for c in cols], dtype=torch.long, device=tracks.device)
         xy = tracks_from_model(tracks[0].index_select(0, j).cpu().numpy(), self.size, tr.model.image_size)
-        out = StepResult(self.next_frame, np.array([c[0] for c in cols], np.int64), xy,
-                         visible[0].index_select(0, j).cpu().numpy(),
-                         prob[0].index_select(0, j).cpu().numpy().astype(np.float32))
+        ids = np.array([c[0] for c in cols], np.int64)
+        score = None
+        if self._refine is not None:
+            xy, score = self._refine.step(self.next_frame, frame, ids, xy)
+            xy, score = xy.astype(np.float32), score.astype(np.float32)
+        out = StepResult(self.next_frame, ids, xy, visible[0].index_select(0, j).cpu().numpy(),
+                         prob[0].index_select(0, j).cpu().numpy().astype(np.float32), score)
         self.next_frame += 1
         return out
 

@@ -23,6 +23,7 @@ from model.frames import model_frames, queries_to_model, tracks_from_model
 from model.heads import tracker_certainty
 from model.online import OnlineSession
 from model.points import check_queries, grid_points
+from model.refine import Refiner, RefineConfig, as_config
 from model.tapnext import TAPNext
 
 
@@ -32,6 +33,7 @@ class TrackResult:
     visible: np.ndarray  # bool [Q, T]
     visible_prob: np.ndarray  # float32 [Q, T]: sigmoid(visibility logit) (x certainty when used)
     size: tuple[int, int]  # input (height, width)
+    score: np.ndarray | None = None  # float32 [Q, T]: the refinement's match score (ZNCC), with refine only
 
 
 def iter_video_frames(path: str | Path) -> Iterator[np.ndarray]:
@@ -62,11 +64,15 @@ class Tracker:
     bench/RESULTS.md). batch_queries: offline, track at most this many queries per model call
     (bounds memory; point tokens attend to each other, so the numbers change a little).
     The model runs in eval mode during `track` and is put back in its previous mode afterwards.
+    refine: "zncc" (or a `model.refine.RefineConfig`) refines the network's tracks on the input frames at
+    `size` (256) on the long side by template matching, offline and online (`model.refine`); the result
+    then carries the match score per point and frame. Default: none (the network alone).
     """
 
     def __init__(self, model: TAPNext, device: str | torch.device = "cpu", use_certainty: bool = False,
                  certainty_radius: int = 8, support_grid: int = 0, autocast_dtype: torch.dtype | None = None,
-                 compile: bool = False, batch_queries: int | None = None):
+                 compile: bool = False, batch_queries: int | None = None,
+                 refine: RefineConfig | str | None = None):
         if batch_queries is not None and batch_queries < 1:
             raise ValueError(f"batch_queries must be >= 1 or None, got {batch_queries}")
         self.model = model.to(device)
@@ -78,6 +84,8 @@ class Tracker:
         self.support_grid = support_grid
         self.autocast_dtype = autocast_dtype
         self.batch_queries = batch_queries
+        cfg = as_config(refine)
+        self.refiner = Refiner(cfg, self.device) if cfg.enabled else None
 
     # ------------------------------------------------------------------ helpers
     def _model_queries(self, queries_txy: np.ndarray, size: tuple[int, int]) -> torch.Tensor:
@@ -135,7 +143,11 @@ class Tracker:
         if not parts:
             t = len(frames)
             return self._finish(torch.zeros(t, 0, 2), torch.zeros(t, 0), torch.zeros(t, 0, dtype=torch.bool), size)
-        return self._finish(*(torch.cat(p, 1) for p in zip(*parts)), size)
+        result = self._finish(*(torch.cat(p, 1) for p in zip(*parts)), size)
+        if self.refiner is not None:
+            tracks, score = self.refiner.offline(frames, result.tracks, queries)
+            result = dataclasses.replace(result, tracks=tracks.astype(np.float32), score=score.astype(np.float32))
+        return result
 
     # ------------------------------------------------------------------ API
     def session(self, queries=None, reserve: int = 0, template: bool = True) -> OnlineSession:
@@ -182,4 +194,5 @@ class Tracker:
                 return np.ascontiguousarray(np.stack([getattr(s, key) for s in steps], 1).reshape(n, t, *tail))
 
             return TrackResult(tracks=per_frame("tracks", 2), visible=per_frame("visible"),
-                               visible_prob=per_frame("visible_prob"), size=session.size)
+                               visible_prob=per_frame("visible_prob"), size=session.size,
+                               score=per_frame("score") if self.refiner is not None else None)

@@ -146,9 +146,12 @@ def train(videos: Path, names: list[str], threads: int, stop_after: int | None) 
         sh([sys.executable, "-m", "bootstap.cli", *table[name], *extra])
 
 
-def _models(names: list[str]) -> dict[str, object]:
-    models = {"ego-small": "bundled:ego-small"}
+def _models(names: list[str], start: bool = True) -> dict[str, object]:
+    models = {"ego-small": "bundled:ego-small"} if start else {}
     for name in names:
+        if name in ("ego-robust", "ego-small-adapted"):  # bundled models by name
+            models[name] = f"bundled:{name}"
+            continue
         ckpt = OUT / "runs" / name / "export" / "teacher.pt"
         if ckpt.is_file():
             models[name] = ckpt
@@ -157,16 +160,18 @@ def _models(names: list[str]) -> dict[str, object]:
     return models
 
 
-def score(names: list[str], sets: list[str], videos: Path | None) -> None:
+def score(names: list[str], sets: list[str], videos: Path | None, refine: bool = False, start: bool = True) -> None:
     """`bootstap eval` of ego-small and each run's exported teacher on `sets` (static and Lucas-Kanade once,
-    with ego-small); with --videos, `bootstap eval-unlabeled` on the held-out videos as well."""
-    for model, ckpt in _models(names).items():
+    with ego-small); with --videos, `bootstap eval-unlabeled` on the held-out videos as well. With refine, the
+    models' tracks refined at full resolution too (`eval.refine=zncc`), scored as '<model>+zncc'."""
+    for model, ckpt in _models(names, start).items():
         for s in sets:
-            d = OUT / "scores" / model / s
-            if not (d / "metrics.json").is_file():
-                base = ["eval.baselines=[static,lk]"] if model == "ego-small" else ["eval.baselines=[]"]
-                sh([sys.executable, "-m", "bootstap.cli", "eval", f"model.checkpoint={ckpt}",
-                    f"data.path={OUT / 'sets' / f'{s}.pkl'}", *base, f"hydra.run.dir={d}"])
+            for r in (("none", "zncc") if refine else ("none",)):
+                d = OUT / "scores" / (model if r == "none" else f"{model}+{r}") / s
+                if not (d / "metrics.json").is_file():
+                    base = ["eval.baselines=[static,lk]"] if model == "ego-small" and r == "none" else ["eval.baselines=[]"]
+                    sh([sys.executable, "-m", "bootstap.cli", "eval", f"model.checkpoint={ckpt}",
+                        f"data.path={OUT / 'sets' / f'{s}.pkl'}", *base, f"eval.refine={r}", f"hydra.run.dir={d}"])
         d = OUT / "scores" / model / "unlabeled"
         if videos is not None and not (d / "metrics.json").is_file():
             held = ",".join(str(videos / v) for v in HELD_OUT)
@@ -265,6 +270,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--stop-after", type=int, default=None)
     p.add_argument("--sets", default=",".join(SETS), help="score: comma list of sets")
+    p.add_argument("--refine", action="store_true", help="score: also with eval.refine=zncc ('<model>+zncc')")
+    p.add_argument("--no-start", action="store_true", help="score: only the named models (not ego-small and the "
+                   "baselines beside it)")
     args = p.parse_intermixed_args(argv)
     if args.what == "list":
         print(" ".join(runs(Path("DIR"))))
@@ -282,7 +290,8 @@ def main(argv: list[str] | None = None) -> int:
             p.error(f"unknown run(s) {unknown}; choose from {list(runs(args.videos))}")
         train(args.videos, args.names, args.threads, args.stop_after)
     else:
-        score(args.names or list(runs(Path("DIR"))), args.sets.split(","), args.videos)
+        score(args.names or list(runs(Path("DIR"))), args.sets.split(","), args.videos, args.refine,
+              not args.no_start)
     return 0
 
 

@@ -11,7 +11,7 @@ goes where ``--out`` says (outputs/ is git-ignored).
 
 ``--nuisance NAME`` records the clips as a camera with those conditions would (bootstap.evaluation.conditions:
 drift, noise, JPEG, motion blur, ...). Beside the log, ``<log>.truth.npz`` holds its hidden ground truth
-(bootstap.train.audit.Truth): per topic the homographies that take the scene plane to each frame, so the
+(bootstap.train.run.audit.Truth): per topic the homographies that take the scene plane to each frame, so the
 exact track of any point is known. The trainer reads it only for the pseudo-label audit (data.audit), never
 for a loss.
 """
@@ -31,7 +31,7 @@ sys.path.insert(0, str(REPO))
 from augment import sample_nuisance  # noqa: E402
 from bootstap.data.labeled.real_texture import RealTextureConfig, build_real_scene, load_frame_pool, render_scene, to_uint8  # noqa: E402
 from bootstap.evaluation.conditions import MOTION_BLUR, NUISANCES  # noqa: E402
-from bootstap.train.audit import Truth  # noqa: E402
+from bootstap.train.run.audit import Truth  # noqa: E402
 
 HEADER = ("================================================================================\n"
           "MSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n"

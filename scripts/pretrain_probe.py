@@ -38,11 +38,11 @@ from torch.nn import functional as F
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from bootstap.train.batches import prepare_syn  # noqa: E402
+from bootstap.train.feed.batches import prepare_syn  # noqa: E402
 from model.frames import to_model_range  # noqa: E402
 from bootstap.data.labeled.synthetic import SyntheticConfig, generate_clip, validation_set  # noqa: E402
 from bootstap.train.losses import LossWeights, supervised_targets, tracking_loss  # noqa: E402
-from bootstap.train.build import build_optimizer  # noqa: E402
+from bootstap.train.run.build import build_optimizer  # noqa: E402
 from model.tapnext import TAPNext  # noqa: E402
 
 S = 64  # frame size

@@ -51,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
-    from bootstap.train.audit import PseudoLabelAudit, load_audit_clips
+    from bootstap.train.run.audit import PseudoLabelAudit, load_audit_clips
     from model.weights import load_model
 
     torch.manual_seed(0)

@@ -177,7 +177,7 @@ def eval_unlabeled_cells(cases: list[Case], good: Path, work: Path, tag: str) ->
 def train_cells(cases: list[Case], good: Path, work: Path, tag: str) -> dict[str, Observed]:
     """One 2-step training run on the good video beside `cases`; records the real clips it drew."""
     from bootstap.cli import main
-    from bootstap.train import batches
+    from bootstap.train.feed import batches
 
     drawn: list[str] = []
     real_next = batches.BatchMaker._next

@@ -1,4 +1,4 @@
-"""The pseudo-label audit (bootstap/train/audit.py) and the nuisances of supervised clips (data.syn_nuisance)."""
+"""The pseudo-label audit (bootstap/train/run/audit.py) and the nuisances of supervised clips (data.syn_nuisance)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from test_ego import videos  # noqa: F401  (the texture videos fixture)
 
 from augment import AugmentConfig, DriftConfig, NuisanceConfig
 from bootstap.data.labeled.real_texture import RealTextureConfig, build_real_scene, sample_tracks
-from bootstap.train.audit import PseudoLabelAudit, Truth, load_audit_clips
+from bootstap.train.run.audit import PseudoLabelAudit, Truth, load_audit_clips
 from bootstap.train.pseudo_labels import PseudoLabelConfig
 
 
@@ -119,7 +119,7 @@ def test_training_logs_the_audit(log, tmp_path):
 
 
 def test_supervised_clip_nuisances_change_pixels_only_and_resume(tmp_path):
-    from bootstap.train.batches import BatchMaker
+    from bootstap.train.feed.batches import BatchMaker
     from bootstap.train.train_config import DataConf
 
     nuis = NuisanceConfig(noise_p=1.0, jpeg_p=1.0, drift=DriftConfig(exposure_p=1.0))

@@ -11,9 +11,9 @@ import torch
 from augment import AugmentConfig, ViewPipeline, jpeg, warp_video_torch
 from augment.device_view import crop_box, render_views, view_crop
 from bootstap.data.labeled.synthetic import generate_video, target_domain_config
-from bootstap.train.batch_types import Batch
-from bootstap.train.batches import BatchMaker, prepare_real
-from bootstap.train.device_views import prepare_real_deferred, render_student_views
+from bootstap.train.feed.batch_types import Batch
+from bootstap.train.feed.batches import BatchMaker, prepare_real
+from bootstap.train.feed.device_views import prepare_real_deferred, render_student_views
 from bootstap.train.train_config import DataConf
 from model.frames import from_model_range
 

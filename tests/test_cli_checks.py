@@ -10,7 +10,7 @@ import yaml
 
 from bootstap.cli import main as cli
 from bootstap.cli.overrides import check_overrides, OverrideError, unknown_keys
-from bootstap.train.warmup_fit import fit_warmup, set_on_command_line
+from bootstap.train.run.warmup_fit import fit_warmup, set_on_command_line
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -23,7 +23,7 @@ def captured_train(monkeypatch):
     def fake_train(cfg, run_dir, text):
         seen.update(cfg=cfg, run_dir=run_dir)
 
-    monkeypatch.setattr("bootstap.train.loop.train", fake_train)
+    monkeypatch.setattr("bootstap.train.run.loop.train", fake_train)
     return seen
 
 

@@ -9,13 +9,14 @@ import pytest
 import torch
 from train_runs import TINY_OVERRIDES, losses, run_cli
 
-from bootstap.train.batch_types import Batch, RealBatch, SynBatch
-from bootstap.train.build import CPU_COMPILE_MIN_STEPS, build_optimizer, compile_decision
+from bootstap.train.feed.batch_types import Batch, RealBatch, SynBatch
+from bootstap.train.run.build import CPU_COMPILE_MIN_STEPS, build_optimizer, compile_decision
 from bootstap.train.state import TrainState
 from bootstap.train.step import StepConfig, train_step
 from bootstap.train.teacher import EmaTeacher
 from bootstap.train.train_config import OptimConf, TrainConf
-from model import TAPNext, compiling
+from model import TAPNext
+from model.ops import compiling
 
 CPU, CUDA = torch.device("cpu"), torch.device("cuda")
 
@@ -47,7 +48,7 @@ def test_compile_falls_back_to_eager_in_one_line_without_a_compiler(monkeypatch,
     monkeypatch.delenv("CXX", raising=False)
     monkeypatch.setattr(compiling.shutil, "which", lambda name: None)
     m = torch.nn.Linear(2, 2)
-    with caplog.at_level(logging.WARNING, logger="model.compiling"):
+    with caplog.at_level(logging.WARNING, logger="model.ops.compiling"):
         assert compiling.compile_module(m, CPU, "student") is m
         assert compiling.compile_in_place(m, CPU, "teacher") is False
     lines = [r.getMessage() for r in caplog.records]
@@ -180,7 +181,7 @@ def test_compiled_resume_equals_uninterrupted(tmp_path):
     ("bf16", CPU, 32, False, torch.bfloat16),
 ])
 def test_precision_auto_takes_bf16_where_it_pays(monkeypatch, precision, device, width, native, expected):
-    from bootstap.train import build
+    from bootstap.train.run import build
 
     monkeypatch.setattr(build, "cpu_has_native_bf16", lambda: native)
     assert build.autocast_dtype(precision, device, width) is expected

@@ -27,7 +27,7 @@ KNOWN = {
 }
 # imported, but not ours to declare: each says why
 EXEMPT = {
-    "triton": "ships with torch's CUDA build; model/compiling.py checks for it and says so in one line",
+    "triton": "ships with torch's CUDA build; model/ops/compiling.py checks for it and says so in one line",
     "tapnet": "the official implementation, imported only from a local checkout (TAPNET_REF, bench --reference)",
 }
 

@@ -85,7 +85,7 @@ def test_realtex_rejects_generator_only_keys():
 
 def test_batchmaker_draws_realtex_with_curriculum(videos):
     from augment import AugmentConfig
-    from bootstap.train.batches import BatchMaker
+    from bootstap.train.feed.batches import BatchMaker
     from bootstap.train.train_config import DataConf
 
     d = DataConf(synthetic="realtex", texture_videos=videos, num_queries=8, clip_len=8,

@@ -27,7 +27,7 @@ import pytest
 import torch
 from train_runs import REPO, TINY_OVERRIDES, cli_env, rows, wait_for_rows
 
-from bootstap.train import checkpointing as ckpt
+from bootstap.train.run import checkpointing as ckpt
 from model.checkpoint import EXPORT_FILES, EXPORT_MARKER, load_checkpoint
 
 STEPS, EVERY = 6, 2
@@ -189,7 +189,7 @@ run = Path(sys.argv[1])
 
 
 def requeue(signum, frame):  # stands in for submitit's USR2 handler: requeue the job, then exit
-    from bootstap.train import checkpointing as ckpt
+    from bootstap.train.run import checkpointing as ckpt
 
     latest = ckpt.latest(run / "checkpoints")
     print("requeue after", latest.name if latest else None, flush=True)
@@ -206,7 +206,7 @@ sys.exit(main(["train", *sys.argv[2:]]))
 def test_stop_takes_usr2_over_only_from_an_installed_handler_and_hands_it_back():
     """In-process: USR2 sets the stop flag instead of running the displaced handler; `after_save` runs it;
     `close` restores every handler. Without a Python handler for USR2 the trainer leaves USR2 alone."""
-    from bootstap.train.loop import _Stop
+    from bootstap.train.run.loop import _Stop
 
     calls = []
     before = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGUSR1, signal.SIGUSR2)}

@@ -42,7 +42,7 @@ def test_metrics_jsonl_keeps_the_raw_fractions(tmp_path, caplog):
 
 
 def test_training_evaluation_clips_do_not_follow_data_clip_len():
-    from bootstap.train.evaluator import build_eval_sets
+    from bootstap.train.run.evaluator import build_eval_sets
     from bootstap.train.train_config import TrainConf
 
     def sets(**data):

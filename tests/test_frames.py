@@ -11,7 +11,7 @@ import torch
 from augment import AugmentConfig, ViewPipeline
 from bootstap.data.core.types import LabeledClip
 from bootstap.evaluation.predictor import model_predictor
-from bootstap.train.batches import prepare_real, prepare_syn
+from bootstap.train.feed.batches import prepare_real, prepare_syn
 from model import TAPNext
 from model.frames import (
     from_model_range,

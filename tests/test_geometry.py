@@ -9,7 +9,7 @@ import torch
 
 from augment import AugmentConfig, ViewPipeline
 from augment.affine import homogeneous_points, inside_view, warp_points
-from bootstap.train.batches import prepare_real
+from bootstap.train.feed.batches import prepare_real
 from bootstap.train.pseudo_labels import PseudoLabelConfig, make_pseudo_labels
 
 

@@ -10,7 +10,7 @@ import torch
 from model import TAPNext
 from model.checkpoint import CheckpointError, export_checkpoint, jax_to_torch, load_checkpoint, torch_to_jax
 from model.heads import tracker_certainty
-from model import scan as scan_mod
+from model.ops import scan as scan_mod
 
 TINY = dict(image_size=(32, 32), width=32, patch_size=(8, 8), num_heads=2, lru_width=64, depth=2)
 

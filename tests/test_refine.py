@@ -221,7 +221,7 @@ def dataclasses_replace(cfg, **kw):
 
 def test_real_batches_carry_the_clean_frames_and_draw_nothing_else():
     from augment import AugmentConfig
-    from bootstap.train.batches import BatchMaker
+    from bootstap.train.feed.batches import BatchMaker
     from bootstap.train.train_config import DataConf
 
     d = DataConf(real=[], clip_len=4, num_queries=8)
@@ -235,3 +235,75 @@ def test_real_batches_carry_the_clean_frames_and_draw_nothing_else():
     assert b.refine_hw.tolist() == [[64, 64], [64, 64]] and src
     again = BatchMaker(d, AugmentConfig(), (32, 32), 2, 0, seed=3, refine_side=48)
     assert again.next_batch().real.refine_frames.shape == (2, 4, 48, 48)
+
+
+def test_window_pixels_read_by_index_and_flat_bilinear_samples_equal_grid_sample():
+    from model.refine.zncc import _bilinear, _grid, _pixels, _sample
+
+    frames = torch.rand(2, 20, 30) * 255
+    centres = torch.tensor([[[0.5, 0.5], [29.5, 19.5], [10.5, 7.5]], [[3.5, 18.5], [15.5, 2.5], [-3.5, 25.5]]])
+    off = _grid(7, None)
+    bi = torch.tensor([0, 0, 0, 1, 1, 1])
+    ref = _sample(frames, centres, off).reshape(6, -1)
+    assert torch.allclose(_pixels(frames, bi, centres.reshape(6, 2), off), ref, atol=1e-4)
+    sub = centres + torch.tensor([0.37, -0.81])  # off pixel centres, past the borders too
+    assert torch.allclose(_bilinear(frames, bi, sub.reshape(6, 2), off), _sample(frames, sub, off).reshape(6, -1),
+                          atol=1e-3)
+
+
+# ----------------------------------------------------------------------------- users' tracker
+@pytest.fixture(scope="module")
+def small_model():
+    from model.weights import load_model
+
+    model, _ = load_model("bundled:ego-small")
+    return model
+
+
+def _rgb(frames):
+    return np.repeat(np.clip(frames.numpy(), 0, 255).astype(np.uint8)[..., None], 3, -1)
+
+
+def test_tracker_refines_offline_and_online_alike_and_as_the_readme_post_step(small_model):
+    from model.refine import Refiner
+    from model.tracker import Tracker
+
+    frames, queries, truth = moving_clip(size=(96, 128), t=10, gain=False)
+    rgb = _rgb(frames)
+    q = queries.numpy().copy()
+    q[:4, 0], q[:4, 1:] = 3, truth[3, :4].numpy()  # four queries at a later frame
+    tr = Tracker(small_model, refine="zncc")
+    off, on = tr.track(rgb, q, online=False), tr.track(rgb, q, online=True)
+    assert off.score.shape == (16, 10) and on.score.shape == (16, 10)
+    np.testing.assert_allclose(on.tracks[4:], off.tracks[4:], atol=1e-3)  # from each query's frame on
+    np.testing.assert_allclose(on.tracks[:4, 3:], off.tracks[:4, 3:], atol=1e-3)
+    assert np.isnan(on.score[:4, :3]).all() and (on.score[:4, 3] == 1).all()  # online is causal
+    err = np.linalg.norm(off.tracks - truth.numpy().transpose(1, 0, 2), axis=-1)
+    plain = Tracker(small_model).track(rgb, q, online=True)
+    assert np.median(err[4:, 1:]) < 0.2 < np.median(np.linalg.norm(plain.tracks - truth.numpy().transpose(1, 0, 2), axis=-1))
+    post = Refiner(tr.refiner.cfg).session()  # the README's ONNX post-step, on the network's own points
+    ids = np.arange(16)
+    post.add(ids, q)
+    for t in range(10):
+        xy, score = post.step(t, rgb[t], ids, plain.tracks[:, t])
+        np.testing.assert_allclose(xy, on.tracks[:, t], atol=1e-4)
+
+
+def test_an_online_session_refines_queries_added_mid_stream_and_forgets_removed_ones(small_model):
+    from model.tracker import Tracker
+
+    frames, queries, truth = moving_clip(size=(96, 128), t=10, gain=False)
+    rgb = _rgb(frames)
+    s = Tracker(small_model, refine="zncc").session(queries.numpy()[:8])
+    for t in range(10):
+        if t == 5:
+            new = s.add_queries(np.concatenate([[[5.0]] * 4, truth[5, 8:12].numpy()], 1))
+            s.remove_queries([0, 1])
+        out = s.step(rgb[t])
+        if t == 5:
+            k = np.searchsorted(out.ids, new)
+            np.testing.assert_allclose(out.tracks[k], truth[5, 8:12].numpy(), atol=1e-5)
+            assert (out.score[k] == 1).all()
+    k = np.searchsorted(out.ids, new)
+    assert list(out.ids) == [2, 3, 4, 5, 6, 7, 8, 9, 10, 11]
+    assert np.linalg.norm(out.tracks[k] - truth[9, 8:12].numpy(), axis=-1).max() < 0.3

@@ -276,7 +276,7 @@ def test_train_two_steps_from_s3_and_resume_equals_uninterrupted(s3, shards_on_s
     assert "resumed from" in second.stdout + second.stderr
     assert run_cli(["train", *common, f"hydra.run.dir={full}"], tmp_path).returncode == 0
     assert losses(split) == losses(full) and len(losses(full)) == 4  # identical floats
-    from bootstap.train import checkpointing as ckpt
+    from bootstap.train.run import checkpointing as ckpt
 
     real = ckpt.load(ckpt.latest(split / "checkpoints"))["data"][0]["real"]  # the resumed run's data state
     assert sorted(real["shards"]) == sorted(remote.glob(f"{url}/*.tar")) and list(real["versions"]) == [f"{url}/manifest.json"]

@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from model.scan import linear_scan, reference_scan, scan
+from model.ops.scan import linear_scan, reference_scan, scan
 
 
 @pytest.mark.parametrize("T", [1, 2, 48, 250])

@@ -6,7 +6,7 @@
   `bootstap train`).
 * Data workers: a worker that produces nothing for ``data.worker_timeout`` seconds is named in one line with the
   input it last opened; the run stops with exit 2 keeping its last checkpoint, and resumes exactly once the
-  input answers (`bootstap/train/loader.py`).
+  input answers (`bootstap/train/feed/loader.py`).
 * A FIFO (named pipe) among the inputs, which blocks whoever opens it, is skipped at scan time with one line.
 """
 
@@ -32,8 +32,8 @@ from augment import AugmentConfig
 from bootstap.data.core import remote
 from bootstap.data.core.inputs import InputError, classify_lenient, classify_one
 from bootstap.data.core.types import ClipSampling
-from bootstap.train import checkpointing as ckpt
-from bootstap.train.loader import DataStall, MakerSpec, WorkerFeed
+from bootstap.train.run import checkpointing as ckpt
+from bootstap.train.feed.loader import DataStall, MakerSpec, WorkerFeed
 from bootstap.train.train_config import ConfigError, DataConf, TrainConf, validate
 
 

@@ -100,7 +100,7 @@ def test_track_command_writes_predictions_overlay_and_sheet(tmp_path):
 
 
 def test_export_from_a_training_checkpoint_directory(tmp_path):
-    from bootstap.train import checkpointing as run_ckpt
+    from bootstap.train.run import checkpointing as run_ckpt
 
     teacher, student = tiny(5), tiny(6)
     run_ckpt.save(tmp_path / "run" / "checkpoints", 3, {"teacher": teacher.state_dict(),

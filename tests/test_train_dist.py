@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from train_runs import TINY_OVERRIDES, cli_env, free_port, losses, torchrun
 
-from bootstap.train import checkpointing as ckpt
+from bootstap.train.run import checkpointing as ckpt
 
 
 def test_two_process_gloo_keeps_teachers_identical(tmp_path):
@@ -28,7 +28,7 @@ def test_ranks_read_disjoint_real_clips_through_the_batch_maker(tmp_path):
     """Both ranks get the same data seed; the source splits by reader index (fewer files than readers)."""
     from augment import AugmentConfig
     from bootstap.evaluation.viz import write_video
-    from bootstap.train.batches import BatchMaker
+    from bootstap.train.feed.batches import BatchMaker
     from bootstap.train.train_config import DataConf
 
     frames = np.random.default_rng(0).integers(0, 255, (60, 32, 32, 3), dtype=np.uint8)

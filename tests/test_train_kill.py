@@ -17,7 +17,7 @@ import pytest
 import torch
 from train_runs import REPO, TINY_OVERRIDES, cli_env, losses, rows, run_cli
 
-from bootstap.train import checkpointing as ckpt
+from bootstap.train.run import checkpointing as ckpt
 from model.checkpoint import EXPORT_FILES, EXPORT_MARKER, load_checkpoint
 
 STEPS, EVERY, KEEP = 6, 2, 2
@@ -111,7 +111,7 @@ def test_kill_point_fires_only_where_named(tmp_path):
 
 
 def test_start_removes_leftovers_and_prunes(tmp_path):
-    from bootstap.train.loop import clean_run_dir
+    from bootstap.train.run.loop import clean_run_dir
 
     run = tmp_path / "run"
     root = run / "checkpoints"

@@ -10,7 +10,7 @@ import pytest
 import torch
 from train_runs import TINY_OVERRIDES, cli_env, losses, run_cli, wait_for_rows
 
-from bootstap.train import checkpointing as ckpt
+from bootstap.train.run import checkpointing as ckpt
 
 
 def test_two_step_cpu_smoke_through_the_cli(tmp_path):

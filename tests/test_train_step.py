@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from bootstap.train.batch_types import Batch, SynBatch
-from bootstap.train.build import build_optimizer
+from bootstap.train.feed.batch_types import Batch, SynBatch
+from bootstap.train.run.build import build_optimizer
 from bootstap.train.losses import LossWeights
 from bootstap.train.pseudo_labels import PseudoLabelConfig, make_pseudo_labels, warp_yx
 from bootstap.train.state import TrainState

@@ -21,7 +21,7 @@ from bootstap.data.store.manifest import read_manifest, stamp
 from bootstap.data.store.shards import ShardClipSource
 from bootstap.data.core.types import ClipSampling, NoUsableData
 from bootstap.data.intake.watch import Watcher
-from bootstap.train import checkpointing as ckpt
+from bootstap.train.run import checkpointing as ckpt
 from bootstap.train.train_config import (
     ConfigError,
     DataConf,

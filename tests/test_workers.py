@@ -16,9 +16,9 @@ from train_runs import TINY_OVERRIDES, losses, rows, run_cli
 
 from augment import AugmentConfig
 from bootstap.data.core.types import ClipSampling, NoUsableData
-from bootstap.train import checkpointing as ckpt
-from bootstap.train.batches import Feed
-from bootstap.train.loader import MakerSpec, WorkerFeed
+from bootstap.train.run import checkpointing as ckpt
+from bootstap.train.feed.batches import Feed
+from bootstap.train.feed.loader import MakerSpec, WorkerFeed
 from bootstap.train.train_config import DataConf
 
 
@@ -296,7 +296,7 @@ def test_workers_start_after_opencv_ran_threads_in_the_trainer(tmp_path):
     script = """
 import cv2, numpy as np
 from augment import AugmentConfig
-from bootstap.train.loader import MakerSpec, WorkerFeed
+from bootstap.train.feed.loader import MakerSpec, WorkerFeed
 from bootstap.train.train_config import DataConf
 cv2.setNumThreads(2)
 cv2.resize(np.zeros((600, 800, 3), np.uint8), (300, 400))  # OpenCV's pool now has its threads

@@ -11,7 +11,7 @@ import signal
 import torch
 from train_runs import TINY_OVERRIDES, rows, run_cli
 
-from bootstap.train import checkpointing as ckpt
+from bootstap.train.run import checkpointing as ckpt
 
 
 def test_a_pruned_folder_loses_its_marker_before_its_state(tmp_path, monkeypatch):

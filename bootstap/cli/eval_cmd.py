@@ -3,6 +3,7 @@
     bootstap eval data.path=/data/tapvid_davis/tapvid_davis.pkl model.checkpoint=ckpt.pt
     bootstap eval data.path=generator data.num_videos=16 eval.baselines=[static,lk]
     bootstap eval data.path='/data/kinetics/*_of_0010.pkl' eval.query_mode=strided
+    bootstap eval data.path=set.pkl 'eval.checkpoints=[bundled:ego-robust,run/final.pt]' 'eval.baselines=[static,lk]'
 
 Hydra stops here: the composed config becomes an `EvalAppConfig` (bootstap.evaluation.eval_config) and
 `evaluate(cfg, out_dir)` is a plain function. Writes `metrics.json` (averages as fractions,
@@ -144,51 +145,76 @@ def baseline_predictor(name: Baseline) -> Any:
     return static_predictor if name is Baseline.static else lucas_kanade_predictor()
 
 
+def model_names(checkpoints: list[str], taken: set[str] = frozenset()) -> list[str]:
+    """Short unique row names for the checkpoints: the fewest trailing path parts that tell them apart, '.pt'
+    dropped (`bundled:ego-robust` -> 'ego-robust'; runs/a/export/teacher.pt, runs/b/export/teacher.pt ->
+    'a/export/teacher', 'b/export/teacher'); a name in ``taken`` (a baseline's) gets ' (model)' appended."""
+    from model.checkpoint import BUNDLED
+
+    parts = [Path(c.removeprefix(BUNDLED).removesuffix(".pt")).parts for c in checkpoints]
+    for k in range(1, max(len(p) for p in parts) + 1):
+        names = ["/".join(p[-k:]) for p in parts]
+        if len(set(names)) == len(names):
+            break
+    else:
+        names = list(checkpoints)
+    return [f"{n} (model)" if n in taken else n for n in names]
+
+
 def evaluate(cfg: EvalAppConfig, out_dir: Path) -> dict[str, Any]:
-    """Run the evaluation described by `cfg`, write metrics.json (+ predictions.npz) to out_dir."""
+    """Run the evaluation described by `cfg`, write metrics.json (+ predictions.npz) to out_dir.
+
+    Several checkpoints (``eval.checkpoints``) are scored on the same clips and queries, one row each in
+    the table; the first is also the top-level result of metrics.json, as with one ``model.checkpoint``."""
     from bootstap.evaluation.hook import EvalSettings, tracker_for
     from bootstap.evaluation.metrics import aggregate, format_table
     from bootstap.evaluation.predictor import parse_dtype, resolve_device
 
     fmt = resolve_format(cfg.data.path, cfg.data.format)  # fail on a bad path before loading anything
     device = resolve_device(cfg.device)
-    model, description = load_eval_model(cfg.model.checkpoint, cfg.seed)
     ev = cfg.eval
+    checkpoints = list(ev.checkpoints) or [cfg.model.checkpoint]
+    models = [load_eval_model(c, cfg.seed) for c in checkpoints]
+    baselines = [b.value for b in dict.fromkeys(ev.baselines)]
+    names = ["tapnext"] if len(models) == 1 else model_names(list(ev.checkpoints), set(baselines))
     settings = EvalSettings(query_mode=ev.query_mode.value, metric_size=METRIC_SIZE, support_grid=ev.support_grid,
                             support_global=ev.support_global, support_extent=ev.support_extent,
                             use_certainty=ev.use_certainty, autocast_dtype=parse_dtype(ev.autocast),
-                            batch_queries=ev.batch_queries)
-    methods = {"tapnext": tracker_for(model, settings, device)}
+                            batch_queries=ev.batch_queries, refine=ev.refine)
+    methods = {name: tracker_for(model, settings, device) for name, (model, _) in zip(names, models)}
     for b in dict.fromkeys(ev.baselines):
         methods[b.value] = baseline_predictor(b)
-    clips = labeled_clips(cfg, model.image_size, fmt)
+    clips = labeled_clips(cfg, models[0][0].image_size, fmt)
 
     per_video: dict[str, list[dict[str, Any]]] = {name: [] for name in methods}
     predictions: dict[str, np.ndarray] = {}
     sources: list[str] = []
     with logs_above_bar():
         _score_videos(bar(clips, "eval", _expected_videos(cfg, fmt), "video"), methods, settings, per_video,
-                      predictions, sources)
+                      predictions, sources, names)
     if not sources:
         raise UserError(f"data.path={cfg.data.path}: no video with a query to evaluate")
 
     summaries = {name: _summary(aggregate(rows), rows) for name, rows in per_video.items()}
     result: dict[str, Any] = {
-        "checkpoint": description,
+        "checkpoint": models[0][1],
         "device": str(device),
         "data": {"path": cfg.data.path, "format": fmt, "num_videos": len(sources)},
         "query_mode": settings.query_mode,
         "metric_size": list(METRIC_SIZE),
-        **summaries["tapnext"],
-        "baselines": {name: s for name, s in summaries.items() if name != "tapnext"},
+        **summaries[names[0]],
+        "baselines": {name: s for name, s in summaries.items() if name not in names},
+        "models": {name: {"checkpoint": desc, **summaries[name]} for name, (_, desc) in zip(names, models)},
         "config": config_dict(cfg),
     }
     out_dir.mkdir(parents=True, exist_ok=True)
     write_json(out_dir / "metrics.json", result)
     if ev.save_predictions:
-        np.savez_compressed(out_dir / "predictions.npz", sources=np.array(sources), **predictions)
+        np.savez_compressed(out_dir / "predictions.npz", sources=np.array(sources), models=np.array(names), **predictions)
     table = {name: {k: v for k, v in s.items() if k != "per_video"} for name, s in summaries.items()}
     print(f"TAP-Vid ({fmt}, {settings.query_mode}, {len(sources)} videos, metrics at 256x256):")
+    if len(names) > 1:
+        print("models: " + "; ".join(f"{n} = {desc}" for n, (_, desc) in zip(names, models)))
     print(format_table(table))
     print(f"wrote {out_dir / 'metrics.json'}")
     return result
@@ -203,26 +229,29 @@ def _expected_videos(cfg: EvalAppConfig, fmt: str) -> int | None:
 
 
 def _score_videos(clips: Any, methods: dict[str, Any], settings: Any, per_video: dict[str, list[dict[str, Any]]],
-                  predictions: dict[str, np.ndarray], sources: list[str]) -> None:
-    """Score every method on every clip (one at a time), filling per_video, predictions and sources."""
+                  predictions: dict[str, np.ndarray], sources: list[str], models: list[str]) -> None:
+    """Score every method on every clip (one at a time), filling per_video, predictions (of the methods in
+    ``models``: the first as tracks_NNNN, model j as model{j}_tracks_NNNN) and sources."""
     from bootstap.evaluation.labeled import evaluate_labeled
 
     for index, clip in enumerate(clips):
         if len(clip.query_points) == 0:
             log.warning("%s: no query (no visible track), skipped", clip.source or f"video {index}")
             continue
+        k = len(sources)
         for name, predict in methods.items():
             res = evaluate_labeled([clip], predict, query_mode=settings.query_mode, causal=True,
                                    metric_size=METRIC_SIZE)
-            row = dict(res["per_video"][0], source=clip.source or f"video_{len(sources):04d}")
+            row = dict(res["per_video"][0], source=clip.source or f"video_{k:04d}")
             row["num_queries"], row["num_frames"] = len(clip.query_points), len(clip.video)
             per_video[name].append(row)
-            if name == "tapnext":
-                k = len(sources)
-                predictions[f"tracks_{k:04d}"] = res["predictions"][0]["tracks"]
-                predictions[f"occluded_{k:04d}"] = res["predictions"][0]["occluded"]
-                predictions[f"query_points_{k:04d}"] = clip.query_points.astype(np.float32)
-        sources.append(per_video["tapnext"][-1]["source"])
+            if name in models:
+                j = models.index(name)
+                pre = f"model{j}_" if j else ""
+                predictions[f"{pre}tracks_{k:04d}"] = res["predictions"][0]["tracks"]
+                predictions[f"{pre}occluded_{k:04d}"] = res["predictions"][0]["occluded"]
+        predictions[f"query_points_{k:04d}"] = clip.query_points.astype(np.float32)
+        sources.append(per_video[models[0]][-1]["source"])
         scores = "  ".join(f"{name} AJ {100 * rows[-1]['average_jaccard']:.1f}" for name, rows in per_video.items())
         log.info("video %d %s (%d queries, %d frames): %s", len(sources), sources[-1], len(clip.query_points),
                  len(clip.video), scores)

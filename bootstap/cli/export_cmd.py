@@ -20,7 +20,7 @@ from model.checkpoint import FORMATS, CheckpointError, build_from_config, export
 def load_training_checkpoint(path: Path, which: str = "teacher"):
     """The teacher (or student) of a `bootstap train/pretrain` checkpoint directory."""
     from bootstap.runtime.sharding import own_keys
-    from bootstap.train import checkpointing as ckpt
+    from bootstap.train.run import checkpointing as ckpt
 
     if (path / "checkpoints").is_dir():  # a run directory: its newest complete checkpoint
         path = ckpt.latest(path / "checkpoints") or path

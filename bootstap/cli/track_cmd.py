@@ -137,6 +137,8 @@ def main(argv: list[str]) -> int:
     p.add_argument("--support-grid", type=int, default=0, help="n x n support points tracked jointly, not output")
     p.add_argument("--max-frames", type=int, default=None)
     p.add_argument("--device", default="cpu")
+    p.add_argument("--refine", action="store_true",
+                   help="refine the tracks on the frames at 256 px on the long side by template matching (model.refine)")
     p.add_argument("--compile", action="store_true", help="torch.compile the per-frame step (online only; pays off on long videos)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
@@ -213,7 +215,7 @@ def _track(args: argparse.Namespace, log, n_frames: int | None, width: int, heig
     if problem:
         return fail(problem)
     tracker = Tracker(model, device=args.device, use_certainty=args.certainty, support_grid=args.support_grid,
-                      compile=args.compile)
+                      compile=args.compile, refine="zncc" if args.refine else None)
     t0 = time.perf_counter()
     result = tracker.track(video if args.offline else bar(video, "track", len(video), "frame"), queries,
                            online=not args.offline)
@@ -228,8 +230,10 @@ def _track(args: argparse.Namespace, log, n_frames: int | None, width: int, heig
         print(f"bootstap track: {note}")
     out.mkdir(parents=True, exist_ok=True)
     np.savez(out / "tracks.npz", tracks=result.tracks, visible=result.visible, visible_prob=result.visible_prob,
-             queries=queries, held=np.zeros(len(video), bool) if held is None else held, **times)
+             queries=queries, held=np.zeros(len(video), bool) if held is None else held, **times,
+             **({} if result.score is None else {"score": result.score}))
     meta = {"video": str(args.video), "checkpoint": source, "frames": len(video), "size_hw": list(size),
+            "refine": "zncc" if args.refine else "none",
             "convention": "queries (t, x, y); tracks (x, y) input raster pixels; visible per frame",
             "held_frames": [] if held is None else np.flatnonzero(held).tolist(), **counts}
     if log is not None:

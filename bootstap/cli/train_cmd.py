@@ -22,7 +22,7 @@ def _checked(dcfg: DictConfig):
     """The typed config after every check (`app.typed`, the warm-up fit, `validate`), before anything is written."""
     from bootstap.runtime.dist import env_info
     from bootstap.train.train_config import TrainConf
-    from bootstap.train.warmup_fit import KEY, fit_warmup, set_on_command_line
+    from bootstap.train.run.warmup_fit import KEY, fit_warmup, set_on_command_line
 
     cfg = typed(dcfg, TrainConf)
     note = fit_warmup(cfg, explicit=set_on_command_line(HydraConfig.get().overrides.task))
@@ -41,8 +41,8 @@ def _checked(dcfg: DictConfig):
 def run(dcfg: DictConfig, run_dir: Path) -> None:
     """The train / pretrain task: check, save the resolved config, train (`train.loop.train`)."""
     from bootstap.data.core.types import NoUsableData
-    from bootstap.train.checkpointing import ResumeError
-    from bootstap.train.loop import train
+    from bootstap.train.run.checkpointing import ResumeError
+    from bootstap.train.run.loop import train
     from model.checkpoint import CheckpointError
 
     cfg = _checked(dcfg)

@@ -16,6 +16,7 @@ from omegaconf import MISSING
 
 from augment import AugmentConfig
 from bootstap.data.core.remote import StorageConf
+from model.refine import KINDS as REFINE_KINDS
 
 
 class DataFormat(enum.Enum):
@@ -73,7 +74,9 @@ class LabeledEvalSection:
     max_videos: Optional[int] = None
     autocast: Optional[str] = None  # null/fp32, bf16, fp16
     batch_queries: Optional[int] = None  # track at most this many queries per model call
+    refine: str = "none"  # none | zncc: the model's tracks refined at full resolution (model.refine)
     save_predictions: bool = True  # predictions.npz next to metrics.json
+    checkpoints: List[str] = dataclasses.field(default_factory=list)  # several models in one table (model.checkpoint: one)
 
 
 @dataclasses.dataclass
@@ -94,6 +97,11 @@ class EvalAppConfig:
             ("eval.resolution", e.resolution is None or e.resolution >= 16, "must be >= 16 or null"),
             ("eval.max_videos", e.max_videos is None or e.max_videos >= 1, "must be >= 1 or null"),
             ("eval.batch_queries", e.batch_queries is None or e.batch_queries >= 1, "must be >= 1 or null"),
+            ("eval.refine", e.refine in REFINE_KINDS, f"must be one of {', '.join(REFINE_KINDS)}"),
+            ("eval.checkpoints", not (e.checkpoints and self.model.checkpoint),
+             "and model.checkpoint are both set (list every model to compare in eval.checkpoints)"),
+            ("eval.checkpoints", all(e.checkpoints) and len(set(e.checkpoints)) == len(e.checkpoints),
+             "must name each checkpoint once, none empty (bundled:NAME for a bundled model)"),
             ("data.num_videos", d.num_videos >= 1, "must be >= 1"),
             ("data.num_frames", d.num_frames >= 2, "must be >= 2"),
             ("data.num_points", d.num_points >= 1, "must be >= 1"),
@@ -136,6 +144,7 @@ class UnlabeledEvalSection:
     baselines: List[Baseline] = dataclasses.field(default_factory=list)
     autocast: Optional[str] = None
     batch_queries: Optional[int] = None
+    refine: str = "none"  # none | zncc: the model's tracks refined at full resolution (model.refine)
 
 
 @dataclasses.dataclass
@@ -159,6 +168,7 @@ class EvalUnlabeledAppConfig:
             ("eval.num_queries", e.num_queries >= 1, "must be >= 1"),
             ("eval.first_frame_fraction", 0 <= e.first_frame_fraction <= 1, "must be in [0, 1]"),
             ("eval.batch_queries", e.batch_queries is None or e.batch_queries >= 1, "must be >= 1 or null"),
+            ("eval.refine", e.refine in REFINE_KINDS, f"must be one of {', '.join(REFINE_KINDS)}"),
             ("view.out_size", v.out_size is None or (len(v.out_size) == 2 and min(v.out_size) >= 8),
              "must be [H, W] (>= 8) or null"),
             ("view.scale_range", len(v.scale_range) == 2 and 0 < v.scale_range[0] <= v.scale_range[1],

@@ -60,6 +60,7 @@ class EvalSettings:
     seed: int = 0
     autocast_dtype: Any = None  # torch dtype for autocast, None = fp32
     batch_queries: int | None = None
+    refine: str = "none"  # none | zncc: the model's tracks refined at full resolution (model.refine)
 
     def __post_init__(self) -> None:
         if self.query_mode not in ("first", "strided"):
@@ -90,7 +91,8 @@ def with_benchmark_queries(clip: LabeledClip, query_mode: str = "first", stride:
 def tracker_for(model: Any, settings: EvalSettings, device: Any = None) -> Any:
     """The `Predictor` evaluation uses for `model` under `settings` (support points included)."""
     predict = model_predictor(model, device=device, use_certainty=settings.use_certainty,
-                              autocast_dtype=settings.autocast_dtype, batch_queries=settings.batch_queries)
+                              autocast_dtype=settings.autocast_dtype, batch_queries=settings.batch_queries,
+                              refine=settings.refine)
     if settings.support_grid:
         predict = with_support_points(predict, local=settings.support_grid, local_extent=settings.support_extent,
                                       global_=settings.support_global)

@@ -2,7 +2,7 @@
 
 `TrainState` is what `train_step` advances. Its `state_dict()` / `load_state_dict()` are
 the run checkpoint's replicated parts (identical on every rank, written by rank 0); the RNG
-is a per-rank part (`RngState`), like the data stream's state. `bootstap.train.checkpointing`
+is a per-rank part (`RngState`), like the data stream's state. `bootstap.train.run.checkpointing`
 saves and restores any dict of such parts without knowing what they are.
 
     state = TrainState(student, EmaTeacher(student), optimizer, generator)

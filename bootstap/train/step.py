@@ -15,7 +15,7 @@ import math
 import torch
 
 from bootstap.runtime.sharding import unwrap
-from bootstap.train.batch_types import Batch
+from bootstap.train.feed.batch_types import Batch
 from bootstap.train.losses import supervised_targets, tracking_loss
 from bootstap.train.pseudo_labels import PseudoLabelConfig, make_pseudo_labels
 from bootstap.train.schedules import cosine_ramp, warmup_cosine

@@ -64,7 +64,7 @@ class DataConf:
     # re-read shard manifests / folders / globs in data.real every N steps (0 = off): new shards join
     # (`bootstap ingest --watch`; rules in bootstap/data/store/shard_order.py); resume stays exact
     refresh_every: int = 0
-    # worker processes making the batches (bootstap/train/loader.py; 0 = in the training process); each worker
+    # worker processes making the batches (bootstap/train/feed/loader.py; 0 = in the training process); each worker
     # reads its own share of the inputs and prepares max(1, prefetch) steps ahead; a checkpoint resumes only
     # with the same value (the data split depends on it)
     num_workers: int = 0
@@ -83,7 +83,7 @@ class DataConf:
     # over the clip (augment.nuisance; the labels are exact, nothing moves); all off by default
     syn_nuisance: NuisanceConfig = field(default_factory=NuisanceConfig)
     # hidden ground truth of the real stream (`<log>.truth.npz` sidecars, scripts/make_ego_mcap.py): never a loss;
-    # each eval period logs the pseudo-label audit (audit/* keys, bootstap/train/audit.py) on audit_clips fixed clips
+    # each eval period logs the pseudo-label audit (audit/* keys, bootstap/train/run/audit.py) on audit_clips fixed clips
     audit: List[str] = field(default_factory=list)
     audit_clips: int = 4
     # how URL inputs (s3://, gs://, https://, ...) are opened; credentials only from the environment
@@ -138,7 +138,7 @@ class TrainerConf:
     keep_last: int = 2
     max_nonfinite: int = 5
     seed: int = 0
-    compile: str = "auto"  # auto (CUDA: on; CPU: on for runs of >= 2000 steps) | true | false (bootstap/train/build.py)
+    compile: str = "auto"  # auto (CUDA: on; CPU: on for runs of >= 2000 steps) | true | false (bootstap/train/run/build.py)
     threads: int = 0  # torch intra-op threads; 0 = the free cores (bootstap/runtime/threads.py), or OMP_NUM_THREADS
     init_checkpoint_required: bool = False  # fail instead of falling back to a random model
     stop_after: Optional[int] = None  # save and exit after this many steps in this process (time-sliced runs)

@@ -2,7 +2,7 @@
 
 The readers call `opening(path)` where they open an input (`remote.open_read`: objects, shards, MCAP logs;
 `media.av_io.open_input`: video files). A data worker sets a `hook` that copies the path into memory its
-training process can read while the worker is blocked (`bootstap/train/loader.py`); elsewhere the path is only
+training process can read while the worker is blocked (`bootstap/train/feed/loader.py`); elsewhere the path is only
 kept in `last`. Diagnostics only: nothing here changes what is read.
 """
 

@@ -106,7 +106,7 @@ def _patient(url: str, fn: Any) -> Any:
 def open_read(path: str | os.PathLike) -> BinaryIO:
     """A seekable binary stream of a local file or an object (block-cached range requests; each open and read
     with the configured timeout and retries)."""
-    reading.opening(path)  # named in a data worker's stall message (bootstap/train/loader.py)
+    reading.opening(path)  # named in a data worker's stall message (bootstap/train/feed/loader.py)
     if not is_url(path):
         return open(path, "rb")
     fs, p = fs_of(path)

@@ -52,7 +52,7 @@ def describe_error(e: BaseException, limit: int = 300) -> str:
 def open_input(src: str | os.PathLike | bytes) -> Iterator[Any]:
     """``with open_input(src) as container``: a PyAV input container of a path, a URL (read as a stream,
     `remote.open_read`) or bytes."""
-    reading.opening(src)  # named in a data worker's stall message (bootstap/train/loader.py)
+    reading.opening(src)  # named in a data worker's stall message (bootstap/train/feed/loader.py)
     if isinstance(src, (bytes, bytearray)):
         with av.open(io.BytesIO(src)) as c:
             yield c

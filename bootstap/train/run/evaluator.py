@@ -19,7 +19,7 @@ from model.checkpoint import export_checkpoint, read_metadata
 def build_eval_sets(cfg: TrainConf, image_size) -> EvalSets:
     """Labeled clips (generator validation split or a TAP-Vid pickle) and held-out real clips."""
     from bootstap.data.labeled.synthetic import validation_set
-    from bootstap.train.batches import build_real_source, generator_config
+    from bootstap.train.feed.batches import build_real_source, generator_config
 
     labeled = unlabeled = None
     e = cfg.eval

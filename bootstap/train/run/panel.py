@@ -9,7 +9,7 @@ import torch
 
 from bootstap.evaluation.viz import contact_sheet, draw_tracks, write_png
 from bootstap.runtime.sharding import unwrap
-from bootstap.train.batch_types import Batch
+from bootstap.train.feed.batch_types import Batch
 from bootstap.train.pseudo_labels import warp_yx
 from model.frames import from_model_range
 

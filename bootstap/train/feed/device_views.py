@@ -16,7 +16,7 @@ import torch
 
 from augment import ViewPipeline
 from augment.device_view import render_device, render_views, view_crop
-from bootstap.train.batch_types import Batch, RealBatch, StudentSource
+from bootstap.train.feed.batch_types import Batch, RealBatch, StudentSource
 from model.frames import resize_frames, to_model_range
 from model.refine import refine_view
 

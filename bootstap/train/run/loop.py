@@ -1,9 +1,9 @@
 """The training loop: the cadence of steps, logs, evaluation, checkpoints, and the final export.
 
 Shared by `bootstap train` (BootsTAP finetuning) and `bootstap pretrain` (supervised,
-synthetic only). The objects come from `bootstap.train.build`, the step math from
+synthetic only). The objects come from `bootstap.train.run.build`, the step math from
 `bootstap.train.step`; a run checkpoint is the `TrainState`'s parts plus the per-rank data
-feed and RNG, written and restored by `bootstap.train.checkpointing`. Whatever ends the loop
+feed and RNG, written and restored by `bootstap.train.run.checkpointing`. Whatever ends the loop
 (the step budget, `trainer.stop_after`, SIGTERM/SIGUSR1), the run leaves through one exit:
 save if the last step is unsaved, export only when every step is done, close, shut down.
 """
@@ -20,15 +20,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from bootstap.train.evaluator import TrainingEvaluator, has_eval_sets
-from bootstap.train.audit import build_audit
+from bootstap.train.run.evaluator import TrainingEvaluator, has_eval_sets
+from bootstap.train.run.audit import build_audit
 from bootstap.runtime import dist, sharding, threads
 from bootstap.runtime.faults import kill_point
 from bootstap.runtime.metric_log import MetricLogger
-from bootstap.train import checkpointing as ckpt
-from bootstap.train.build import autocast_dtype, build_state, pick_device
-from bootstap.train.device_views import render_student_views
-from bootstap.train.loader import build_feed
+from bootstap.train.run import checkpointing as ckpt
+from bootstap.train.run.build import autocast_dtype, build_state, pick_device
+from bootstap.train.feed.device_views import render_student_views
+from bootstap.train.feed.loader import build_feed
 from bootstap.train.state import RngState, digest
 from bootstap.train.step import StepConfig, train_step
 from bootstap.train.train_config import TrainConf, validate
@@ -204,7 +204,7 @@ def _train(cfg: TrainConf, run_dir: Path, config_yaml: str, device: torch.device
 
 
 def _panel(state, core, batch, logger: MetricLogger, run_dir: Path, rank: int) -> None:
-    from bootstap.train.panel import write_panel
+    from bootstap.train.run.panel import write_panel
 
     teacher, student = sharding.plain_model(state.teacher.module, rank), sharding.plain_model(core, rank)
     if rank == 0:

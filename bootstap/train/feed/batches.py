@@ -20,9 +20,9 @@ from bootstap.train.train_config import DataConf
 from bootstap.data.labeled.synthetic import SyntheticConfig, SyntheticRealSource, SyntheticSource, target_domain_config
 from bootstap.data.sources import build_clip_source
 from bootstap.data.core.types import ClipSampling, LabeledClip
-from bootstap.train.batch_types import Batch, RealBatch, SynBatch
-from bootstap.train.device_views import deferred_real_batch, prepare_real_deferred
-from bootstap.train.checkpointing import ResumeError
+from bootstap.train.feed.batch_types import Batch, RealBatch, SynBatch
+from bootstap.train.feed.device_views import deferred_real_batch, prepare_real_deferred
+from bootstap.train.run.checkpointing import ResumeError
 from model.frames import queries_to_model, resize_frames, to_model_range, tracks_to_model
 from model.refine import pad_views, refine_view
 
@@ -138,7 +138,7 @@ class BatchMaker:
         self.real = build_real_source(d, image_size, seed, rank, world) if n_real else None
         self.syn = build_syn_source(d, image_size, seed, rank, world) if n_syn else None
         self._real_it = self._syn_it = None
-        # augmentation stream; a DataLoader worker (bootstap/train/loader.py) gets its own
+        # augmentation stream; a DataLoader worker (bootstap/train/feed/loader.py) gets its own
         self.rng = np.random.default_rng([seed, rank, 17] if worker is None else [seed, rank, 17, worker])
         # nuisances of the supervised clips (data.syn_nuisance): a stream of their own, so turning them on
         # leaves every other draw as it was

@@ -35,7 +35,7 @@ import torch
 
 from augment import AugmentConfig, ViewPipeline
 from augment.affine import resize_matrix
-from bootstap.train.batches import prepare_real
+from bootstap.train.feed.batches import prepare_real
 from bootstap.train.pseudo_labels import PseudoLabelConfig, make_pseudo_labels
 from model.files import AtomicFile
 from model.frames import resize_frames, to_model_range

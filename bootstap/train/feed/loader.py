@@ -50,8 +50,8 @@ from torchdata.stateful_dataloader import StatefulDataLoader
 from augment import AugmentConfig
 from bootstap.data.core import reading
 from bootstap.data.core.types import SkipLog
-from bootstap.train.batch_types import Batch
-from bootstap.train.batches import BatchMaker, Feed, check_num_workers
+from bootstap.train.feed.batch_types import Batch
+from bootstap.train.feed.batches import BatchMaker, Feed, check_num_workers
 from bootstap.train.train_config import DataConf
 
 log = logging.getLogger(__name__)

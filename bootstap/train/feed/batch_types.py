@@ -1,6 +1,6 @@
 """What one training step consumes: the real (pseudo-labelled) and synthetic (supervised) streams.
 
-Shared by the data side (`bootstap.train.batches` builds them) and the algorithm
+Shared by the data side (`bootstap.train.feed.batches` builds them) and the algorithm
 (`bootstap.train.step` consumes them), so neither imports the other.
 """
 

@@ -16,7 +16,7 @@ from bootstap.runtime.dist import DistInfo
 from bootstap.train.state import TrainState
 from bootstap.train.teacher import EmaTeacher
 from bootstap.train.train_config import TrainConf, compile_setting
-from model import compiling
+from model.ops import compiling
 from model.weights import DEFAULT, load_model
 
 log = logging.getLogger("bootstap")

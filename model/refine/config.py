@@ -1,0 +1,44 @@
+"""The refinement's settings (`pseudo_label.refine`, `eval.refine`, `model.Tracker(refine=...)`)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+KINDS = ("none", "zncc")
+
+
+@dataclasses.dataclass
+class RefineConfig:
+    kind: str = "none"  # none | zncc
+    size: int = 256  # long side of the frames it matches on (never above the source's)
+    template: int = 21  # template side, pixels at `size` (odd)
+    radius: int = 10  # search radius around each centre, pixels at `size`
+    min_score: float = 0.5  # best ZNCC below this: the network's point is kept
+    lk_iters: int = 2  # Gauss-Newton steps of the final sub-pixel fit (0: the parabola alone)
+    candidates: str = "none"  # none | lk: Lucas-Kanade's track too, the better match per frame (refine/choice.py)
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"refine.kind must be one of {', '.join(KINDS)}, got {self.kind!r}")
+        if self.template < 3 or self.template % 2 == 0:
+            raise ValueError(f"refine.template must be odd and >= 3, got {self.template}")
+        if self.radius < 1:
+            raise ValueError(f"refine.radius must be >= 1, got {self.radius}")
+        if self.size < 16:
+            raise ValueError(f"refine.size must be >= 16, got {self.size}")
+        if not -1.0 <= self.min_score <= 1.0:
+            raise ValueError(f"refine.min_score must lie in [-1, 1], got {self.min_score}")
+        if self.candidates not in ("none", "lk"):
+            raise ValueError(f"refine.candidates must be none or lk, got {self.candidates!r}")
+        if self.lk_iters < 0:
+            raise ValueError(f"refine.lk_iters must be >= 0, got {self.lk_iters}")
+
+    @property
+    def enabled(self) -> bool:
+        return self.kind != "none"
+
+
+def as_config(refine: "RefineConfig | str | None") -> RefineConfig:
+    if refine is None:
+        return RefineConfig()
+    return refine if isinstance(refine, RefineConfig) else RefineConfig(kind=str(refine))

@@ -1,0 +1,86 @@
+"""The refinement in a tracker's terms: input pixels of any frame size, offline clips and online sessions."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from model.refine.config import RefineConfig
+from model.refine.views import refine_size, refine_view
+from model.refine.zncc import ZnccChain, refine_tracks
+
+
+class Refiner:
+    """The refinement in input pixels, for `model.Tracker`: offline clips and an online session's frames.
+
+    Frames are RGB uint8 of any size; points (t, x, y) / (x, y) pixels of those frames. The matcher works on
+    the frames resized to `cfg.size` on the long side (never up)."""
+
+    def __init__(self, cfg: RefineConfig, device=None):
+        self.cfg, self.device = cfg, device
+
+    def _scale(self, src_hw) -> tuple[tuple[int, int], torch.Tensor]:
+        hw = refine_size(src_hw, self.cfg.size)
+        return hw, torch.tensor([hw[1] / src_hw[1], hw[0] / src_hw[0]], dtype=torch.float32, device=self.device)
+
+    def offline(self, frames: np.ndarray, tracks_xy: np.ndarray, queries_txy: np.ndarray):
+        """frames [T, H, W, 3], tracks [Q, T, 2], queries [Q, 3] -> (tracks [Q, T, 2], score [Q, T])."""
+        _, s = self._scale(frames.shape[1:3])
+        gray = torch.from_numpy(refine_view(frames, self.cfg.size)).float().to(self.device)
+        xy = torch.as_tensor(tracks_xy, dtype=torch.float32, device=self.device).transpose(0, 1) * s
+        q = torch.as_tensor(queries_txy, dtype=torch.float32, device=self.device)
+        q = torch.cat([q[:, :1], q[:, 1:] * s], -1)
+        out, score = refine_tracks(gray[None], xy[None], q[None], self.cfg)
+        return (out[0] / s).transpose(0, 1).cpu().numpy(), score[0].transpose(0, 1).cpu().numpy()
+
+    def session(self) -> "OnlineRefiner":
+        return OnlineRefiner(self)
+
+
+class OnlineRefiner:
+    """The refinement of an online session: templates kept per track id, taken at each track's query frame
+    (also for tracks added mid-stream), dropped with the track. Causal: frames before a track's query frame
+    keep the network's points (score nan); from it on it equals `Refiner.offline` exactly."""
+
+    def __init__(self, refiner: Refiner):
+        self.refiner, self.cfg = refiner, refiner.cfg
+        self.chain: ZnccChain | None = None
+        self.ids: list[int] = []  # the chain's tracks, in chain order
+        self.pending: dict[int, np.ndarray] = {}  # id -> (t, x, y) input px, until its query frame
+
+    def add(self, ids, points_txy) -> None:
+        for i, p in zip(np.atleast_1d(ids), np.asarray(points_txy, np.float32).reshape(-1, 3)):
+            self.pending[int(i)] = p
+
+    def remove(self, ids) -> None:
+        gone = {int(i) for i in np.atleast_1d(ids)}
+        for i in gone:
+            self.pending.pop(i, None)
+        if self.chain is not None and gone & set(self.ids):
+            keep = [k for k, i in enumerate(self.ids) if i not in gone]
+            self.chain.select(torch.tensor(keep, dtype=torch.long))
+            self.ids = [self.ids[k] for k in keep]
+
+    def step(self, t: int, frame: np.ndarray, ids: np.ndarray, xy: np.ndarray):
+        """Frame t (RGB [H, W, 3]) and the network's points xy [Q, 2] of the tracks ids [Q] -> (xy, score)."""
+        hw, s = self.refiner._scale(frame.shape[:2])
+        dev = self.refiner.device
+        gray = torch.from_numpy(refine_view(frame[None], self.cfg.size)).float().to(dev)
+        if self.chain is None:
+            self.chain = ZnccChain(self.cfg, 1, 0, dev)
+        net = torch.as_tensor(xy, dtype=torch.float32, device=dev) * s
+        col = {int(i): k for k, i in enumerate(ids)}
+        out, score = net.clone(), torch.full((len(ids),), float("nan"), device=dev)
+        if self.ids:
+            rows = torch.tensor([col[i] for i in self.ids], dtype=torch.long, device=dev)
+            pts, sc = self.chain.step(gray, net[rows][None])
+            out[rows], score[rows] = pts[0], sc[0]
+        new = [i for i, p in self.pending.items() if int(round(float(p[0]))) == t and i in col]
+        if new:
+            q = torch.tensor(np.stack([self.pending.pop(i)[1:] for i in new]), device=dev) * s
+            rows = torch.tensor([col[i] for i in new], dtype=torch.long, device=dev)
+            self.chain.extend(gray, q[None])
+            self.chain.prev_net[0, -len(new):] = net[rows]
+            self.ids += new
+            out[rows], score[rows] = q, 1.0
+        return (out / s).cpu().numpy(), score.cpu().numpy()

@@ -1,0 +1,44 @@
+"""The frames the refinement matches on: the clean clip at `RefineConfig.size` on the long side (never above
+the source), gray, and batches of clips of different sizes padded to one."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+
+def refine_size(src_hw: tuple[int, int], size: int) -> tuple[int, int]:
+    """(h, w) of the frames the refinement runs on: `size` on the long side, never above the source."""
+    h, w = int(src_hw[0]), int(src_hw[1])
+    s = min(1.0, size / max(h, w))
+    return max(1, round(h * s)), max(1, round(w * s))
+
+
+def refine_view(frames: np.ndarray, size: int) -> np.ndarray:
+    """The clean frames the refinement sees: uint8 RGB [T, H, W, 3] -> uint8 gray [T, h, w] at `size` on the
+    long side (never above the source), the same resize as the model's frames (`model.frames.resize_frames`)."""
+    from model.frames import resize_frames
+
+    small = resize_frames(frames, refine_size(frames.shape[1:3], size))
+    return np.clip(np.rint(to_gray(small).numpy()), 0, 255).astype(np.uint8)
+
+
+def pad_views(views: list[np.ndarray]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Clips of different sizes in one batch: uint8 [B, T, H, W] and each clip's (h, w) [B, 2]. The padding
+    repeats the edge pixels, which is what the matcher's samples past a frame's edge read anyway (a padded
+    clip refines exactly as it does alone)."""
+    h = max(v.shape[1] for v in views)
+    w = max(v.shape[2] for v in views)
+    out = np.stack([np.pad(v, ((0, 0), (0, h - v.shape[1]), (0, w - v.shape[2])), mode="edge") for v in views])
+    return torch.from_numpy(out), torch.tensor([v.shape[1:3] for v in views], dtype=torch.int64)
+
+
+def to_gray(frames) -> torch.Tensor:
+    """uint8 / float RGB [..., H, W, 3] (numpy or torch) -> float32 gray [..., H, W] in grey levels 0-255."""
+    x = torch.as_tensor(np.asarray(frames) if not isinstance(frames, torch.Tensor) else frames)
+    if x.dtype != torch.uint8 and x.shape[-1] == 3 and x.float().min() < 0:  # model range [-1, 1]
+        x = (x.float() + 1.0) * 127.5
+    x = x.float()
+    if x.shape[-1] == 3:
+        x = x[..., 0] * 0.299 + x[..., 1] * 0.587 + x[..., 2] * 0.114
+    return x

@@ -238,16 +238,17 @@ def test_real_batches_carry_the_clean_frames_and_draw_nothing_else():
 
 
 def test_window_pixels_read_by_index_and_flat_bilinear_samples_equal_grid_sample():
-    from model.refine.zncc import _bilinear, _grid, _pixels, _sample
+    from model.refine.zncc import _bilinear, _grid, _Padded, _pixels, _sample
 
     frames = torch.rand(2, 20, 30) * 255
-    centres = torch.tensor([[[0.5, 0.5], [29.5, 19.5], [10.5, 7.5]], [[3.5, 18.5], [15.5, 2.5], [-3.5, 25.5]]])
+    centres = torch.tensor([[[0.5, 0.5], [29.5, 19.5], [10.5, 7.5]], [[3.5, 18.5], [15.5, 2.5], [-2.5, 21.5]]])
     off = _grid(7, None)
     bi = torch.tensor([0, 0, 0, 1, 1, 1])
+    padded = _Padded(frames, 10)
     ref = _sample(frames, centres, off).reshape(6, -1)
-    assert torch.allclose(_pixels(frames, bi, centres.reshape(6, 2), off), ref, atol=1e-4)
+    assert torch.allclose(_pixels(padded, bi, centres.reshape(6, 2), off, 3), ref, atol=1e-4)
     sub = centres + torch.tensor([0.37, -0.81])  # off pixel centres, past the borders too
-    assert torch.allclose(_bilinear(frames, bi, sub.reshape(6, 2), off), _sample(frames, sub, off).reshape(6, -1),
+    assert torch.allclose(_bilinear(padded, bi, sub.reshape(6, 2), off, 3), _sample(frames, sub, off).reshape(6, -1),
                           atol=1e-3)
 
 
@@ -307,3 +308,20 @@ def test_an_online_session_refines_queries_added_mid_stream_and_forgets_removed_
     k = np.searchsorted(out.ids, new)
     assert list(out.ids) == [2, 3, 4, 5, 6, 7, 8, 9, 10, 11]
     assert np.linalg.norm(out.tracks[k] - truth[9, 8:12].numpy(), axis=-1).max() < 0.3
+
+
+def test_lucas_kanade_is_taken_as_a_candidate_where_it_matches_the_template_better():
+    from model.refine.choice import choose_lk, lk_tracks, template_scores
+
+    frames, queries, truth = moving_clip(size=(96, 128), t=8, gain=False)
+    g8 = torch.from_numpy(np.clip(frames.numpy(), 0, 255).astype(np.uint8))
+    lk = lk_tracks(g8.numpy(), queries.numpy())
+    assert np.linalg.norm(lk - truth.numpy(), axis=-1).max() < 0.3  # LK alone is exact on clean translation
+    s = template_scores(g8.float()[None], truth[None], queries[None], 21)
+    assert s.shape == (1, 8, 16) and s.min() > 0.95
+    wrong = truth.clone()
+    wrong[3:, :8] += 6.0  # a refined chain that went wrong for half the tracks from frame 3
+    low = template_scores(g8.float()[None], wrong[None], queries[None], 21)
+    out, score, take = choose_lk(g8.float()[None], wrong[None], low, queries[None], 21)
+    assert take[0, 3:, :8].all() and not take[0, :1].any()  # LK where better; never at or before the query frame
+    assert (out[0] - truth).norm(dim=-1).max() < 0.3

@@ -19,6 +19,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "track": ("bootstap.cli.track_cmd", "main", "track points in a video or an MCAP / bag camera topic; writes npz/json, overlay video, contact sheet"),
     "ingest": ("bootstap.data.intake.ingest", "main", "videos / MCAP logs / ROS bags -> tar shards of fixed-length clips"),
     "inspect": ("bootstap.data.intake.inspect", "main", "describe the camera topics of an MCAP file or ROS bag, or a video's streams"),
+    "label": ("bootstap.cli.label_cmd", "main", "label points on your own video / MCAP / bag in a local page -> a TAP-Vid set for eval"),
     "export": ("bootstap.cli.export_cmd", "main", "convert a checkpoint between the project, official npz and torch formats; --online: ONNX"),
 }
 

@@ -40,32 +40,49 @@ def _sample(frames: torch.Tensor, pts: torch.Tensor, offsets: torch.Tensor) -> t
     return F.grid_sample(frames[:, None], grid, mode="bilinear", padding_mode="border", align_corners=False)[:, 0]
 
 
-def _gather(frames: torch.Tensor, bi: torch.Tensor, ix: torch.Tensor, iy: torch.Tensor) -> torch.Tensor:
-    b, h, w = frames.shape
-    flat = bi[:, None] * (h * w) + iy.clamp(0, h - 1) * w + ix.clamp(0, w - 1)
-    return frames.reshape(-1)[flat.reshape(-1)].reshape(flat.shape)
+class _Padded:
+    """Frames [B, H, W] with their edge pixels repeated `pad` px outwards (what `_sample` reads past a border),
+    read by flat index: a window is one add and one gather per sample."""
+
+    def __init__(self, frames: torch.Tensor, pad: int):
+        b, self.h, self.w = frames.shape
+        self.pad, self.hp, self.wp = pad, self.h + 2 * pad, self.w + 2 * pad
+        self.flat = F.pad(frames[:, None], (pad, pad, pad, pad), mode="replicate").reshape(-1)
+
+    def offsets(self, off: torch.Tensor) -> torch.Tensor:
+        """Integer (x, y) offsets [K, 2] -> flat offsets [K]."""
+        return (off[:, 1] * self.wp + off[:, 0]).long()
+
+    def base(self, bi: torch.Tensor, ix: torch.Tensor, iy: torch.Tensor, reach: int) -> torch.Tensor:
+        """Flat index of pixel (ix, iy) [N] of clip bi; kept so that `reach` px around it stay in the array
+        (a centre further out than the padding reads the padding's edge: such positions are never candidates)."""
+        lim = self.pad - reach
+        ix, iy = ix.clamp(-lim, self.w - 1 + lim), iy.clamp(-lim, self.h - 1 + lim)
+        return bi * (self.hp * self.wp) + (iy + self.pad) * self.wp + (ix + self.pad)
+
+    def read(self, base: torch.Tensor, offs: torch.Tensor) -> torch.Tensor:
+        idx = base.int()[:, None] + offs.int()[None]  # int32: index_select's fastest path (a frame is < 2^31 px)
+        return self.flat.index_select(0, idx.reshape(-1)).reshape(idx.shape)
 
 
-def _pixels(frames: torch.Tensor, bi: torch.Tensor, centres: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
-    """The pixels around centres [N, 2] on pixel centres (i + 0.5) at integer offsets [K, 2], of clip bi [N] of
-    frames [B, H, W], read by index (edge pixels repeat past the border) -> [N, K]."""
-    ix = centres[:, 0].floor().long()[:, None] + offsets[:, 0].long()
-    iy = centres[:, 1].floor().long()[:, None] + offsets[:, 1].long()
-    return _gather(frames, bi, ix, iy)
+def _pixels(frames: _Padded, bi: torch.Tensor, centres: torch.Tensor, off: torch.Tensor, reach: int) -> torch.Tensor:
+    """The pixels around centres [N, 2] on pixel centres (i + 0.5) at integer offsets off [K, 2] (at most `reach`
+    px), of clip bi [N] -> [N, K]."""
+    base = frames.base(bi, centres[:, 0].floor().long(), centres[:, 1].floor().long(), reach)
+    return frames.read(base, frames.offsets(off))
 
 
-def _bilinear(frames: torch.Tensor, bi: torch.Tensor, pts: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
-    """Bilinear samples at pts [N, 2] + offsets [K, 2] (x, y raster) of clip bi [N] -> [N, K], as `_sample`."""
-    h, w = frames.shape[1:]
-    x = (pts[:, None, 0] + offsets[:, 0] - 0.5).clamp(0, w - 1)
-    y = (pts[:, None, 1] + offsets[:, 1] - 0.5).clamp(0, h - 1)
+def _bilinear(frames: _Padded, bi: torch.Tensor, pts: torch.Tensor, off: torch.Tensor, reach: int) -> torch.Tensor:
+    """Bilinear samples at pts [N, 2] + integer offsets off [K, 2] (x, y raster) of clip bi [N] -> [N, K], as
+    `_sample` reads them. Every sample of a point shares its fractional part, so four gathers suffice."""
+    x, y = pts[:, 0] - 0.5, pts[:, 1] - 0.5
     x0, y0 = x.floor(), y.floor()
-    fx, fy = x - x0, y - y0
-    x0, y0 = x0.long(), y0.long()
-    x1, y1 = (x0 + 1).clamp(max=w - 1), (y0 + 1).clamp(max=h - 1)
-    top = _gather(frames, bi, x0, y0) * (1 - fx) + _gather(frames, bi, x1, y0) * fx
-    bottom = _gather(frames, bi, x0, y1) * (1 - fx) + _gather(frames, bi, x1, y1) * fx
-    return top * (1 - fy) + bottom * fy
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    base = frames.base(bi, x0.long(), y0.long(), reach + 1)
+    offs = frames.offsets(off)
+    a, b = frames.read(base, offs), frames.read(base + 1, offs)
+    c, d = frames.read(base + frames.wp, offs), frames.read(base + frames.wp + 1, offs)
+    return (a + (b - a) * fx) * (1 - fy) + (c + (d - c) * fx) * fy
 
 
 def _grid(n: int, device) -> torch.Tensor:
@@ -83,9 +100,9 @@ def _normalize(p: torch.Tensor, eps: float = 1e-3) -> tuple[torch.Tensor, torch.
 
 
 def _box_sums(x: torch.Tensor, p: int) -> torch.Tensor:
-    """Sums of every p x p window of x [N, S, S] -> [N, S - p + 1, S - p + 1] (integral image, float64)."""
-    c = F.pad(x.double().cumsum(-1).cumsum(-2), (1, 0, 1, 0))
-    return (c[:, p:, p:] - c[:, :-p, p:] - c[:, p:, :-p] + c[:, :-p, :-p]).float()
+    """Sums of every p x p window of x [N, S, S] -> [N, S - p + 1, S - p + 1] (integral image)."""
+    c = F.pad(x.cumsum(-1).cumsum(-2), (1, 0, 1, 0))
+    return c[:, p:, p:] - c[:, :-p, p:] - c[:, p:, :-p] + c[:, :-p, :-p]
 
 
 class ZnccChain:
@@ -156,14 +173,14 @@ class ZnccChain:
         p, r = self.cfg.template, self.cfg.radius
         s = 2 * r + p
         base = torch.floor(centre) + 0.5  # window positions on pixel centres: samples are exact pixels
-        region = _pixels(frame, bi, base, self.s_off).reshape(1, n, s, s)
+        region = _pixels(frame, bi, base, self.s_off, r + p // 2).reshape(1, n, s, s)
         num = F.conv2d(region, tmpl.reshape(n, 1, p, p), groups=n)[0].reshape(n, -1)
-        reg = region[0]
-        s1, s2 = _box_sums(reg, p), _box_sums(reg * reg, p)
+        reg = region[0] - region[0].mean((-1, -2), keepdim=True)  # zero-mean: the float32 sums stay exact enough
+        s1, s2 = _box_sums(torch.cat([reg, reg * reg]), p).split(n)
         var = (s2 - s1 * s1 / (p * p)).clamp_min(0).reshape(n, -1)
         score = num / var.sqrt().clamp_min(1e-3 * p)  # flat windows score ~0
         pos = base[:, None, :] + self.d_off[None]  # [N, D, 2]
-        inside = (pos >= 0).all(-1) & (pos[..., 0] < hw[:, None, 1]) & (pos[..., 1] < hw[:, None, 0])
+        inside = (pos[..., 0] >= 0) & (pos[..., 1] >= 0) & (pos[..., 0] < hw[:, None, 1]) & (pos[..., 1] < hw[:, None, 0])
         score = torch.where(inside, score, torch.full_like(score, -2.0))
         best, idx = score.max(-1)
         return best, pos[torch.arange(n, device=pos.device), idx], score, idx
@@ -191,7 +208,7 @@ class ZnccChain:
         p = self.cfg.template
         x = pts
         for _ in range(self.cfg.lk_iters):
-            big = _bilinear(frame, bi, x, self.lk_off).reshape(-1, p + 2, p + 2)
+            big = _bilinear(frame, bi, x, self.lk_off, p // 2 + 1).reshape(-1, p + 2, p + 2)
             gx = 0.5 * (big[:, 1:-1, 2:] - big[:, 1:-1, :-2]).flatten(-2)
             gy = 0.5 * (big[:, 2:, 1:-1] - big[:, :-2, 1:-1]).flatten(-2)
             z, norm = _normalize(big.flatten(-2)[:, self.lk_inner])
@@ -209,7 +226,7 @@ class ZnccChain:
         return pts + (x - pts).clamp(-1.0, 1.0)
 
     def _score_at(self, frame, bi, pts, tmpl) -> torch.Tensor:
-        z, _ = _normalize(_bilinear(frame, bi, pts, self.t_off))
+        z, _ = _normalize(_bilinear(frame, bi, pts, self.t_off, self.cfg.template // 2))
         return (z * tmpl).sum(-1)
 
     def _match(self, frame, bi, net, moved, tmpl, hw):
@@ -245,6 +262,7 @@ class ZnccChain:
             hw = self.valid_hw.to(net.device, torch.float32)[bi]
         n, tmpl = net[bi, qi], self.template[bi, qi]
         moved = self.last[bi, qi] + (n - self.prev_net[bi, qi])
+        frame = _Padded(frame, cfg.radius + cfg.template // 2 + 4)
         score, pt = self._match(frame, bi, n, moved, tmpl, hw)
         if cfg.lk_iters:
             fit = self._lk(frame, bi, pt, tmpl)

@@ -14,7 +14,7 @@ class RefineConfig:
     template: int = 21  # template side, pixels at `size` (odd)
     radius: int = 10  # search radius around each centre, pixels at `size`
     min_score: float = 0.5  # best ZNCC below this: the network's point is kept
-    lk_iters: int = 2  # Gauss-Newton steps of the final sub-pixel fit (0: the parabola alone)
+    lk_iters: int = 1  # Gauss-Newton steps of the final sub-pixel fit (0: the parabola alone)
     candidates: str = "none"  # none | lk: Lucas-Kanade's track too, the better match per frame (refine/choice.py)
 
     def __post_init__(self) -> None:

@@ -16,11 +16,17 @@ def refine_size(src_hw: tuple[int, int], size: int) -> tuple[int, int]:
 
 def refine_view(frames: np.ndarray, size: int) -> np.ndarray:
     """The clean frames the refinement sees: uint8 RGB [T, H, W, 3] -> uint8 gray [T, h, w] at `size` on the
-    long side (never above the source), the same resize as the model's frames (`model.frames.resize_frames`)."""
-    from model.frames import resize_frames
+    long side (never above the source): gray first (OpenCV's RGB2GRAY, the weights of `to_gray`), then the
+    model's resize rule (`model.frames.resize_frames`: area when shrinking), a third of the pixels to resize."""
+    import cv2
 
-    small = resize_frames(frames, refine_size(frames.shape[1:3], size))
-    return np.clip(np.rint(to_gray(small).numpy()), 0, 255).astype(np.uint8)
+    h, w = refine_size(frames.shape[1:3], size)
+    interp = cv2.INTER_AREA if h <= frames.shape[1] and w <= frames.shape[2] else cv2.INTER_LINEAR
+    out = np.empty((len(frames), h, w), np.uint8)
+    for i, f in enumerate(frames):
+        g = cv2.cvtColor(np.ascontiguousarray(f), cv2.COLOR_RGB2GRAY)
+        out[i] = g if (h, w) == g.shape else cv2.resize(g, (w, h), interpolation=interp)
+    return out
 
 
 def pad_views(views: list[np.ndarray]) -> tuple[torch.Tensor, torch.Tensor]:

@@ -229,15 +229,21 @@ class ZnccChain:
         z, _ = _normalize(_bilinear(frame, bi, pts, self.t_off, self.cfg.template // 2))
         return (z * tmpl).sum(-1)
 
+    SURE = 0.8  # a chained match this good is not searched for again around the network's point
+
     def _match(self, frame, bi, net, moved, tmpl, hw):
-        """Best refined point [N, 2] and score [N] over the two centres (the second is searched only where it
-        is more than a pixel from the first: the first window covers it otherwise)."""
-        s, peak, maps, idx = self._search(frame, bi, net, tmpl, hw)
+        """Best refined point [N, 2] and score [N] over the two centres. The chained centre (the last refined
+        point moved by the network's step) is searched first; the network's point too where that match is
+        below SURE or on the window's edge, and the two centres are more than a pixel apart (the first window
+        covers it otherwise)."""
+        s, peak, maps, idx = self._search(frame, bi, moved, tmpl, hw)
         pt = peak + self._parabola(maps, idx)
-        far = (moved - net).abs().amax(-1) > 1.0
-        if bool(far.any()):
-            j = far.nonzero()[:, 0]
-            s2, peak2, maps2, idx2 = self._search(frame, bi[j], moved[j], tmpl[j], hw[j])
+        n = 2 * self.cfg.radius + 1
+        edge = (idx // n == 0) | (idx // n == n - 1) | (idx % n == 0) | (idx % n == n - 1)  # the best may lie outside
+        again = ((moved - net).abs().amax(-1) > 1.0) & ((s < self.SURE) | edge)
+        if bool(again.any()):
+            j = again.nonzero()[:, 0]
+            s2, peak2, maps2, idx2 = self._search(frame, bi[j], net[j], tmpl[j], hw[j])
             pt2 = peak2 + self._parabola(maps2, idx2)
             better = s2 > s[j]
             s = s.index_put((j,), torch.where(better, s2, s[j]))

@@ -149,7 +149,7 @@ def train(videos: Path, names: list[str], threads: int, stop_after: int | None) 
 def _models(names: list[str], start: bool = True) -> dict[str, object]:
     models = {"ego-small": "bundled:ego-small"} if start else {}
     for name in names:
-        if name in ("ego-robust", "ego-small-adapted"):  # bundled models by name
+        if name in ("ego-small", "ego-robust", "ego-small-adapted"):  # bundled models by name
             models[name] = f"bundled:{name}"
             continue
         ckpt = OUT / "runs" / name / "export" / "teacher.pt"
@@ -169,7 +169,8 @@ def score(names: list[str], sets: list[str], videos: Path | None, refine: bool =
             for r in (("none", "zncc") if refine else ("none",)):
                 d = OUT / "scores" / (model if r == "none" else f"{model}+{r}") / s
                 if not (d / "metrics.json").is_file():
-                    base = ["eval.baselines=[static,lk]"] if model == "ego-small" and r == "none" else ["eval.baselines=[]"]
+                    base = (["eval.baselines=[static,lk]"] if model == "ego-small" and r == "none"
+                            else ["eval.baselines=[]"])
                     sh([sys.executable, "-m", "bootstap.cli", "eval", f"model.checkpoint={ckpt}",
                         f"data.path={OUT / 'sets' / f'{s}.pkl'}", *base, f"eval.refine={r}", f"hydra.run.dir={d}"])
         d = OUT / "scores" / model / "unlabeled"
@@ -261,10 +262,84 @@ def report(robust: str = "robust") -> str:
                          f"{_f(g('student_median_px'), fmt='{:.2f}')} | {_f(g('static_median_px'), fmt='{:.2f}')} |")
     return "\n".join(lines)
 
+REFINE_RUNS = ["adapt", "adapt_refine", "adapt_refine_s1", "oracle_long", "oracle_long_s1", "no_score_filter",
+               "no_photometric_refine", "no_real"]
+CLEAN_SETS = ("clean", "clean_2x", "clean_96")
+
+
+def _aj(r: dict, model: str, s: str):
+    return r.get(model, {}).get(s, {}).get("average_jaccard")
+
+
+def _first_clips_aj(model: str, s: str, n: int = 6):
+    """AJ ×100 over the first n clips of a set (the clips the runs were scored on while they trained)."""
+    path = OUT / "scores" / model / s / "metrics.json"
+    if not path.is_file():
+        return None
+    rows = json.loads(path.read_text()).get("per_video") or []
+    return 100 * sum(v["average_jaccard"] for v in rows[:n]) / n if len(rows) >= n else None
+
+
+def report_refine() -> str:
+    """The tables of docs/results.md §5 (issue 29) from the collected scores and the runs' metrics.jsonl."""
+    r = collect()
+    lines = ["### The users' tracker: the default model, alone and refined (AJ ×100; 20 clips each, held-out videos)",
+             "", "| condition | static | Lucas-Kanade | ego-robust | ego-robust, refined | target | met |",
+             "|---|---|---|---|---|---|---|"]
+    for s in SETS:
+        lk, ref = _aj(r, "lk", s), _aj(r, "ego-robust+zncc", s)
+        clean = s in CLEAN_SETS
+        ok = "–" if lk is None or ref is None else ("met" if (ref >= lk - 10 if clean else ref > lk) else "not met")
+        lines.append(f"| {ROW_NAMES[s]} | {_f(_aj(r, 'static', s))} | {_f(lk)} | {_f(_aj(r, 'ego-robust', s))} | "
+                     f"{_f(ref)} | {'within 10 of LK' if clean else 'above LK'} | {ok} |")
+    start = _aj(r, "ego-small", "all")
+    oracles = [_aj(r, m, "all") for m in ("oracle_long", "oracle_long_s1") if _aj(r, m, "all") is not None]
+    oracle = sum(oracles) / len(oracles) if oracles else None
+    lines += ["", "### The adaptation test with the refined teacher (target: the `all` set; AJ ×100, network alone "
+              "unless it says refined)", "",
+              "| model | target AJ | Δ vs start | gap closed | target AJ, refined at eval | clean AJ | Δ clean |",
+              "|---|---|---|---|---|---|---|"]
+    for m in ["ego-small", *REFINE_RUNS]:
+        aj = _aj(r, m, "all")
+        if aj is None:
+            continue
+        d = None if start is None else aj - start
+        gap = None if d is None or oracle is None or oracle == start else d / (oracle - start)
+        c, c0 = _aj(r, m, "clean"), _aj(r, "ego-small", "clean")
+        lines.append(f"| {m} | {_f(aj)} | {_f(d, fmt='{:+.1f}')} | {_f(gap, 100, '{:.0f} %')} | "
+                     f"{_f(_aj(r, m + '+zncc', 'all'))} | {_f(c)} | {_f(None if c is None else c - c0, fmt='{:+.1f}')} |")
+    lines += ["", "### Scored while training (the first 6 clips of the `all` set, AJ ×100)", "",
+              "| run | " + " | ".join(str(k) for k in range(50, 1001, 50)) + " |", "|---|" + "---|" * 20]
+    s6 = _first_clips_aj("ego-small", "all")
+    lines.append("| ego-small (start) | " + _f(s6) + " |" * 20)
+    for m in REFINE_RUNS:
+        path = OUT / "runs" / m / "metrics.jsonl"
+        if not path.is_file():
+            continue
+        at = {json.loads(x)["step"]: json.loads(x)["eval/labeled/average_jaccard"] for x in path.read_text().splitlines()
+              if "eval/labeled/average_jaccard" in x}
+        lines.append(f"| {m} | " + " | ".join(_f(at.get(k), 100) if k in at else "" for k in range(50, 1001, 50)) + " |")
+    for run in ("adapt_refine", "adapt_refine_s1", "no_score_filter"):
+        path = OUT / "runs" / run / "metrics.jsonl"
+        if not path.is_file():
+            continue
+        rows = [json.loads(x) for x in path.read_text().splitlines() if "audit/keep_rate" in x]
+        lines += ["", f"### Pseudo-label audit of `{run}` (px at 256², 4 fixed clips of its log; medians)", "",
+                  "| step | raw teacher px / ≤4 | refined px / ≤4 | kept px / ≤4 | dropped px / ≤4 | tracks / frames kept | "
+                  "score–error rank corr. | student, own view px | static px |", "|---|---|---|---|---|---|---|---|---|"]
+        for a in rows:
+            g = lambda k: a.get(f"audit/{k}")  # noqa: E731
+            pair = lambda k: f"{_f(g(k + '_median_px'), fmt='{:.2f}')} / {_f(g(k + '_within4'), 100, '{:.0f} %')}"  # noqa: E731
+            lines.append(f"| {a['step']} | {pair('raw')} | {pair('teacher')} | {pair('kept')} | {pair('dropped')} | "
+                         f"{_f(g('keep_rate'), 100, '{:.0f} %')} / {_f(g('frame_keep_rate'), 100, '{:.0f} %')} | "
+                         f"{_f(g('score_spearman'), fmt='{:.2f}')} | {_f(g('student_median_px'), fmt='{:.2f}')} | "
+                         f"{_f(g('static_median_px'), fmt='{:.2f}')} |")
+    return "\n".join(lines)
+
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("what", choices=["sets", "train", "score", "report", "list"])
+    p.add_argument("what", choices=["sets", "train", "score", "report", "report-refine", "list"])
     p.add_argument("names", nargs="*")
     p.add_argument("--videos", type=Path, default=None, help="folder with the shared videos (sets, train)")
     p.add_argument("--threads", type=int, default=1)
@@ -279,6 +354,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.what == "report":
         print(report())
+        return 0
+    if args.what == "report-refine":
+        print(report_refine())
         return 0
     if args.what in ("sets", "train") and args.videos is None:
         p.error(f"{args.what} needs --videos DIR")

@@ -325,3 +325,15 @@ def test_lucas_kanade_is_taken_as_a_candidate_where_it_matches_the_template_bett
     out, score, take = choose_lk(g8.float()[None], wrong[None], low, queries[None], 21)
     assert take[0, 3:, :8].all() and not take[0, :1].any()  # LK where better; never at or before the query frame
     assert (out[0] - truth).norm(dim=-1).max() < 0.3
+
+
+def test_the_lucas_kanade_candidate_runs_offline_and_says_so_online(small_model):
+    from model.refine import RefineConfig
+    from model.tracker import Tracker
+
+    frames, queries, truth = moving_clip(size=(96, 128), t=8, gain=False)
+    tr = Tracker(small_model, refine=RefineConfig(kind="zncc", candidates="lk"))
+    out = tr.track(_rgb(frames), queries.numpy(), online=False)
+    assert np.median(np.linalg.norm(out.tracks - truth.numpy().transpose(1, 0, 2), axis=-1)[:, 1:]) < 0.2
+    with pytest.raises(ValueError, match="refine.candidates='lk' runs offline only"):
+        tr.track(_rgb(frames), queries.numpy(), online=True)

@@ -31,9 +31,15 @@ class Refiner:
         q = torch.as_tensor(queries_txy, dtype=torch.float32, device=self.device)
         q = torch.cat([q[:, :1], q[:, 1:] * s], -1)
         out, score = refine_tracks(gray[None], xy[None], q[None], self.cfg)
+        if self.cfg.candidates == "lk":
+            from model.refine.choice import choose_lk
+
+            out, score, _ = choose_lk(gray[None], out, score, q[None], self.cfg.template)
         return (out[0] / s).transpose(0, 1).cpu().numpy(), score[0].transpose(0, 1).cpu().numpy()
 
     def session(self) -> "OnlineRefiner":
+        if self.cfg.candidates != "none":
+            raise ValueError(f"refine.candidates={self.cfg.candidates!r} runs offline only (Tracker.track(online=False))")
         return OnlineRefiner(self)
 
 

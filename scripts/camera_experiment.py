@@ -160,13 +160,14 @@ def _models(names: list[str], start: bool = True) -> dict[str, object]:
     return models
 
 
-def score(names: list[str], sets: list[str], videos: Path | None, refine: bool = False, start: bool = True) -> None:
+def score(names: list[str], sets: list[str], videos: Path | None, refine: bool = False, start: bool = True,
+          kinds: tuple[str, ...] = ("zncc",)) -> None:
     """`bootstap eval` of ego-small and each run's exported teacher on `sets` (static and Lucas-Kanade once,
     with ego-small); with --videos, `bootstap eval-unlabeled` on the held-out videos as well. With refine, the
     models' tracks refined at full resolution too (`eval.refine=zncc`), scored as '<model>+zncc'."""
     for model, ckpt in _models(names, start).items():
         for s in sets:
-            for r in (("none", "zncc") if refine else ("none",)):
+            for r in (("none", *kinds) if refine else ("none",)):
                 d = OUT / "scores" / (model if r == "none" else f"{model}+{r}") / s
                 if not (d / "metrics.json").is_file():
                     base = (["eval.baselines=[static,lk]"] if model == "ego-small" and r == "none"
@@ -284,14 +285,18 @@ def report_refine() -> str:
     """The tables of docs/results.md §5 (issue 29) from the collected scores and the runs' metrics.jsonl."""
     r = collect()
     lines = ["### The users' tracker: the default model, alone and refined (AJ ×100; 20 clips each, held-out videos)",
-             "", "| condition | static | Lucas-Kanade | ego-robust | ego-robust, refined | target | met |",
-             "|---|---|---|---|---|---|---|"]
+             "", "| condition | static | Lucas-Kanade | ego-robust | refined (`zncc`) | refined + LK candidate (`zncc+lk`) "
+             "| target | met: zncc / zncc+lk |", "|---|---|---|---|---|---|---|---|"]
     for s in SETS:
-        lk, ref = _aj(r, "lk", s), _aj(r, "ego-robust+zncc", s)
+        lk = _aj(r, "lk", s)
         clean = s in CLEAN_SETS
-        ok = "–" if lk is None or ref is None else ("met" if (ref >= lk - 10 if clean else ref > lk) else "not met")
+
+        def met(v):
+            return "–" if lk is None or v is None else ("met" if (v >= lk - 10 if clean else v > lk) else "not met")
+
+        a, b = _aj(r, "ego-robust+zncc", s), _aj(r, "ego-robust+zncc+lk", s)
         lines.append(f"| {ROW_NAMES[s]} | {_f(_aj(r, 'static', s))} | {_f(lk)} | {_f(_aj(r, 'ego-robust', s))} | "
-                     f"{_f(ref)} | {'within 10 of LK' if clean else 'above LK'} | {ok} |")
+                     f"{_f(a)} | {_f(b)} | {'within 10 of LK' if clean else 'above LK'} | {met(a)} / {met(b)} |")
     start = _aj(r, "ego-small", "all")
     oracles = [_aj(r, m, "all") for m in ("oracle_long", "oracle_long_s1") if _aj(r, m, "all") is not None]
     oracle = sum(oracles) / len(oracles) if oracles else None
@@ -346,6 +351,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--stop-after", type=int, default=None)
     p.add_argument("--sets", default=",".join(SETS), help="score: comma list of sets")
     p.add_argument("--refine", action="store_true", help="score: also with eval.refine=zncc ('<model>+zncc')")
+    p.add_argument("--refine-kinds", default="zncc", help="score --refine: comma list of eval.refine values")
     p.add_argument("--no-start", action="store_true", help="score: only the named models (not ego-small and the "
                    "baselines beside it)")
     args = p.parse_intermixed_args(argv)
@@ -369,7 +375,7 @@ def main(argv: list[str] | None = None) -> int:
         train(args.videos, args.names, args.threads, args.stop_after)
     else:
         score(args.names or list(runs(Path("DIR"))), args.sets.split(","), args.videos, args.refine,
-              not args.no_start)
+              not args.no_start, tuple(args.refine_kinds.split(",")))
     return 0
 
 

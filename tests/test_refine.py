@@ -156,6 +156,15 @@ def test_bad_settings_name_the_key(kw, msg):
         RefineConfig(**kw)
 
 
+def test_the_choices_a_tracker_and_an_evaluation_take():
+    from model.refine import as_config
+
+    assert as_config(None).enabled is False and as_config("zncc") == RefineConfig(kind="zncc")
+    assert as_config("zncc+lk") == RefineConfig(kind="zncc", candidates="lk")
+    with pytest.raises(ValueError, match="refine must be one of none, zncc, zncc\\+lk, got 'lk'"):
+        as_config("lk")
+
+
 # ----------------------------------------------------------------------------- pseudo-labels and batches
 def _clip_teacher(truth_model_yx, sigma, seed=0):
     """A confident teacher whose tracks are the truth (model px) plus noise, whatever the queries."""

@@ -16,7 +16,7 @@ from omegaconf import MISSING
 
 from augment import AugmentConfig
 from bootstap.data.core.remote import StorageConf
-from model.refine import KINDS as REFINE_KINDS
+from model.refine import CHOICES as REFINE_KINDS
 
 
 class DataFormat(enum.Enum):
@@ -74,7 +74,7 @@ class LabeledEvalSection:
     max_videos: Optional[int] = None
     autocast: Optional[str] = None  # null/fp32, bf16, fp16
     batch_queries: Optional[int] = None  # track at most this many queries per model call
-    refine: str = "none"  # none | zncc: the model's tracks refined at full resolution (model.refine)
+    refine: str = "none"  # none | zncc | zncc+lk: the model's tracks refined at full resolution (model.refine)
     save_predictions: bool = True  # predictions.npz next to metrics.json
     checkpoints: List[str] = dataclasses.field(default_factory=list)  # several models in one table (model.checkpoint: one)
 
@@ -144,7 +144,7 @@ class UnlabeledEvalSection:
     baselines: List[Baseline] = dataclasses.field(default_factory=list)
     autocast: Optional[str] = None
     batch_queries: Optional[int] = None
-    refine: str = "none"  # none | zncc: the model's tracks refined at full resolution (model.refine)
+    refine: str = "none"  # none | zncc | zncc+lk: the model's tracks refined at full resolution (model.refine)
 
 
 @dataclasses.dataclass

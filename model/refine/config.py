@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 KINDS = ("none", "zncc")
+CHOICES = ("none", "zncc", "zncc+lk")  # what a tracker or an evaluation takes: zncc+lk adds the Lucas-Kanade candidate
 
 
 @dataclasses.dataclass
@@ -39,6 +40,12 @@ class RefineConfig:
 
 
 def as_config(refine: "RefineConfig | str | None") -> RefineConfig:
+    """A RefineConfig from None, one of CHOICES ("zncc+lk": with the Lucas-Kanade candidate), or itself."""
     if refine is None:
         return RefineConfig()
-    return refine if isinstance(refine, RefineConfig) else RefineConfig(kind=str(refine))
+    if isinstance(refine, RefineConfig):
+        return refine
+    if str(refine) not in CHOICES:
+        raise ValueError(f"refine must be one of {', '.join(CHOICES)}, got {refine!r}")
+    kind, _, cand = str(refine).partition("+")
+    return RefineConfig(kind=kind, candidates=cand or "none")

@@ -212,7 +212,9 @@ ADAPT = ["adapt", "adapt_s1", "adapt_clean_logs", "oracle", "no_real", "no_ema",
 
 
 def _f(x, scale=1.0, fmt="{:.1f}") -> str:
-    return "–" if x is None else fmt.format(x * scale)
+    if isinstance(x, str):  # metrics.jsonl writes non-finite numbers as strings ("nan")
+        x = float(x)
+    return "–" if x is None or x != x else fmt.format(x * scale)
 
 
 def report(robust: str = "robust") -> str:

@@ -21,10 +21,10 @@ template: |
   ${bootstap_key:model.checkpoint,'the model: .pt / official .npz; null = bundled small model'}
   ${bootstap_key:eval.query_mode,'first | strided'}
   ${bootstap_key:eval.baselines,'extra rows on the same clips: static, lk'}
-  ${bootstap_key:eval.max_videos,'evaluate at most this many videos'}
+  ${bootstap_key:eval.checkpoints,'several models in one table (instead of model.checkpoint)'}
+  ${bootstap_key:eval.refine,'none | zncc | zncc+lk: refine the tracks at full resolution'}
   ${bootstap_key:data.num_videos,'generator: validation clips'}
   ${bootstap_key:data.num_frames,'generator / kubric: frames per clip'}
-  ${bootstap_key:eval.resolution,'frames read at resolution² (metrics are always in 256²)'}
   ${bootstap_key:eval.support_grid,'0 = all queries jointly; n = one at a time with an n×n support grid'}
   ${bootstap_key:device,'auto | cpu | cuda'}
 

@@ -26,7 +26,7 @@ template: |
   ${bootstap_key:data.max_side,'cap on the longer image side; null = source size'}
   ${bootstap_key:eval.num_queries,'query points per clip'}
   ${bootstap_key:eval.baselines,'extra rows on the same clips: static, lk'}
-  ${bootstap_key:eval.seed,'queries, views and clip order'}
+  ${bootstap_key:eval.refine,'none | zncc | zncc+lk: refine the tracks at full resolution'}
   ${bootstap_key:view.kind,'drift (similarity warp + JPEG) | augment (the augment group)'}
 
   ${hydra.help.footer}

@@ -64,10 +64,11 @@ def compose(video: Path, refine: str):
 
 
 class Timed:
-    """Wraps model.refine.zncc.refine_tracks (where pseudo_labels calls it) and adds up its time."""
+    """Wraps refine_tracks where the pseudo-labels reach it (model.refine.tracking.refine_model_tracks) and adds up
+    its time."""
 
     def __init__(self):
-        import model.refine.zncc as z
+        import model.refine.tracking as z
 
         self.z, self.orig, self.total = z, z.refine_tracks, 0.0
 

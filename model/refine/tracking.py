@@ -1,10 +1,12 @@
-"""The refinement in a tracker's terms: input pixels of any frame size, offline clips and online sessions."""
+"""The refinement in its callers' terms: the trainer's model pixels (`refine_model_tracks`), and a tracker's input
+pixels of any frame size, offline clips and online sessions; the Lucas-Kanade candidate applied where asked."""
 
 from __future__ import annotations
 
 import numpy as np
 import torch
 
+from model.refine.choice import choose_lk
 from model.refine.config import RefineConfig
 from model.refine.views import refine_size, refine_view
 from model.refine.zncc import ZnccChain, refine_tracks
@@ -32,8 +34,6 @@ class Refiner:
         q = torch.cat([q[:, :1], q[:, 1:] * s], -1)
         out, score = refine_tracks(gray[None], xy[None], q[None], self.cfg)
         if self.cfg.candidates == "lk":
-            from model.refine.choice import choose_lk
-
             out, score, _ = choose_lk(gray[None], out, score, q[None], self.cfg.template)
         return (out[0] / s).transpose(0, 1).cpu().numpy(), score[0].transpose(0, 1).cpu().numpy()
 
@@ -90,3 +90,19 @@ class OnlineRefiner:
             self.ids += new
             out[rows], score[rows] = q, 1.0
         return (out / s).cpu().numpy(), score.cpu().numpy()
+
+
+def refine_model_tracks(frames: torch.Tensor, frames_hw: torch.Tensor, tracks_yx: torch.Tensor,
+                        queries_tyx: torch.Tensor, model_hw: tuple[int, int], cfg: RefineConfig):
+    """`refine_tracks` for tracks in the model's convention: (y, x) model pixels [B, T, Q, 2] and queries
+    (t, y, x) [B, Q, 3] of the model-size frames, refined on frames [B, T, H, W] (each clip's real size
+    frames_hw [B, 2], the full frame resized) -> ((y, x) model pixels, score [B, T, Q])."""
+    dev = tracks_yx.device
+    hw = frames_hw.to(dev, torch.float32)
+    scale = torch.stack([hw[:, 1] / model_hw[1], hw[:, 0] / model_hw[0]], -1)  # (sx, sy) per clip
+    xy = tracks_yx.float().flip(-1) * scale[:, None, None]
+    q = torch.cat([queries_tyx[..., :1].float(), queries_tyx[..., 1:].float().flip(-1) * scale[:, None]], -1)
+    out, score = refine_tracks(frames.to(dev), xy, q, cfg, valid_hw=frames_hw.to(dev))
+    if cfg.candidates == "lk":
+        out, score, _ = choose_lk(frames.to(dev).float(), out, score, q, cfg.template)
+    return (out / scale[:, None, None]).flip(-1), score

@@ -315,21 +315,3 @@ def refine_tracks(frames: torch.Tensor, tracks: torch.Tensor, queries: torch.Ten
             out[:, i] = torch.where(active[..., None], pts, out[:, i])
             score[:, i] = torch.where(active, s, score[:, i])
     return out, score
-
-
-def refine_model_tracks(frames: torch.Tensor, frames_hw: torch.Tensor, tracks_yx: torch.Tensor,
-                        queries_tyx: torch.Tensor, model_hw: tuple[int, int], cfg: RefineConfig):
-    """`refine_tracks` for tracks in the model's convention: (y, x) model pixels [B, T, Q, 2] and queries
-    (t, y, x) [B, Q, 3] of the model-size frames, refined on frames [B, T, H, W] (each clip's real size
-    frames_hw [B, 2], the full frame resized) -> ((y, x) model pixels, score [B, T, Q])."""
-    dev = tracks_yx.device
-    hw = frames_hw.to(dev, torch.float32)
-    scale = torch.stack([hw[:, 1] / model_hw[1], hw[:, 0] / model_hw[0]], -1)  # (sx, sy) per clip
-    xy = tracks_yx.float().flip(-1) * scale[:, None, None]
-    q = torch.cat([queries_tyx[..., :1].float(), queries_tyx[..., 1:].float().flip(-1) * scale[:, None]], -1)
-    out, score = refine_tracks(frames.to(dev), xy, q, cfg, valid_hw=frames_hw.to(dev))
-    if cfg.candidates == "lk":
-        from model.refine.choice import choose_lk
-
-        out, score, _ = choose_lk(frames.to(dev).float(), out, score, q, cfg.template)
-    return (out / scale[:, None, None]).flip(-1), score

@@ -21,13 +21,14 @@ class Refiner:
     def __init__(self, cfg: RefineConfig, device=None):
         self.cfg, self.device = cfg, device
 
-    def _scale(self, src_hw) -> tuple[tuple[int, int], torch.Tensor]:
+    def _scale(self, src_hw) -> torch.Tensor:
+        """(sx, sy): input pixels -> the pixels of the frames the matcher reads."""
         hw = refine_size(src_hw, self.cfg.size)
-        return hw, torch.tensor([hw[1] / src_hw[1], hw[0] / src_hw[0]], dtype=torch.float32, device=self.device)
+        return torch.tensor([hw[1] / src_hw[1], hw[0] / src_hw[0]], dtype=torch.float32, device=self.device)
 
     def offline(self, frames: np.ndarray, tracks_xy: np.ndarray, queries_txy: np.ndarray):
         """frames [T, H, W, 3], tracks [Q, T, 2], queries [Q, 3] -> (tracks [Q, T, 2], score [Q, T])."""
-        _, s = self._scale(frames.shape[1:3])
+        s = self._scale(frames.shape[1:3])
         gray = torch.from_numpy(refine_view(frames, self.cfg.size)).float().to(self.device)
         xy = torch.as_tensor(tracks_xy, dtype=torch.float32, device=self.device).transpose(0, 1) * s
         q = torch.as_tensor(queries_txy, dtype=torch.float32, device=self.device)
@@ -69,7 +70,7 @@ class OnlineRefiner:
 
     def step(self, t: int, frame: np.ndarray, ids: np.ndarray, xy: np.ndarray):
         """Frame t (RGB [H, W, 3]) and the network's points xy [Q, 2] of the tracks ids [Q] -> (xy, score)."""
-        hw, s = self.refiner._scale(frame.shape[:2])
+        s = self.refiner._scale(frame.shape[:2])
         dev = self.refiner.device
         gray = torch.from_numpy(refine_view(frame[None], self.cfg.size)).float().to(dev)
         if self.chain is None:

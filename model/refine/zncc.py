@@ -129,13 +129,6 @@ class ZnccChain:
         self.prev_net = torch.zeros(b, q, 2, device=device)
         self.valid_hw = valid_hw  # [B, 2] (h, w) of each clip's real area (padded batches), or None
 
-    def state_dict(self) -> dict:
-        return {k: getattr(self, k).clone() for k in self.STATE}
-
-    def load_state_dict(self, state: dict) -> None:
-        for k, v in state.items():
-            setattr(self, k, v.clone())
-
     def select(self, keep: torch.Tensor) -> None:
         """Keep the queries keep [Q] (bool or indices) of every clip (an online session dropping queries)."""
         for k in self.STATE:

@@ -104,6 +104,10 @@ def runs(videos: Path) -> dict[str, list[str]]:
         "adapt_refine_s1": _adapt("ego_all.mcap", *REFINE, "trainer.seed=1", "data.seed=1"),
         "no_score_filter": _adapt("ego_all.mcap", *REFINE, "pseudo_label.score_filter=false"),
         "no_photometric_refine": _adapt("ego_all.mcap", *REFINE, "augment=default"),
+        # the refined recipe trained as long as the ceiling (oracle_long), to compare at equal steps
+        "adapt_refine_long": _adapt("ego_all.mcap", *REFINE, f"trainer.steps={4 * STEPS}", "eval.every=100"),
+        "adapt_refine_long_s1": _adapt("ego_all.mcap", *REFINE, f"trainer.steps={4 * STEPS}", "eval.every=100",
+                                       "trainer.seed=1", "data.seed=1"),
         # a real ceiling: the oracle's exact labels for 4x the steps (eval every 100 to see where it stops rising)
         "oracle_long": _oracle(tex, 4 * STEPS, eval_every=100),
         "oracle_long_s1": _oracle(tex, 4 * STEPS, "trainer.seed=1", "data.seed=1", eval_every=100),

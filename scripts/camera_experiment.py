@@ -62,11 +62,11 @@ def _yaml(v) -> str:
     return str(v).lower() if isinstance(v, bool) else str(v)
 
 
-def _adapt(log: str, *extra: str) -> list[str]:
+def _adapt(log: str, *extra: str, steps: int = STEPS, eval_every: int = 50) -> list[str]:
     logs = OUT / "logs"
     return ["train", "experiment=finetune_ego", "model.checkpoint=bundled:ego-small", "augment=camera",
-            f"data.real=[{logs / log}]", f"data.audit=[{logs / log}.truth.npz]", f"trainer.steps={STEPS}",
-            "eval.every=50", f"eval.labeled={OUT / 'sets' / 'all.pkl'}", "eval.num_videos=6", *extra]
+            f"data.real=[{logs / log}]", f"data.audit=[{logs / log}.truth.npz]", f"trainer.steps={steps}",
+            f"eval.every={eval_every}", f"eval.labeled={OUT / 'sets' / 'all.pkl'}", "eval.num_videos=6", *extra]
 
 
 REFINE = ("pseudo_label.refine.kind=zncc", "pseudo_label.cycle_filter=false", "pseudo_label.frame_min_score=0.7",
@@ -105,9 +105,9 @@ def runs(videos: Path) -> dict[str, list[str]]:
         "no_score_filter": _adapt("ego_all.mcap", *REFINE, "pseudo_label.score_filter=false"),
         "no_photometric_refine": _adapt("ego_all.mcap", *REFINE, "augment=default"),
         # the refined recipe trained as long as the ceiling (oracle_long), to compare at equal steps
-        "adapt_refine_long": _adapt("ego_all.mcap", *REFINE, f"trainer.steps={4 * STEPS}", "eval.every=100"),
-        "adapt_refine_long_s1": _adapt("ego_all.mcap", *REFINE, f"trainer.steps={4 * STEPS}", "eval.every=100",
-                                       "trainer.seed=1", "data.seed=1"),
+        "adapt_refine_long": _adapt("ego_all.mcap", *REFINE, steps=4 * STEPS, eval_every=100),
+        "adapt_refine_long_s1": _adapt("ego_all.mcap", *REFINE, "trainer.seed=1", "data.seed=1", steps=4 * STEPS,
+                                       eval_every=100),
         # a real ceiling: the oracle's exact labels for 4x the steps (eval every 100 to see where it stops rising)
         "oracle_long": _oracle(tex, 4 * STEPS, eval_every=100),
         "oracle_long_s1": _oracle(tex, 4 * STEPS, "trainer.seed=1", "data.seed=1", eval_every=100),

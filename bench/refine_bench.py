@@ -5,6 +5,7 @@
   the time spent in the refinement (`refine_tracks`, timed where it runs); the same steps without it beside.
 - feed: a real batch made with and without the clean frames at 256 (the data side's time and the bytes added).
 - track: `Tracker` online per frame, 64 points on a 368x480 video, with and without `refine="zncc"`.
+- command: the whole `bootstap track` (decode, track, write its four outputs) per frame, with and without --refine.
 
 Variants alternate within each measure, so the machine's drift hits them alike; ratios come from one run.
 
@@ -133,7 +134,7 @@ def bench_track(video: Path, reps: int) -> dict:
     trackers = {"none": Tracker(model), "zncc": Tracker(model, refine="zncc")}
     times = {r: [] for r in trackers}
     for i in range(reps + 1):
-        for r, tr in trackers.items():
+        for r, tr in (trackers.items() if i % 2 else reversed(trackers.items())):  # ABBA: no order bias
             t0 = time.perf_counter()
             tr.track(frames, q, online=True)
             if i:
@@ -141,6 +142,30 @@ def bench_track(video: Path, reps: int) -> dict:
     med = {r: statistics.median(v) for r, v in times.items()}
     return {"ms_per_frame": {r: 1000 * v for r, v in med.items()}, "ratio": med["zncc"] / med["none"],
             "frames": len(frames), "size_hw": [h, w], "points": 64}
+
+
+def bench_command(video: Path, reps: int) -> dict:
+    """`bootstap track VIDEO` against `bootstap track VIDEO --refine`, in this process (no start-up): decoding,
+    tracking the default grid online, and writing the npz, JSON, overlay video and contact sheet; per frame."""
+    import contextlib
+    import io
+
+    from bootstap.cli.track_cmd import main as track_main
+    from model.tracker import iter_video_frames
+
+    n = sum(1 for _ in iter_video_frames(video))
+    times = {"none": [], "zncc": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(reps + 1):
+            for r in (times if i % 2 else reversed(times)):
+                argv = [str(video), "--out", str(Path(tmp) / r)] + (["--refine"] if r == "zncc" else [])
+                t0 = time.perf_counter()
+                with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+                    assert track_main(argv) == 0, f"bootstap track {' '.join(argv)} failed"
+                if i:
+                    times[r].append((time.perf_counter() - t0) / n)
+    med = {r: statistics.median(v) for r, v in times.items()}
+    return {"ms_per_frame": {r: 1000 * v for r, v in med.items()}, "ratio": med["zncc"] / med["none"], "frames": n}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -161,8 +186,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.only in (None, "track"):
             long = Path(tmp) / "plane_368x480.mp4"
             write_video(long, 48, 368, 480, seed=1)
-            res["track"] = bench_track(long, max(1, args.reps // 4))
+            res["track"] = bench_track(long, max(2, args.reps // 2))
             print(json.dumps(res["track"], indent=1), flush=True)
+            res["command"] = bench_command(long, max(2, args.reps // 2))
+            print(json.dumps(res["command"], indent=1), flush=True)
     if args.json:
         args.json.write_text(json.dumps(res, indent=1))
     return 0

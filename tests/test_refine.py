@@ -257,8 +257,16 @@ def test_window_pixels_read_by_index_and_flat_bilinear_samples_equal_grid_sample
     ref = _sample(frames, centres, off).reshape(6, -1)
     assert torch.allclose(_pixels(padded, bi, centres.reshape(6, 2), off, 3), ref, atol=1e-4)
     sub = centres + torch.tensor([0.37, -0.81])  # off pixel centres, past the borders too
-    assert torch.allclose(_bilinear(padded, bi, sub.reshape(6, 2), off, 3), _sample(frames, sub, off).reshape(6, -1),
+    assert torch.allclose(_bilinear(padded, bi, sub.reshape(6, 2), 7), _sample(frames, sub, off).reshape(6, -1),
                           atol=1e-3)
+
+
+def test_window_sums_by_band_matrices_equal_direct_sums():
+    from model.refine.zncc import _band, _box_sums
+
+    x = torch.rand(3, 9, 9, dtype=torch.float64)
+    direct = torch.stack([torch.stack([x[:, i:i + 4, j:j + 4].sum((-1, -2)) for j in range(6)], -1) for i in range(6)], -2)
+    assert torch.allclose(_box_sums(x, _band(9, 4, None).double()), direct)
 
 
 # ----------------------------------------------------------------------------- users' tracker

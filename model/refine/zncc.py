@@ -48,6 +48,7 @@ class _Padded:
         b, self.h, self.w = frames.shape
         self.pad, self.hp, self.wp = pad, self.h + 2 * pad, self.w + 2 * pad
         self.flat = F.pad(frames[:, None], (pad, pad, pad, pad), mode="replicate").reshape(-1)
+        self._blocks: dict[int, torch.Tensor] = {}
 
     def offsets(self, off: torch.Tensor) -> torch.Tensor:
         """Integer (x, y) offsets [K, 2] -> flat offsets [K]."""
@@ -59,6 +60,13 @@ class _Padded:
         lim = self.pad - reach
         ix, iy = ix.clamp(-lim, self.w - 1 + lim), iy.clamp(-lim, self.h - 1 + lim)
         return bi * (self.hp * self.wp) + (iy + self.pad) * self.wp + (ix + self.pad)
+
+    def block(self, n: int) -> torch.Tensor:
+        """Flat offsets [n*n] of an n x n block from its top-left pixel, row-major (cached per size)."""
+        if n not in self._blocks:
+            r = torch.arange(n, device=self.flat.device)
+            self._blocks[n] = (r[:, None] * self.wp + r[None]).reshape(-1)
+        return self._blocks[n]
 
     def read(self, base: torch.Tensor, offs: torch.Tensor) -> torch.Tensor:
         idx = base.int()[:, None] + offs.int()[None]  # int32: index_select's fastest path (a frame is < 2^31 px)
@@ -72,17 +80,20 @@ def _pixels(frames: _Padded, bi: torch.Tensor, centres: torch.Tensor, off: torch
     return frames.read(base, frames.offsets(off))
 
 
-def _bilinear(frames: _Padded, bi: torch.Tensor, pts: torch.Tensor, off: torch.Tensor, reach: int) -> torch.Tensor:
-    """Bilinear samples at pts [N, 2] + integer offsets off [K, 2] (x, y raster) of clip bi [N] -> [N, K], as
-    `_sample` reads them. Every sample of a point shares its fractional part, so four gathers suffice."""
+def _bilinear(frames: _Padded, bi: torch.Tensor, pts: torch.Tensor, n: int) -> torch.Tensor:
+    """Bilinear samples of the n x n square (odd n, `_grid(n)` order) centred on pts [N, 2] (x, y raster) of
+    clip bi [N] -> [N, n*n], as `_sample` reads them. Every sample of a point shares its fractional part, so one
+    (n + 1)² block is read and its four shifted views blended."""
     x, y = pts[:, 0] - 0.5, pts[:, 1] - 0.5
     x0, y0 = x.floor(), y.floor()
-    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
-    base = frames.base(bi, x0.long(), y0.long(), reach + 1)
-    offs = frames.offsets(off)
-    a, b = frames.read(base, offs), frames.read(base + 1, offs)
-    c, d = frames.read(base + frames.wp, offs), frames.read(base + frames.wp + 1, offs)
-    return (a + (b - a) * fx) * (1 - fy) + (c + (d - c) * fx) * fy
+    fx, fy = (x - x0)[:, None, None], (y - y0)[:, None, None]
+    h = (n - 1) // 2
+    top_left = frames.base(bi, x0.long(), y0.long(), h + 1) - h * (frames.wp + 1)
+    blk = frames.read(top_left, frames.block(n + 1))
+    blk = blk.reshape(-1, n + 1, n + 1)
+    top = blk[:, :-1, :-1] + (blk[:, :-1, 1:] - blk[:, :-1, :-1]) * fx
+    bot = blk[:, 1:, :-1] + (blk[:, 1:, 1:] - blk[:, 1:, :-1]) * fx
+    return (top + (bot - top) * fy).reshape(-1, n * n)
 
 
 def _grid(n: int, device) -> torch.Tensor:
@@ -99,10 +110,17 @@ def _normalize(p: torch.Tensor, eps: float = 1e-3) -> tuple[torch.Tensor, torch.
     return z / n.clamp_min(eps), n[..., 0]
 
 
-def _box_sums(x: torch.Tensor, p: int) -> torch.Tensor:
-    """Sums of every p x p window of x [N, S, S] -> [N, S - p + 1, S - p + 1] (integral image)."""
-    c = F.pad(x.cumsum(-1).cumsum(-2), (1, 0, 1, 0))
-    return c[:, p:, p:] - c[:, :-p, p:] - c[:, p:, :-p] + c[:, :-p, :-p]
+def _band(s: int, p: int, device=None) -> torch.Tensor:
+    """[s, s - p + 1] of 0/1: column j sums rows j .. j + p - 1 (x @ band: the sums of every p-long run)."""
+    i = torch.arange(s, device=device)[:, None]
+    j = torch.arange(s - p + 1, device=device)[None]
+    return ((i >= j) & (i < j + p)).float()
+
+
+def _box_sums(x: torch.Tensor, band: torch.Tensor) -> torch.Tensor:
+    """Sums of every p x p window of x [N, S, S] -> [N, S - p + 1, S - p + 1], as two small matrix products
+    (band: `_band(S, p)`; far cheaper on a CPU than an integral image's two cumulative sums)."""
+    return band.T @ x @ band
 
 
 class ZnccChain:
@@ -119,11 +137,7 @@ class ZnccChain:
         p = cfg.template
         self.t_off = _grid(p, device)
         self.s_off = _grid(2 * cfg.radius + p, device)
-        self.d_off = _grid(2 * cfg.radius + 1, device)
-        self.lk_off = _grid(p + 2, device)
-        inner = torch.zeros(p + 2, p + 2, dtype=torch.bool, device=device)
-        inner[1:-1, 1:-1] = True
-        self.lk_inner = inner.flatten()
+        self.band = _band(2 * cfg.radius + p, p, device)
         self.template = torch.zeros(b, q, p * p, device=device)
         self.last = torch.zeros(b, q, 2, device=device)
         self.prev_net = torch.zeros(b, q, 2, device=device)
@@ -169,79 +183,79 @@ class ZnccChain:
         region = _pixels(frame, bi, base, self.s_off, r + p // 2).reshape(1, n, s, s)
         num = F.conv2d(region, tmpl.reshape(n, 1, p, p), groups=n)[0].reshape(n, -1)
         reg = region[0] - region[0].mean((-1, -2), keepdim=True)  # zero-mean: the float32 sums stay exact enough
-        s1, s2 = _box_sums(torch.cat([reg, reg * reg]), p).split(n)
+        s1, s2 = _box_sums(torch.cat([reg, reg * reg]), self.band).split(n)
         var = (s2 - s1 * s1 / (p * p)).clamp_min(0).reshape(n, -1)
         score = num / var.sqrt().clamp_min(1e-3 * p)  # flat windows score ~0
-        pos = base[:, None, :] + self.d_off[None]  # [N, D, 2]
-        inside = (pos[..., 0] >= 0) & (pos[..., 1] >= 0) & (pos[..., 0] < hw[:, None, 1]) & (pos[..., 1] < hw[:, None, 0])
-        score = torch.where(inside, score, torch.full_like(score, -2.0))
+        lo, hi = base - r, base + r  # the window's first and last positions, (x, y)
+        if bool(((lo < 0) | (hi >= hw.flip(-1))).any()):  # some window reaches past its clip's real area
+            d = torch.arange(-r, r + 1, device=base.device, dtype=base.dtype)
+            ox = (base[:, :1] + d >= 0) & (base[:, :1] + d < hw[:, 1:])  # [N, 2r + 1]
+            oy = (base[:, 1:] + d >= 0) & (base[:, 1:] + d < hw[:, :1])
+            score = torch.where((oy[:, :, None] & ox[:, None, :]).reshape(n, -1), score, torch.full_like(score, -2.0))
         best, idx = score.max(-1)
-        return best, pos[torch.arange(n, device=pos.device), idx], score, idx
+        w = 2 * r + 1
+        peak = base + torch.stack([idx % w, idx // w], -1).to(base.dtype) - r
+        return best, peak, score, idx
 
     def _parabola(self, maps: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
         """Sub-pixel (dx, dy) [N, 2] of the integer peak idx [N] from its 4 neighbours in the maps [N, D]."""
         n = 2 * self.cfg.radius + 1
-        iy, ix = idx // n, idx % n
-
-        def at(y, x):
-            return maps.gather(1, (y.clamp(0, n - 1) * n + x.clamp(0, n - 1))[:, None])[:, 0]
-
-        c = at(iy, ix)
-        out = []
-        for lo, hi, edge in ((at(iy, ix - 1), at(iy, ix + 1), (ix > 0) & (ix < n - 1)),
-                             (at(iy - 1, ix), at(iy + 1, ix), (iy > 0) & (iy < n - 1))):
-            den = lo - 2 * c + hi
-            d = torch.where(edge & (den < -1e-6) & (lo > -1.5) & (hi > -1.5),
-                            0.5 * (lo - hi) / den.clamp(max=-1e-6), torch.zeros_like(c))
-            out.append(d.clamp(-0.5, 0.5))
-        return torch.stack(out, -1)
+        ixy = torch.stack([idx % n, idx // n], -1)  # [N, 2] (x, y) in the window
+        dx = torch.tensor([[0, 0], [-1, 0], [0, -1], [1, 0], [0, 1]], device=idx.device)  # centre, lo x/y, hi x/y
+        at = (ixy[:, None] + dx).clamp(0, n - 1)  # [N, 5, 2]
+        v = maps.gather(1, at[..., 1] * n + at[..., 0])
+        c, lo, hi = v[:, :1], v[:, 1:3], v[:, 3:]  # lo / hi: [N, 2] the (x, y) neighbours
+        den = lo - 2 * c + hi
+        ok = (ixy > 0) & (ixy < n - 1) & (den < -1e-6) & (lo > -1.5) & (hi > -1.5)
+        return torch.where(ok, 0.5 * (lo - hi) / den.clamp(max=-1e-6), torch.zeros_like(den)).clamp(-0.5, 0.5)
 
     def _lk(self, frame, bi, pts, tmpl):
         """Gauss-Newton steps of || N(I(pts + u)) - tmpl ||² over a translation [N, 2], at most 1 px in all."""
         p = self.cfg.template
         x = pts
         for _ in range(self.cfg.lk_iters):
-            big = _bilinear(frame, bi, x, self.lk_off, p // 2 + 1).reshape(-1, p + 2, p + 2)
-            gx = 0.5 * (big[:, 1:-1, 2:] - big[:, 1:-1, :-2]).flatten(-2)
-            gy = 0.5 * (big[:, 2:, 1:-1] - big[:, :-2, 1:-1]).flatten(-2)
-            z, norm = _normalize(big.flatten(-2)[:, self.lk_inner])
-            scale = norm.clamp_min(1e-3)[:, None]
-            jx = (gx - gx.mean(-1, keepdim=True)) / scale
-            jy = (gy - gy.mean(-1, keepdim=True)) / scale
-            r = z - tmpl
-            a, bb, c = (jx * jx).sum(-1), (jx * jy).sum(-1), (jy * jy).sum(-1)
-            ex, ey = -(jx * r).sum(-1), -(jy * r).sum(-1)
+            big = _bilinear(frame, bi, x, p + 2).reshape(-1, p + 2, p + 2)
+            g = 0.5 * torch.stack([big[:, 1:-1, 2:] - big[:, 1:-1, :-2], big[:, 2:, 1:-1] - big[:, :-2, 1:-1]], 1)
+            z, norm = _normalize(big[:, 1:-1, 1:-1].flatten(-2))
+            j = g.flatten(-2)
+            j = (j - j.mean(-1, keepdim=True)) / norm.clamp_min(1e-3)[:, None, None]  # [N, 2, K]: d N(I) / d (x, y)
+            h = j @ j.transpose(1, 2)  # [N, 2, 2]
+            e = -(j @ (z - tmpl)[..., None])[..., 0]  # [N, 2]
+            a, bb, c = h[:, 0, 0], h[:, 0, 1], h[:, 1, 1]
             det = a * c - bb * bb
-            ok = det > 1e-8
-            dx = torch.where(ok, (c * ex - bb * ey) / det.clamp_min(1e-8), torch.zeros_like(det))
-            dy = torch.where(ok, (a * ey - bb * ex) / det.clamp_min(1e-8), torch.zeros_like(det))
-            x = x + torch.stack([dx, dy], -1).clamp(-0.5, 0.5)
+            adj = torch.stack([c * e[:, 0] - bb * e[:, 1], a * e[:, 1] - bb * e[:, 0]], -1)
+            u = torch.where((det > 1e-8)[:, None], adj / det.clamp_min(1e-8)[:, None], torch.zeros_like(adj))
+            x = x + u.clamp(-0.5, 0.5)
         return pts + (x - pts).clamp(-1.0, 1.0)
 
     def _score_at(self, frame, bi, pts, tmpl) -> torch.Tensor:
-        z, _ = _normalize(_bilinear(frame, bi, pts, self.t_off, self.cfg.template // 2))
+        z, _ = _normalize(_bilinear(frame, bi, pts, self.cfg.template))
         return (z * tmpl).sum(-1)
 
     SURE = 0.8  # a chained match this good is not searched for again around the network's point
 
     def _match(self, frame, bi, net, moved, tmpl, hw):
         """Best refined point [N, 2] and score [N] over the two centres. The chained centre (the last refined
-        point moved by the network's step) is searched first; the network's point too where that match is
-        below SURE or on the window's edge, and the two centres are more than a pixel apart (the first window
-        covers it otherwise)."""
-        s, peak, maps, idx = self._search(frame, bi, moved, tmpl, hw)
+        point moved by the network's step) is taken unless its match is below SURE or peaks on the window's
+        edge; there the network's point is taken instead where it matches better, and the two centres are more
+        than a pixel apart (the first window covers it otherwise). Both windows are searched in one batch."""
+        far = (moved - net).abs().amax(-1) > 1.0
+        j = far.nonzero()[:, 0]
+        m = len(bi)
+        s, peak, maps, idx = self._search(frame, torch.cat([bi, bi[j]]), torch.cat([moved, net[j]]),
+                                          torch.cat([tmpl, tmpl[j]]), torch.cat([hw, hw[j]]))
         pt = peak + self._parabola(maps, idx)
+        if len(j) == 0:
+            return s, pt
         n = 2 * self.cfg.radius + 1
-        edge = (idx // n == 0) | (idx // n == n - 1) | (idx % n == 0) | (idx % n == n - 1)  # the best may lie outside
-        again = ((moved - net).abs().amax(-1) > 1.0) & ((s < self.SURE) | edge)
-        if bool(again.any()):
-            j = again.nonzero()[:, 0]
-            s2, peak2, maps2, idx2 = self._search(frame, bi[j], net[j], tmpl[j], hw[j])
-            pt2 = peak2 + self._parabola(maps2, idx2)
-            better = s2 > s[j]
-            s = s.index_put((j,), torch.where(better, s2, s[j]))
-            pt = pt.index_put((j,), torch.where(better[:, None], pt2, pt[j]))
-        return s, pt
+        iy, ix = idx[j] // n, idx[j] % n
+        edge = (iy == 0) | (iy == n - 1) | (ix == 0) | (ix == n - 1)  # the best may lie outside the first window
+        s1, s2 = s[j], s[m:]
+        take = ((s1 < self.SURE) | edge) & (s2 > s1)
+        best_s, best_pt = s[:m].clone(), pt[:m].clone()
+        best_s[j] = torch.where(take, s2, s1)
+        best_pt[j] = torch.where(take[:, None], pt[m:], pt[j])
+        return best_s, best_pt
 
     def step(self, frame: torch.Tensor, net: torch.Tensor, active: torch.Tensor | None = None):
         """Refine the network's points net [B, Q, 2] in frame [B, H, W]: (points [B, Q, 2], score [B, Q]).

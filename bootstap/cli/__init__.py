@@ -17,6 +17,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "eval": ("bootstap.cli.eval_cmd", "main", "TAP-Vid evaluation on a labeled set (Hydra app)"),
     "eval-unlabeled": ("bootstap.cli.eval_unlabeled_cmd", "main", "label-free metrics on real video (Hydra app)"),
     "track": ("bootstap.cli.track_cmd", "main", "track points in a video or an MCAP / bag camera topic; writes npz/json, overlay video, contact sheet"),
+    "track-report": ("bootstap.cli.track_report_cmd", "main", "is the tracker holding on long footage? a label-free table against Lucas-Kanade; "
+                     "--boomerang: return error"),
     "ingest": ("bootstap.data.intake.ingest", "main", "videos / MCAP logs / ROS bags -> tar shards of fixed-length clips"),
     "inspect": ("bootstap.data.intake.inspect", "main", "describe the camera topics of an MCAP file or ROS bag, or a video's streams"),
     "label": ("bootstap.cli.label_cmd", "main", "label points on your own video / MCAP / bag in a local page -> a TAP-Vid set for eval"),

@@ -223,18 +223,20 @@ def decode_frames(info: StreamInfo, wanted: Sequence[int]) -> dict[int, np.ndarr
     return {i: read_image(info.images[i]) for i in sorted(set(int(i) for i in wanted))}
 
 
-def read_video(path: str | os.PathLike, max_side: int | None = None, image_fps: float = 30.0) -> tuple[np.ndarray, np.ndarray]:
+def read_video(path: str | os.PathLike, max_side: int | None = None, image_fps: float = 30.0,
+               max_frames: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """All frames of a video file or image folder: (uint8 [T,H,W,3] RGB, float64 [T] seconds).
 
     Raises ValueError naming the path when it cannot be read. ``max_side`` caps the longer
-    side with an area downscale.
+    side with an area downscale; ``max_frames`` reads only the first frames (decoding stops there).
     """
     try:
         info = probe(str(path), image_fps)
-        frames = decode_frames(info, range(info.num_frames))
+        n = info.num_frames if max_frames is None else min(info.num_frames, max(1, max_frames))
+        frames = decode_frames(info, range(n))
     except StreamError as e:
         raise ValueError(f"{path}: {e}") from None
-    out = [resize_max_side(frames[i], max_side) for i in range(info.num_frames)]
+    out = [resize_max_side(frames[i], max_side) for i in range(n)]
     if len({f.shape for f in out}) != 1:
         raise ValueError(f"{path}: frame size changes within the stream")
-    return np.stack(out), info.timestamps.copy()
+    return np.stack(out), info.timestamps[:n].copy()

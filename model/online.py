@@ -74,7 +74,7 @@ class OnlineSession:
     `next_frame` is the index of the frame the next `step` tracks (frames tracked so far).
     """
 
-    def __init__(self, tracker, queries_txy=None, reserve: int = 0, template: bool = True):
+    def __init__(self, tracker, queries_txy=None, reserve: int = 0, template: bool = True, refine: bool = True):
         if reserve < 0:
             raise ValueError(f"reserve must be >= 0, got {reserve}")
         self.tracker = tracker
@@ -85,7 +85,8 @@ class OnlineSession:
         self._pending: list[tuple[int, np.ndarray, bool]] = []  # (id, (t, x, y), passive) before frame 0
         self._state = None
         self._next_id = 0
-        self._refine = tracker.refiner.session() if getattr(tracker, "refiner", None) is not None else None
+        on = refine and getattr(tracker, "refiner", None) is not None  # refine=False: the network alone
+        self._refine = tracker.refiner.session() if on else None
         if queries_txy is not None:
             self.add_queries(queries_txy)
 
@@ -168,12 +169,13 @@ class OnlineSession:
         j = torch.tensor([c[1] for c in cols], dtype=torch.long, device=tracks.device)
         xy = tracks_from_model(tracks[0].index_select(0, j).cpu().numpy(), self.size, tr.model.image_size)
         ids = np.array([c[0] for c in cols], np.int64)
-        score = None
+        score, vis = None, visible[0].index_select(0, j).cpu().numpy()
         if self._refine is not None:
             xy, score = self._refine.step(self.next_frame, frame, ids, xy)
             xy, score = xy.astype(np.float32), score.astype(np.float32)
-        out = StepResult(self.next_frame, ids, xy, visible[0].index_select(0, j).cpu().numpy(),
-                         prob[0].index_select(0, j).cpu().numpy().astype(np.float32), score)
+            vis = self._refine.cfg.occluded(vis, score)
+        out = StepResult(self.next_frame, ids, xy, vis, prob[0].index_select(0, j).cpu().numpy().astype(np.float32),
+                         score)
         self.next_frame += 1
         return out
 

@@ -25,6 +25,7 @@ from model.online import OnlineSession
 from model.points import check_queries, grid_points
 from model.refine import Refiner, RefineConfig, as_config
 from model.tapnext import TAPNext
+from model.windowed import WindowedSession
 
 
 @dataclasses.dataclass
@@ -66,15 +67,22 @@ class Tracker:
     The model runs in eval mode during `track` and is put back in its previous mode afterwards.
     refine: "zncc" (or a `model.refine.RefineConfig`) refines the network's tracks on the input frames at
     `size` (256) on the long side by template matching, offline and online (`model.refine`); the result
-    then carries the match score per point and frame. Default: none (the network alone).
+    then carries the match score per point and frame, and a point whose match is lost is reported occluded
+    (`RefineConfig.occlude_below`). Default: none (the network alone).
+    window: n runs the network in windows of n frames, each re-anchored on the tracks' points at its first frame
+    (the refined points where refine is on): long footage never takes the network past the clip lengths it was
+    trained on (`model.windowed`). Online and offline alike (offline runs the same session frame by frame).
     """
 
     def __init__(self, model: TAPNext, device: str | torch.device = "cpu", use_certainty: bool = False,
                  certainty_radius: int = 8, support_grid: int = 0, autocast_dtype: torch.dtype | None = None,
                  compile: bool = False, batch_queries: int | None = None,
-                 refine: RefineConfig | str | None = None):
+                 refine: RefineConfig | str | None = None, window: int | None = None):
         if batch_queries is not None and batch_queries < 1:
             raise ValueError(f"batch_queries must be >= 1 or None, got {batch_queries}")
+        if window is not None and window < 2:
+            raise ValueError(f"window must be >= 2 frames or None, got {window}")
+        self.window = window
         self.model = model.to(device)
         # the per-frame step is a fixed-shape graph; `step` (a Python int) becomes dynamic on recompile
         self._frame_model = torch.compile(self.model) if compile else self.model
@@ -146,7 +154,8 @@ class Tracker:
         result = self._finish(*(torch.cat(p, 1) for p in zip(*parts)), size)
         if self.refiner is not None:
             tracks, score = self.refiner.offline(frames, result.tracks, queries)
-            result = dataclasses.replace(result, tracks=tracks.astype(np.float32), score=score.astype(np.float32))
+            result = dataclasses.replace(result, tracks=tracks.astype(np.float32), score=score.astype(np.float32),
+                                         visible=self.refiner.cfg.occluded(result.visible, score))
         return result
 
     # ------------------------------------------------------------------ API
@@ -182,9 +191,12 @@ class Tracker:
         queries = np.asarray(queries, np.float32).reshape(-1, 3)
         n = len(queries)
         with self._eval_mode():
-            if not online:
+            if self.window is not None:
+                session = WindowedSession(self, queries, self.window)
+            elif not online:
                 return self._offline(np.asarray(list(video) if not isinstance(video, np.ndarray) else video), queries)
-            session = self.session(queries, template=False)
+            else:
+                session = self.session(queries, template=False)
             steps = [session.step(frame) for frame in video]
             if not steps:
                 raise ValueError("video has no frames")

@@ -139,6 +139,10 @@ def main(argv: list[str]) -> int:
     p.add_argument("--device", default="cpu")
     p.add_argument("--refine", action="store_true",
                    help="refine the tracks on the frames at 256 px on the long side by template matching (model.refine)")
+    p.add_argument("--window", type=int, default=16,
+                   help="run the network in windows of N frames, each re-anchored on the tracks' points (the refined "
+                        "ones with --refine), so it never runs past the clip lengths it was trained on (model.windowed;"
+                        " default 16; 0: one run over the whole video)")
     p.add_argument("--compile", action="store_true", help="torch.compile the per-frame step (online only; pays off on long videos)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
@@ -146,6 +150,8 @@ def main(argv: list[str]) -> int:
     for flag, value in (("--max-frames", args.max_frames), ("--grid", args.grid)):
         if value is not None and value < 1:
             return fail(f"{flag} must be >= 1, got {value}")
+    if args.window < 0 or args.window == 1:
+        return fail(f"--window must be 0 (off) or >= 2 frames, got {args.window}")
     if args.out is not None and args.out.exists() and not args.out.is_dir():
         return fail(f"--out {args.out} is a file, not a folder")
     kind = sniff(str(args.video))
@@ -215,7 +221,7 @@ def _track(args: argparse.Namespace, log, n_frames: int | None, width: int, heig
     if problem:
         return fail(problem)
     tracker = Tracker(model, device=args.device, use_certainty=args.certainty, support_grid=args.support_grid,
-                      compile=args.compile, refine="zncc" if args.refine else None)
+                      compile=args.compile, refine="zncc" if args.refine else None, window=args.window or None)
     t0 = time.perf_counter()
     result = tracker.track(video if args.offline else bar(video, "track", len(video), "frame"), queries,
                            online=not args.offline)
@@ -233,7 +239,7 @@ def _track(args: argparse.Namespace, log, n_frames: int | None, width: int, heig
              queries=queries, held=np.zeros(len(video), bool) if held is None else held, **times,
              **({} if result.score is None else {"score": result.score}))
     meta = {"video": str(args.video), "checkpoint": source, "frames": len(video), "size_hw": list(size),
-            "refine": "zncc" if args.refine else "none",
+            "refine": "zncc" if args.refine else "none", "window": args.window or None,
             "convention": "queries (t, x, y); tracks (x, y) input raster pixels; visible per frame",
             "held_frames": [] if held is None else np.flatnonzero(held).tolist(), **counts}
     if log is not None:

@@ -39,6 +39,9 @@ def parser() -> argparse.ArgumentParser:
                         "(default: the bundled default model, as `bootstap track` uses)")
     p.add_argument("--refine", action="store_true",
                    help="also report each checkpoint with the full-resolution refinement (NAME+zncc)")
+    p.add_argument("--window", nargs="+", action="extend", type=int, default=None, metavar="N",
+                   help="also run each checkpoint in windows of N frames, re-anchored (NAME+winN; 0: the whole "
+                        "clip at once, the default), repeatable")
     p.add_argument("--frames", type=int, default=None, help="the first N frames of each video (default: all)")
     p.add_argument("--max-side", type=int, default=256, help="decode at most this many px on the long side")
     p.add_argument("--grid", type=int, default=8, help="n x n query grid at frame 0")
@@ -88,10 +91,11 @@ def _set_threads(n: int) -> None:
     cv2.setNumThreads(n)
 
 
-def load_trackers(checkpoints: list[str] | None, refine: bool, device: str) -> dict:
+def load_trackers(checkpoints: list[str] | None, refine: bool, device: str, windows: list[int] | None = None) -> dict:
     """name -> `Predictor`: the two baselines, then each checkpoint (and its refined twin, NAME+zncc), run
-    offline over the whole clip as evaluation runs them (`model_predictor`). Raises ValueError /
-    FileNotFoundError naming a checkpoint that does not load."""
+    offline over the whole clip as evaluation runs them (`model_predictor`); for each window n > 0 in
+    `windows` also in windows of n frames, re-anchored (NAME+winN, NAME+winN+zncc: `model.windowed`). Raises
+    ValueError / FileNotFoundError naming a checkpoint that does not load."""
     from bootstap.evaluation.baselines import lucas_kanade_predictor, static_predictor
     from bootstap.evaluation.predictor import model_predictor
     from model.weights import load_model
@@ -100,9 +104,11 @@ def load_trackers(checkpoints: list[str] | None, refine: bool, device: str) -> d
     for ck in checkpoints or [None]:
         model, source = load_model(ck)
         name = _unique("random-init" if ck is None and not Path(source).is_file() else Path(source).stem, trackers)
-        trackers[name] = model_predictor(model, device=device)
-        if refine:
-            trackers[f"{name}+zncc"] = model_predictor(model, device=device, refine="zncc")
+        for w in windows or [0]:
+            tag = name if w == 0 else f"{name}+win{w}"
+            trackers[tag] = model_predictor(model, device=device, window=w or None)
+            if refine:
+                trackers[f"{tag}+zncc"] = model_predictor(model, device=device, refine="zncc", window=w or None)
     return trackers
 
 
@@ -173,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
             return fail(f"{path}: {e}")
     _set_threads(args.threads)
     try:
-        trackers = load_trackers(args.checkpoint, args.refine, args.device)
+        trackers = load_trackers(args.checkpoint, args.refine, args.device, args.window)
     except (ValueError, FileNotFoundError) as e:  # CheckpointError is a ValueError; it names the file
         return fail(str(e).splitlines()[0] if str(e) else type(e).__name__)
 

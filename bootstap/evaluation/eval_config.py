@@ -75,6 +75,7 @@ class LabeledEvalSection:
     autocast: Optional[str] = None  # null/fp32, bf16, fp16
     batch_queries: Optional[int] = None  # track at most this many queries per model call
     refine: str = "none"  # none | zncc | zncc+lk: the model's tracks refined at full resolution (model.refine)
+    window: Optional[int] = None  # the network in windows of this many frames, re-anchored (model.windowed)
     save_predictions: bool = True  # predictions.npz next to metrics.json
     checkpoints: List[str] = dataclasses.field(default_factory=list)  # several models in one table (model.checkpoint: one)
 
@@ -98,6 +99,8 @@ class EvalAppConfig:
             ("eval.max_videos", e.max_videos is None or e.max_videos >= 1, "must be >= 1 or null"),
             ("eval.batch_queries", e.batch_queries is None or e.batch_queries >= 1, "must be >= 1 or null"),
             ("eval.refine", e.refine in REFINE_KINDS, f"must be one of {', '.join(REFINE_KINDS)}"),
+            ("eval.window", e.window is None or e.window >= 2, "must be >= 2 frames or null"),
+            ("eval.window", e.window is None or e.refine != "zncc+lk", "runs frame by frame: refine zncc+lk is offline only"),
             ("eval.checkpoints", not (e.checkpoints and self.model.checkpoint),
              "and model.checkpoint are both set (list every model to compare in eval.checkpoints)"),
             ("eval.checkpoints", all(e.checkpoints) and len(set(e.checkpoints)) == len(e.checkpoints),
@@ -145,6 +148,7 @@ class UnlabeledEvalSection:
     autocast: Optional[str] = None
     batch_queries: Optional[int] = None
     refine: str = "none"  # none | zncc | zncc+lk: the model's tracks refined at full resolution (model.refine)
+    window: Optional[int] = None  # the network in windows of this many frames, re-anchored (model.windowed)
 
 
 @dataclasses.dataclass
@@ -169,6 +173,8 @@ class EvalUnlabeledAppConfig:
             ("eval.first_frame_fraction", 0 <= e.first_frame_fraction <= 1, "must be in [0, 1]"),
             ("eval.batch_queries", e.batch_queries is None or e.batch_queries >= 1, "must be >= 1 or null"),
             ("eval.refine", e.refine in REFINE_KINDS, f"must be one of {', '.join(REFINE_KINDS)}"),
+            ("eval.window", e.window is None or e.window >= 2, "must be >= 2 frames or null"),
+            ("eval.window", e.window is None or e.refine != "zncc+lk", "runs frame by frame: refine zncc+lk is offline only"),
             ("view.out_size", v.out_size is None or (len(v.out_size) == 2 and min(v.out_size) >= 8),
              "must be [H, W] (>= 8) or null"),
             ("view.scale_range", len(v.scale_range) == 2 and 0 < v.scale_range[0] <= v.scale_range[1],

@@ -61,6 +61,7 @@ class EvalSettings:
     autocast_dtype: Any = None  # torch dtype for autocast, None = fp32
     batch_queries: int | None = None
     refine: str = "none"  # none | zncc: the model's tracks refined at full resolution (model.refine)
+    window: int | None = None  # the network in windows of this many frames, re-anchored (model.windowed)
 
     def __post_init__(self) -> None:
         if self.query_mode not in ("first", "strided"):
@@ -92,7 +93,7 @@ def tracker_for(model: Any, settings: EvalSettings, device: Any = None) -> Any:
     """The `Predictor` evaluation uses for `model` under `settings` (support points included)."""
     predict = model_predictor(model, device=device, use_certainty=settings.use_certainty,
                               autocast_dtype=settings.autocast_dtype, batch_queries=settings.batch_queries,
-                              refine=settings.refine)
+                              refine=settings.refine, window=settings.window)
     if settings.support_grid:
         predict = with_support_points(predict, local=settings.support_grid, local_extent=settings.support_extent,
                                       global_=settings.support_global)

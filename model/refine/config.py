@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import Optional
 
 KINDS = ("none", "zncc")
 CHOICES = ("none", "zncc", "zncc+lk")  # what a tracker or an evaluation takes: zncc+lk adds the Lucas-Kanade candidate
@@ -17,6 +18,9 @@ class RefineConfig:
     min_score: float = 0.5  # best ZNCC below this: the network's point is kept
     lk_iters: int = 1  # Gauss-Newton steps of the final sub-pixel fit (0: the parabola alone)
     candidates: str = "none"  # none | lk: Lucas-Kanade's track too, the better match per frame (refine/choice.py)
+    # a tracker's point whose match scores below this is reported occluded, not guessed (None: the network's
+    # call stands); pseudo-labels use their own score filter (pseudo_label.frame_min_score)
+    occlude_below: Optional[float] = 0.5
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -31,8 +35,17 @@ class RefineConfig:
             raise ValueError(f"refine.min_score must lie in [-1, 1], got {self.min_score}")
         if self.candidates not in ("none", "lk"):
             raise ValueError(f"refine.candidates must be none or lk, got {self.candidates!r}")
+        if self.occlude_below is not None and not -1.0 <= self.occlude_below <= 1.0:
+            raise ValueError(f"refine.occlude_below must lie in [-1, 1] or be None, got {self.occlude_below}")
         if self.lk_iters < 0:
             raise ValueError(f"refine.lk_iters must be >= 0, got {self.lk_iters}")
+
+    def occluded(self, visible, score):
+        """visible (bool array) with the points whose match was lost (score < occlude_below) turned occluded; a
+        nan score (before a query frame, no match made) keeps the network's call."""
+        if self.occlude_below is None:
+            return visible
+        return visible & ~(score < self.occlude_below)
 
     @property
     def enabled(self) -> bool:

@@ -8,6 +8,9 @@ from torch.nn import functional as F
 
 SOFT_ARGMAX_WINDOW = 20  # bins kept either side of the argmax
 SOFT_ARGMAX_BETA = 0.5  # logits x 0.5 ("temperature 2")
+DECODES = ("axis", "motion")  # how a tracker turns coordinate logits into points (decode_near, decode_clip)
+MOTION_WINDOW = 10  # decode="motion": bins either side of the current estimate
+MOTION_ITERS = 3  # decode="motion": mean-shift steps from the previous frame's point
 
 
 def make_head(width: int, out: int) -> nn.Sequential:
@@ -32,6 +35,50 @@ def soft_argmax(logits: torch.Tensor) -> torch.Tensor:
 def decode_tracks(track_logits: torch.Tensor, bins_y: int) -> torch.Tensor:
     """[..., bins_y + bins_x] logits (y first) -> [..., 2] (y, x) positions."""
     return torch.stack([soft_argmax(track_logits[..., :bins_y]), soft_argmax(track_logits[..., bins_y:])], dim=-1)
+
+
+def soft_argmax_near(logits: torch.Tensor, centre: torch.Tensor, radius: float = MOTION_WINDOW,
+                     iters: int = MOTION_ITERS) -> torch.Tensor:
+    """The mode nearest `centre` ([...], bin coordinates: index + 0.5) of logits [..., n]: `iters` mean-shift
+    steps, each the truncated soft-argmax over the bins within `radius` of the current estimate. Where no mass
+    lies in the window the estimate stays."""
+    n = logits.shape[-1]
+    index = torch.arange(n, device=logits.device, dtype=logits.dtype) + 0.5
+    probs = F.softmax(logits * SOFT_ARGMAX_BETA, dim=-1)
+    c = centre.to(logits.dtype)
+    for _ in range(iters):
+        p = probs * ((index - c[..., None]).abs() <= radius)
+        mass = p.sum(-1)
+        c = torch.where(mass > 0, (p * index).sum(-1) / mass.clamp_min(1e-30), c)
+    return c
+
+
+def decode_near(track_logits: torch.Tensor, prev_yx: torch.Tensor, bins_y: int) -> torch.Tensor:
+    """decode="motion" for one frame: [..., By + Bx] logits and the previous points [..., 2] (y, x, bins) ->
+    [..., 2] (y, x) bins, each axis's mode nearest the previous point. Official per-axis decoding
+    (`decode_tracks`) takes each axis's argmax: on a broad distribution the argmax flips between distant bins of
+    one axis and the point jumps along that axis alone (docs/results.md §6); seeking the mode from where the
+    point was keeps it on its own mode unless the mass moves."""
+    return torch.stack([soft_argmax_near(track_logits[..., :bins_y], prev_yx[..., 0]),
+                        soft_argmax_near(track_logits[..., bins_y:], prev_yx[..., 1])], dim=-1)
+
+
+def decode_clip(track_logits: torch.Tensor, official_yx: torch.Tensor, query_tyx: torch.Tensor,
+                bins_y: int) -> torch.Tensor:
+    """decode="motion" over a clip, frame by frame as an online session does it: logits [T, Q, By + Bx], the
+    official decoding [T, Q, 2] and the queries [Q, 3] (t, y, x), all in bins -> [T, Q, 2] bins. Up to and at
+    each query's frame the official decoding stands; after it each frame seeks from the previous frame's point,
+    the query point itself at the query frame."""
+    out = official_yx.clone()
+    tq = query_tyx[:, 0].round().long()
+    prev = query_tyx[:, 1:].to(out.dtype).clone()
+    for t in range(1, out.shape[0]):
+        active = tq < t
+        if bool(active.any()):
+            near = decode_near(track_logits[t], prev, bins_y)
+            out[t] = torch.where(active[:, None], near, out[t])
+            prev = torch.where(active[:, None], near, prev)
+    return out
 
 
 def _window(coord: torch.Tensor, probs: torch.Tensor, radius: int):

@@ -64,6 +64,7 @@ class _Slot:
     id: int = -1  # track id ('track' only)
     tyx: tuple[float, float, float] = (NEVER, 0.0, 0.0)  # model-pixel query
     hidden: bool = False  # no other token attends to it
+    prev: tuple[float, float] | None = None  # decode="motion": its point (y, x model px) at the last frame
 
 
 class OnlineSession:
@@ -159,12 +160,25 @@ class OnlineSession:
             self.size = tuple(frame.shape[:2])
             self._start()
         hidden = self._hidden()
+        t = self.next_frame
+        prev = None
+        if getattr(tr, "decode", "axis") == "motion":  # from each slot's point at the last frame, after its query frame
+            prev = torch.tensor([s.prev if s.prev is not None and s.tyx[0] < t else (float("nan"),) * 2
+                                 for s in self._slots], dtype=torch.float32, device=tr.device).reshape(-1, 2)
         with tr._eval_mode():
             if self._state.hidden_state is None:  # frame 0: no recurrent state yet (reset)
-                tracks, prob, visible, state = tr._step(x, self._state.query_points, None, online=True, hidden=hidden)
+                tracks, prob, visible, state = tr._step(x, self._state.query_points, None, online=True, hidden=hidden,
+                                                        prev=prev)
             else:
-                tracks, prob, visible, state = tr._step(x, None, self._state, online=True, hidden=hidden)
+                tracks, prob, visible, state = tr._step(x, None, self._state, online=True, hidden=hidden, prev=prev)
         self._state = state
+        if prev is not None:
+            now = tracks[0].cpu().tolist()
+            for s, p in zip(self._slots, now):
+                if s.tyx[0] < t:
+                    s.prev = (p[0], p[1])
+                elif int(round(s.tyx[0])) == t:  # its query frame: the next frame seeks from the query point
+                    s.prev = (s.tyx[1], s.tyx[2])
         cols = sorted((s.id, j) for j, s in enumerate(self._slots) if s.kind == "track")
         j = torch.tensor([c[1] for c in cols], dtype=torch.long, device=tracks.device)
         xy = tracks_from_model(tracks[0].index_select(0, j).cpu().numpy(), self.size, tr.model.image_size)

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from model.frames import model_frames, queries_to_model, tracks_from_model
-from model.heads import tracker_certainty
+from model.heads import DECODES, decode_clip, decode_near, tracker_certainty
 from model.online import OnlineSession
 from model.points import check_queries, grid_points
 from model.refine import Refiner, RefineConfig, as_config
@@ -69,6 +69,11 @@ class Tracker:
     `size` (256) on the long side by template matching, offline and online (`model.refine`); the result
     then carries the match score per point and frame, and a point whose match is lost is reported occluded
     (`RefineConfig.occlude_below`). Default: none (the network alone).
+    decode: "motion" (default) takes, from the frame after each query's frame on, each axis's mode nearest the
+    previous frame's point (`model.heads.decode_near`: a mean shift of the soft-argmax window); "axis" is the
+    official decoding (each axis's argmax, then the soft-argmax around it), which jumps along one axis where
+    that axis's distribution is broad (docs/results.md §6). The network, its losses and its exported formats
+    are the same either way: only the reading of its coordinate logits differs. Online and offline alike.
     window: n runs the network in windows of n frames, each re-anchored on the tracks' points at its first frame
     (the refined points where refine is on): long footage never takes the network past the clip lengths it was
     trained on (`model.windowed`). Online and offline alike (offline runs the same session frame by frame).
@@ -77,12 +82,14 @@ class Tracker:
     def __init__(self, model: TAPNext, device: str | torch.device = "cpu", use_certainty: bool = False,
                  certainty_radius: int = 8, support_grid: int = 0, autocast_dtype: torch.dtype | None = None,
                  compile: bool = False, batch_queries: int | None = None,
-                 refine: RefineConfig | str | None = None, window: int | None = None):
+                 refine: RefineConfig | str | None = None, window: int | None = None, decode: str = "motion"):
         if batch_queries is not None and batch_queries < 1:
             raise ValueError(f"batch_queries must be >= 1 or None, got {batch_queries}")
         if window is not None and window < 2:
             raise ValueError(f"window must be >= 2 frames or None, got {window}")
-        self.window = window
+        if decode not in DECODES:
+            raise ValueError(f"decode must be one of {', '.join(DECODES)}, got {decode!r}")
+        self.window, self.decode = window, decode
         self.model = model.to(device)
         # the per-frame step is a fixed-shape graph; `step` (a Python int) becomes dynamic on recompile
         self._frame_model = torch.compile(self.model) if compile else self.model
@@ -112,14 +119,19 @@ class Tracker:
             self.model.train(was_training)
 
     def _step(self, frames: torch.Tensor, queries: torch.Tensor | None, state, online: bool = False,
-              hidden: torch.Tensor | None = None):
-        """(tracks [T, Q, 2] (y, x) model px, visible prob [T, Q], visible [T, Q], state)."""
+              hidden: torch.Tensor | None = None, prev: torch.Tensor | None = None):
+        """(tracks [T, Q, 2] (y, x) model px, visible prob [T, Q], visible [T, Q], state).
+
+        decode="motion": offline (a whole clip, `queries` given) frame by frame from each query; online (one
+        frame) from `prev` [Q, 2] (y, x) model px, the previous frame's points (nan: the official decoding)."""
         model = self._frame_model if online else self.model
         kw = {} if hidden is None else {"hidden_points": hidden}
         with torch.inference_mode(), torch.autocast(self.device.type, dtype=self.autocast_dtype or torch.bfloat16,
                                                     enabled=self.autocast_dtype is not None):
             tracks, logits, vis, state = model(frames[None], queries, state, **kw)
         tracks, prob = tracks.float(), torch.sigmoid(vis.float())[..., 0]
+        if self.decode == "motion":
+            tracks = self._motion(tracks, logits.float(), queries if prev is None else None, prev)
         if self.use_certainty:  # the certainty window lives in coordinate-head bins
             bins = tracks / tracks.new_tensor(self.model.bin_size)
             prob = prob * tracker_certainty(bins, logits.float(), self.certainty_radius, self.model.num_bins[0])[..., 0]
@@ -127,6 +139,20 @@ class Tracker:
         else:
             visible = vis[..., 0] > 0
         return tracks[0], prob[0], visible[0], state
+
+    def _motion(self, tracks: torch.Tensor, logits: torch.Tensor, queries: torch.Tensor | None,
+                prev: torch.Tensor | None) -> torch.Tensor:
+        """decode="motion" of the model's output [1, T, Q, 2] (y, x) model px (module heads, in bins)."""
+        bin_size = tracks.new_tensor(self.model.bin_size)
+        by = self.model.num_bins[0]
+        if prev is not None:  # online: one frame
+            near = decode_near(logits[0, 0], torch.nan_to_num(prev / bin_size), by) * bin_size
+            return torch.where(torch.isnan(prev), tracks[0, 0], near)[None, None]
+        if queries is None or tracks.shape[1] < 2:
+            return tracks
+        q = queries[0].float()
+        q = torch.cat([q[:, :1], q[:, 1:] / bin_size], -1)
+        return (decode_clip(logits[0], tracks[0] / bin_size, q, by) * bin_size)[None]
 
     def _finish(self, tracks_yx: torch.Tensor, prob: torch.Tensor, visible: torch.Tensor,
                 size: tuple[int, int]) -> TrackResult:

@@ -28,8 +28,9 @@ pytestmark = pytest.mark.usefixtures("one_thread")
 
 @pytest.fixture(scope="module")
 def runs():
-    """(tracker, track(A), track(A + N) with N's query frames given at frame 0)."""
-    tr = Tracker(tiny())
+    """(tracker, track(A), track(A + N) with N's query frames given at frame 0). The official decoding: the
+    tests measure the network's own cross-talk, which decode="motion" would hide."""
+    tr = Tracker(tiny(), decode="axis")
     return tr, tr.track(FRAMES, A), tr.track(FRAMES, np.concatenate([A, N]))
 
 

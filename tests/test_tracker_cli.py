@@ -25,7 +25,7 @@ def test_tracker_maps_coordinates_like_a_manual_model_call():
     m = tiny()
     frames = video()
     queries = np.array([[0, 10.0, 20.0], [3, 70.5, 5.25]], np.float32)  # (t, x, y) input px
-    res = Tracker(m).track(frames, queries, online=False)
+    res = Tracker(m, decode="axis").track(frames, queries, online=False)  # the model's own decoding
     resized = np.stack([__import__("cv2").resize(f, (32, 32), interpolation=__import__("cv2").INTER_AREA) for f in frames])
     vid = torch.from_numpy(resized).float()[None] / 127.5 - 1
     q = torch.tensor([[[0, 20.0 * 32 / 48, 10.0 * 32 / 80], [3, 5.25 * 32 / 48, 70.5 * 32 / 80]]])

@@ -180,7 +180,8 @@ def evaluate(cfg: EvalAppConfig, out_dir: Path) -> dict[str, Any]:
     settings = EvalSettings(query_mode=ev.query_mode.value, metric_size=METRIC_SIZE, support_grid=ev.support_grid,
                             support_global=ev.support_global, support_extent=ev.support_extent,
                             use_certainty=ev.use_certainty, autocast_dtype=parse_dtype(ev.autocast),
-                            batch_queries=ev.batch_queries, refine=ev.refine, window=ev.window)
+                            batch_queries=ev.batch_queries, refine=ev.refine, window=ev.window,
+                            decode=ev.decode)
     methods = {name: tracker_for(model, settings, device) for name, (model, _) in zip(names, models)}
     for b in dict.fromkeys(ev.baselines):
         methods[b.value] = baseline_predictor(b)

@@ -83,7 +83,8 @@ def evaluate(cfg: EvalUnlabeledAppConfig, out_dir: Path) -> dict[str, Any]:
     h, w = clips[0].frames.shape[1:3]
     print(f"{len(clips)} clips of {cfg.data.clip_len} frames (first: {clips[0].source}, {w}x{h})")  # W×H, as inspect
     settings = EvalSettings(use_certainty=ev.use_certainty, autocast_dtype=parse_dtype(ev.autocast),
-                            batch_queries=ev.batch_queries, refine=ev.refine, window=ev.window)
+                            batch_queries=ev.batch_queries, refine=ev.refine, window=ev.window,
+                            decode=ev.decode)
     methods = {"tapnext": tracker_for(model, settings, device)}
     for b in dict.fromkeys(ev.baselines):
         methods[b.value] = baseline_predictor(b)

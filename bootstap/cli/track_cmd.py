@@ -143,6 +143,9 @@ def main(argv: list[str]) -> int:
                    help="run the network in windows of N frames, each re-anchored on the tracks' points (the refined "
                         "ones with --refine), so it never runs past the clip lengths it was trained on (model.windowed;"
                         " default 16; 0: one run over the whole video)")
+    p.add_argument("--decode", choices=["motion", "axis"], default="motion",
+                   help="motion (default): each axis's mode nearest the point's last position; axis: the official "
+                        "per-axis argmax, which can jump along one axis on long footage (model.heads)")
     p.add_argument("--compile", action="store_true", help="torch.compile the per-frame step (online only; pays off on long videos)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
@@ -221,7 +224,8 @@ def _track(args: argparse.Namespace, log, n_frames: int | None, width: int, heig
     if problem:
         return fail(problem)
     tracker = Tracker(model, device=args.device, use_certainty=args.certainty, support_grid=args.support_grid,
-                      compile=args.compile, refine="zncc" if args.refine else None, window=args.window or None)
+                      compile=args.compile, refine="zncc" if args.refine else None, window=args.window or None,
+                      decode=args.decode)
     t0 = time.perf_counter()
     result = tracker.track(video if args.offline else bar(video, "track", len(video), "frame"), queries,
                            online=not args.offline)
@@ -239,7 +243,7 @@ def _track(args: argparse.Namespace, log, n_frames: int | None, width: int, heig
              queries=queries, held=np.zeros(len(video), bool) if held is None else held, **times,
              **({} if result.score is None else {"score": result.score}))
     meta = {"video": str(args.video), "checkpoint": source, "frames": len(video), "size_hw": list(size),
-            "refine": "zncc" if args.refine else "none", "window": args.window or None,
+            "refine": "zncc" if args.refine else "none", "window": args.window or None, "decode": args.decode,
             "convention": "queries (t, x, y); tracks (x, y) input raster pixels; visible per frame",
             "held_frames": [] if held is None else np.flatnonzero(held).tolist(), **counts}
     if log is not None:

@@ -42,6 +42,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--window", nargs="+", action="extend", type=int, default=None, metavar="N",
                    help="also run each checkpoint in windows of N frames, re-anchored (NAME+winN; 0: the whole "
                         "clip at once, the default), repeatable")
+    p.add_argument("--decode", nargs="+", action="extend", choices=["axis", "motion"], default=None,
+                   help="how each checkpoint's coordinates are read: axis (official, the default here) and/or motion "
+                        "(NAME+motion: the mode nearest the last point, `bootstap track`'s default)")
     p.add_argument("--frames", type=int, default=None, help="the first N frames of each video (default: all)")
     p.add_argument("--max-side", type=int, default=256, help="decode at most this many px on the long side")
     p.add_argument("--grid", type=int, default=8, help="n x n query grid at frame 0")
@@ -91,10 +94,12 @@ def _set_threads(n: int) -> None:
     cv2.setNumThreads(n)
 
 
-def load_trackers(checkpoints: list[str] | None, refine: bool, device: str, windows: list[int] | None = None) -> dict:
+def load_trackers(checkpoints: list[str] | None, refine: bool, device: str, windows: list[int] | None = None,
+                  decodes: list[str] | None = None) -> dict:
     """name -> `Predictor`: the two baselines, then each checkpoint (and its refined twin, NAME+zncc), run
     offline over the whole clip as evaluation runs them (`model_predictor`); for each window n > 0 in
-    `windows` also in windows of n frames, re-anchored (NAME+winN, NAME+winN+zncc: `model.windowed`). Raises
+    `windows` also in windows of n frames, re-anchored (NAME+winN, NAME+winN+zncc: `model.windowed`); for
+    each of `decodes` (default: the official "axis"; "motion" adds +motion to the name: `model.heads`). Raises
     ValueError / FileNotFoundError naming a checkpoint that does not load."""
     from bootstap.evaluation.baselines import lucas_kanade_predictor, static_predictor
     from bootstap.evaluation.predictor import model_predictor
@@ -104,11 +109,13 @@ def load_trackers(checkpoints: list[str] | None, refine: bool, device: str, wind
     for ck in checkpoints or [None]:
         model, source = load_model(ck)
         name = _unique("random-init" if ck is None and not Path(source).is_file() else Path(source).stem, trackers)
-        for w in windows or [0]:
-            tag = name if w == 0 else f"{name}+win{w}"
-            trackers[tag] = model_predictor(model, device=device, window=w or None)
-            if refine:
-                trackers[f"{tag}+zncc"] = model_predictor(model, device=device, refine="zncc", window=w or None)
+        for dec in decodes or ["axis"]:
+            for w in windows or [0]:
+                tag = name + ("" if dec == "axis" else f"+{dec}") + ("" if w == 0 else f"+win{w}")
+                trackers[tag] = model_predictor(model, device=device, window=w or None, decode=dec)
+                if refine:
+                    trackers[f"{tag}+zncc"] = model_predictor(model, device=device, refine="zncc", window=w or None,
+                                                              decode=dec)
     return trackers
 
 
@@ -179,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
             return fail(f"{path}: {e}")
     _set_threads(args.threads)
     try:
-        trackers = load_trackers(args.checkpoint, args.refine, args.device, args.window)
+        trackers = load_trackers(args.checkpoint, args.refine, args.device, args.window, args.decode)
     except (ValueError, FileNotFoundError) as e:  # CheckpointError is a ValueError; it names the file
         return fail(str(e).splitlines()[0] if str(e) else type(e).__name__)
 

@@ -16,6 +16,7 @@ from omegaconf import MISSING
 
 from augment import AugmentConfig
 from bootstap.data.core.remote import StorageConf
+from model.heads import DECODES
 from model.refine import CHOICES as REFINE_KINDS
 
 
@@ -76,6 +77,8 @@ class LabeledEvalSection:
     batch_queries: Optional[int] = None  # track at most this many queries per model call
     refine: str = "none"  # none | zncc | zncc+lk: the model's tracks refined at full resolution (model.refine)
     window: Optional[int] = None  # the network in windows of this many frames, re-anchored (model.windowed)
+    decode: str = "axis"  # axis: the official decoding | motion: each axis's mode nearest the last point (the
+    # users' Tracker and `bootstap track` default; model.heads.decode_near)
     save_predictions: bool = True  # predictions.npz next to metrics.json
     checkpoints: List[str] = dataclasses.field(default_factory=list)  # several models in one table (model.checkpoint: one)
 
@@ -100,6 +103,7 @@ class EvalAppConfig:
             ("eval.batch_queries", e.batch_queries is None or e.batch_queries >= 1, "must be >= 1 or null"),
             ("eval.refine", e.refine in REFINE_KINDS, f"must be one of {', '.join(REFINE_KINDS)}"),
             ("eval.window", e.window is None or e.window >= 2, "must be >= 2 frames or null"),
+            ("eval.decode", e.decode in DECODES, f"must be one of {', '.join(DECODES)}"),
             ("eval.window", e.window is None or e.refine != "zncc+lk", "runs frame by frame: refine zncc+lk is offline only"),
             ("eval.checkpoints", not (e.checkpoints and self.model.checkpoint),
              "and model.checkpoint are both set (list every model to compare in eval.checkpoints)"),
@@ -149,6 +153,8 @@ class UnlabeledEvalSection:
     batch_queries: Optional[int] = None
     refine: str = "none"  # none | zncc | zncc+lk: the model's tracks refined at full resolution (model.refine)
     window: Optional[int] = None  # the network in windows of this many frames, re-anchored (model.windowed)
+    decode: str = "axis"  # axis: the official decoding | motion: each axis's mode nearest the last point (the
+    # users' Tracker and `bootstap track` default; model.heads.decode_near)
 
 
 @dataclasses.dataclass
@@ -174,6 +180,7 @@ class EvalUnlabeledAppConfig:
             ("eval.batch_queries", e.batch_queries is None or e.batch_queries >= 1, "must be >= 1 or null"),
             ("eval.refine", e.refine in REFINE_KINDS, f"must be one of {', '.join(REFINE_KINDS)}"),
             ("eval.window", e.window is None or e.window >= 2, "must be >= 2 frames or null"),
+            ("eval.decode", e.decode in DECODES, f"must be one of {', '.join(DECODES)}"),
             ("eval.window", e.window is None or e.refine != "zncc+lk", "runs frame by frame: refine zncc+lk is offline only"),
             ("view.out_size", v.out_size is None or (len(v.out_size) == 2 and min(v.out_size) >= 8),
              "must be [H, W] (>= 8) or null"),

@@ -62,6 +62,7 @@ class EvalSettings:
     batch_queries: int | None = None
     refine: str = "none"  # none | zncc: the model's tracks refined at full resolution (model.refine)
     window: int | None = None  # the network in windows of this many frames, re-anchored (model.windowed)
+    decode: str = "axis"  # axis (official) | motion (model.heads.decode_near; the users' Tracker default)
 
     def __post_init__(self) -> None:
         if self.query_mode not in ("first", "strided"):
@@ -93,7 +94,7 @@ def tracker_for(model: Any, settings: EvalSettings, device: Any = None) -> Any:
     """The `Predictor` evaluation uses for `model` under `settings` (support points included)."""
     predict = model_predictor(model, device=device, use_certainty=settings.use_certainty,
                               autocast_dtype=settings.autocast_dtype, batch_queries=settings.batch_queries,
-                              refine=settings.refine, window=settings.window)
+                              refine=settings.refine, window=settings.window, decode=settings.decode)
     if settings.support_grid:
         predict = with_support_points(predict, local=settings.support_grid, local_extent=settings.support_extent,
                                       global_=settings.support_global)

@@ -7,6 +7,7 @@ A thin adapter over `model.Tracker`'s offline path, so evaluation runs the model
 user does: frames resized to `model.image_size` and scaled to [-1, 1], queries (t, x, y) raster
 scaled into model pixels and the model's (y, x) tracks scaled back (all in `model.frames`);
 visible = visibility logit > 0, or with `use_certainty` sigmoid(logit) · certainty > 0.5 (§A.8),
+the official per-axis decoding unless decode="motion" (the users' `model.Tracker` default, `eval.decode`),
 the certainty window (radius 8) measured in coordinate-head bins, i.e. 256-space pixels, whatever
 the model size.
 
@@ -34,14 +35,15 @@ class ModelPredictor:
 
     def __init__(self, model: Any, device: str | torch.device | None = None, use_certainty: bool = False,
                  autocast_dtype: torch.dtype | None = None, batch_queries: int | None = None,
-                 certainty_radius: int = 8, refine: str | None = None, window: int | None = None) -> None:
+                 certainty_radius: int = 8, refine: str | None = None, window: int | None = None,
+                 decode: str = "axis") -> None:
         self.model = model
         self.net = unwrap(model)
         if device is not None:
             self.model.to(device)
         self.tracker = Tracker(self.net, device=next(self.net.parameters()).device, use_certainty=use_certainty,
                                certainty_radius=certainty_radius, autocast_dtype=autocast_dtype,
-                               batch_queries=batch_queries, refine=refine, window=window)
+                               batch_queries=batch_queries, refine=refine, window=window, decode=decode)
 
     @property
     def device(self) -> torch.device:
@@ -52,7 +54,8 @@ class ModelPredictor:
         t = self.tracker
         refine = t.refiner.cfg.kind if t.refiner is not None else "none"
         return (f"ModelPredictor(TAPNext {w}x{h}, device={t.device}, use_certainty={t.use_certainty}, "
-                f"autocast={t.autocast_dtype}, batch_queries={t.batch_queries}, refine={refine}, window={t.window})")
+                f"autocast={t.autocast_dtype}, batch_queries={t.batch_queries}, refine={refine}, window={t.window}, "
+                f"decode={t.decode})")
 
     def __call__(self, video: np.ndarray, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         result = self.tracker.track(np.asarray(video), queries, online=False)
@@ -61,14 +64,14 @@ class ModelPredictor:
 
 def model_predictor(model: Any, device: str | torch.device | None = None, use_certainty: bool = False,
                     autocast_dtype: torch.dtype | None = None, batch_queries: int | None = None,
-                    refine: str | None = None, window: int | None = None) -> ModelPredictor:
+                    refine: str | None = None, window: int | None = None, decode: str = "axis") -> ModelPredictor:
     """A `Predictor` for a TAPNext (or a DDP / compiled wrapper of one).
 
     `device=None` runs on the device the model's parameters are on; a device moves the model
     there (`model.to(device)`, a no-op when it is already there).
     """
     return ModelPredictor(model, device=device, use_certainty=use_certainty, autocast_dtype=autocast_dtype,
-                          batch_queries=batch_queries, refine=refine, window=window)
+                          batch_queries=batch_queries, refine=refine, window=window, decode=decode)
 
 
 def parse_dtype(name: str | None) -> torch.dtype | None:

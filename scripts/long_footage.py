@@ -73,6 +73,10 @@ def _mass(p: np.ndarray, centre: np.ndarray, w: float = 8.0) -> np.ndarray:
     return (p * (np.abs(i[None] - centre[:, None]) <= w)).sum(-1)
 
 
+def _share(hit: np.ndarray, of: np.ndarray) -> float:
+    return float(hit[of].mean()) if of.any() else float("nan")
+
+
 def modes(videos: list[str], checkpoint: str, max_side: int, grid: int) -> dict:
     from bootstap.data.media.video_streams import read_video
 
@@ -111,6 +115,10 @@ def modes(videos: list[str], checkpoint: str, max_side: int, grid: int) -> dict:
             "old_mode_after_ge_5pct": float((old_after >= 0.05).mean()) if len(d) else float("nan"),
             "median_new_mass_before": float(np.median(new_before)) if len(d) else float("nan"),
             "median_old_mass_after": float(np.median(old_after)) if len(d) else float("nan"),
+            # jumps longer than the two +-8-bin windows: the masses cannot share bins
+            "jumps_over_16_bins": float((np.abs(new - old) > 16).mean()) if len(d) else float("nan"),
+            "far_new_mode_before_ge_5pct": _share(new_before >= 0.05, np.abs(new - old) > 16),
+            "far_old_mode_after_ge_5pct": _share(old_after >= 0.05, np.abs(new - old) > 16),
             "mass_near_argmax_first16": float(np.median(breadth[1:16])),
             "mass_near_argmax_last_third": float(np.median(breadth[2 * t // 3:])),
         }

@@ -47,6 +47,8 @@ SETTINGS = {
     "motion+win8": ({"decode": "motion", "window": 8}, {}),
     "motion+win24": ({"decode": "motion", "window": 24}, {}),
     "axis+fgclip": ({"decode": "axis"}, {"forget_gate_clip": (0.0, 0.1)}),
+    "motion+fgclip": ({"decode": "motion"}, {"forget_gate_clip": (0.0, 0.1)}),
+    "motion+win16+fgclip": ({"decode": "motion", "window": 16}, {"forget_gate_clip": (0.0, 0.1)}),
     "axis+zncc": ({"decode": "axis", "refine": "zncc"}, {}),
     "motion+zncc": ({"decode": "motion", "refine": "zncc"}, {}),
     "axis+win16+zncc": ({"decode": "axis", "window": 16, "refine": "zncc"}, {}),

@@ -9,8 +9,8 @@ from torch.nn import functional as F
 SOFT_ARGMAX_WINDOW = 20  # bins kept either side of the argmax
 SOFT_ARGMAX_BETA = 0.5  # logits x 0.5 ("temperature 2")
 DECODES = ("axis", "motion")  # how a tracker turns coordinate logits into points (decode_near, decode_clip)
-MOTION_WINDOW = 10  # decode="motion": bins either side of the current estimate
-MOTION_ITERS = 3  # decode="motion": mean-shift steps from the previous frame's point
+MOTION_WINDOW = 12  # decode="motion": bins either side of the current estimate
+MOTION_ITERS = 4  # decode="motion": mean-shift steps from the previous frame's point
 
 
 def make_head(width: int, out: int) -> nn.Sequential:

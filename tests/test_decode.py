@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from model.heads import SOFT_ARGMAX_BETA, decode_clip, decode_near, decode_tracks, soft_argmax_near
+from model.heads import (MOTION_ITERS, MOTION_WINDOW, SOFT_ARGMAX_BETA, decode_clip, decode_near, decode_tracks,
+                         soft_argmax_near)
 
 
 def _bimodal(n=128, a=30.0, b=90.0, wa=1.0, wb=1.2, width=2.0):
@@ -21,11 +22,11 @@ def test_the_mode_nearest_the_centre_is_found_by_mean_shift():
     p = np.exp(logits.numpy() * SOFT_ARGMAX_BETA)
     p /= p.sum()
     i = np.arange(128) + 0.5
-    c = 33.0  # independent mean shift: three soft-argmax steps within 10 bins of the estimate
-    for _ in range(3):
-        w = p * (np.abs(i - c) <= 10)
+    c = 36.0  # independent mean shift: MOTION_ITERS soft-argmax steps within MOTION_WINDOW bins of the estimate
+    for _ in range(MOTION_ITERS):
+        w = p * (np.abs(i - c) <= MOTION_WINDOW)
         c = (w * i).sum() / w.sum()
-    got = soft_argmax_near(logits, torch.tensor(33.0, dtype=torch.float64))
+    got = soft_argmax_near(logits, torch.tensor(36.0, dtype=torch.float64))
     assert got.item() == pytest.approx(c, abs=1e-9) and abs(c - 30.0) < 0.1
     assert decode_tracks(torch.cat([logits, logits])[None], 128)[0, 0].item() == pytest.approx(90.0, abs=0.1)
 

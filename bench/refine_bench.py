@@ -150,7 +150,7 @@ def bench_command(video: Path, reps: int) -> dict:
     import contextlib
     import io
 
-    from bootstap.cli.track_cmd import main as track_main
+    from bootstap.cli.video.track_cmd import main as track_main
     from model.tracker import iter_video_frames
 
     n = sum(1 for _ in iter_video_frames(video))

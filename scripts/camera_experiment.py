@@ -221,6 +221,14 @@ def _f(x, scale=1.0, fmt="{:.1f}") -> str:
     return "–" if x is None or x != x else fmt.format(x * scale)
 
 
+def _audit_rows(run: str) -> list[dict] | None:
+    """The pseudo-label audit records of a run's metrics.jsonl (None: the run has none yet)."""
+    path = OUT / "runs" / run / "metrics.jsonl"
+    if not path.is_file():
+        return None
+    return [json.loads(x) for x in path.read_text().splitlines() if "audit/keep_rate" in x]
+
+
 def report(robust: str = "robust") -> str:
     """The markdown tables of docs/results.md §4 from the collected scores and the runs' metrics.jsonl."""
     r = collect()
@@ -254,10 +262,9 @@ def report(robust: str = "robust") -> str:
                      f"{_f(u.get('cycle_px_median'), fmt='{:.2f}')} | {_f(u.get('appearance_median'), fmt='{:.2f}')} | "
                      f"{_f(u.get('visibility_agreement'), 100)} |")
     for run in ("adapt", "adapt_clean_logs"):
-        path = OUT / "runs" / run / "metrics.jsonl"
-        if not path.is_file():
+        rows = _audit_rows(run)
+        if rows is None:
             continue
-        rows = [json.loads(x) for x in path.read_text().splitlines() if "audit/keep_rate" in x]
         lines += ["", f"### Pseudo-label audit of `{run}` (px at 256², 4 fixed clips of its logs)", "",
                   "| step | keep rate | kept: median px / ≤4 px | dropped: median / ≤4 | teacher, all | student, own view | "
                   "static |", "|---|---|---|---|---|---|---|"]
@@ -331,10 +338,9 @@ def report_refine() -> str:
               if "eval/labeled/average_jaccard" in x}
         lines.append(f"| {m} | " + " | ".join(_f(at.get(k), 100) if k in at else "" for k in range(50, 1001, 50)) + " |")
     for run in ("adapt_refine", "adapt_refine_s1", "no_score_filter"):
-        path = OUT / "runs" / run / "metrics.jsonl"
-        if not path.is_file():
+        rows = _audit_rows(run)
+        if rows is None:
             continue
-        rows = [json.loads(x) for x in path.read_text().splitlines() if "audit/keep_rate" in x]
         lines += ["", f"### Pseudo-label audit of `{run}` (px at 256², 4 fixed clips of its log; medians)", "",
                   "| step | raw teacher px / ≤4 | refined px / ≤4 | kept px / ≤4 | dropped px / ≤4 | tracks / frames kept | "
                   "score–error rank corr. | student, own view px | static px |", "|---|---|---|---|---|---|---|---|---|"]

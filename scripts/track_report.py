@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""The old entry point of `bootstap track-report` (`bootstap/cli/track_report_cmd.py`, metrics in
+"""The old entry point of `bootstap track-report` (`bootstap/cli/video/track_report_cmd.py`, metrics in
 `bootstap/evaluation/long_footage.py`), kept so that the commands in docs/results.md still run:
 
   python scripts/track_report.py --videos /data/a.mp4 /data/b.mp4 --checkpoints model/weights/ego-small.pt
@@ -22,7 +22,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from bootstap.cli import track_report_cmd  # noqa: E402
+from bootstap.cli.video import track_report_cmd  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -110,7 +110,7 @@ def inspect_cell(case: Case) -> Observed:
 
 
 def track_cell(case: Case, work: Path) -> Observed:
-    from bootstap.cli.track_cmd import main
+    from bootstap.cli.video.track_cmd import main
 
     out = work / "track" / case.path.name
     rc, text = call(main, [str(case.path), "--grid", "2", "--out", str(out)])

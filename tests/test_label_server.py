@@ -157,7 +157,7 @@ def _one_line_error(capsys, args) -> str:
 
 
 def test_which_hosts_get_the_warning():  # without --host: 127.0.0.1 (the port-in-use line below says so)
-    from bootstap.cli.label_cmd import loopback
+    from bootstap.cli.video.label_cmd import loopback
 
     assert loopback("127.0.0.1") and loopback("::1") and loopback("localhost")
     assert not loopback("0.0.0.0") and not loopback("192.168.1.5") and not loopback("robot.local")

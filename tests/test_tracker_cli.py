@@ -114,7 +114,7 @@ def test_export_from_a_training_checkpoint_directory(tmp_path):
 
 
 def test_track_checks_queries_before_decoding_and_never_overwrites_silently(tmp_path, monkeypatch, capsys):
-    from bootstap.cli import track_cmd
+    from bootstap.cli.video import track_cmd
     from bootstap.evaluation.viz import write_video
 
     clip = tmp_path / "clip.mp4"

@@ -71,7 +71,7 @@ def test_a_lost_match_is_reported_occluded_and_the_point_re_acquired(small_model
 
 
 def test_window_settings_are_checked(small_model, tmp_path):
-    from bootstap.cli.track_cmd import main as track_main
+    from bootstap.cli.video.track_cmd import main as track_main
     from model.refine import RefineConfig
     from model.tracker import Tracker
 

@@ -16,12 +16,12 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "pretrain": ("bootstap.cli.pretrain_cmd", "main", "supervised pretraining on synthetic clips (Hydra app)"),
     "eval": ("bootstap.cli.eval_cmd", "main", "TAP-Vid evaluation on a labeled set (Hydra app)"),
     "eval-unlabeled": ("bootstap.cli.eval_unlabeled_cmd", "main", "label-free metrics on real video (Hydra app)"),
-    "track": ("bootstap.cli.track_cmd", "main", "track points in a video or an MCAP / bag camera topic; writes npz/json, overlay video, contact sheet"),
-    "track-report": ("bootstap.cli.track_report_cmd", "main", "is the tracker holding on long footage? a label-free table against Lucas-Kanade; "
+    "track": ("bootstap.cli.video.track_cmd", "main", "track points in a video or an MCAP / bag camera topic; writes npz/json, overlay video, contact sheet"),
+    "track-report": ("bootstap.cli.video.track_report_cmd", "main", "is the tracker holding on long footage? a label-free table against Lucas-Kanade; "
                      "--boomerang: return error"),
     "ingest": ("bootstap.data.intake.ingest", "main", "videos / MCAP logs / ROS bags -> tar shards of fixed-length clips"),
     "inspect": ("bootstap.data.intake.inspect", "main", "describe the camera topics of an MCAP file or ROS bag, or a video's streams"),
-    "label": ("bootstap.cli.label_cmd", "main", "label points on your own video / MCAP / bag in a local page -> a TAP-Vid set for eval"),
+    "label": ("bootstap.cli.video.label_cmd", "main", "label points on your own video / MCAP / bag in a local page -> a TAP-Vid set for eval"),
     "export": ("bootstap.cli.export_cmd", "main", "convert a checkpoint between the project, official npz and torch formats; --online: ONNX"),
 }
 

@@ -69,6 +69,8 @@ def test_cross_field_checks_say_what_to_change(tmp_path):
         typed(["augment.crop_area=[0.9,0.2]"])
     with pytest.raises(ConfigError, match="data.num_workers must be >= 0, got -1"):
         validate(typed(["data.num_workers=-1"]))
+    with pytest.raises(ConfigError, match="trainer.tbptt_window must be 0 .* or >= 2 frames, got 1"):
+        validate(typed(["trainer.tbptt_window=1"]))
 
 
 def test_trainer_compile_takes_auto_true_false_and_names_a_bad_value():

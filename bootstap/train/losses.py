@@ -65,9 +65,11 @@ def supervised_targets(query_points: torch.Tensor, tracks_yx: torch.Tensor, visi
     return Targets(tracks_yx, vis.float(), coord_mask, vis_mask)
 
 
-def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Mean of x where mask > 0; masked-out entries never propagate (NaN * 0 would)."""
-    return torch.where(mask > 0, x * mask, 0.0).sum() / mask.sum().clamp_min(1.0)
+def _masked_mean(x: torch.Tensor, mask: torch.Tensor, denominator: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean of x where mask > 0; masked-out entries never propagate (NaN * 0 would). `denominator`
+    replaces the mask's own sum (a window of a clip normalised by the whole clip's, `train.windows`)."""
+    den = mask.sum().clamp_min(1.0) if denominator is None else denominator
+    return torch.where(mask > 0, x * mask, 0.0).sum() / den
 
 
 def huber(d: torch.Tensor, delta: float) -> torch.Tensor:
@@ -75,8 +77,11 @@ def huber(d: torch.Tensor, delta: float) -> torch.Tensor:
 
 
 def set_loss(tracks: torch.Tensor, track_logits: torch.Tensor, visible_logits: torch.Tensor, tgt: Targets,
-             num_bins: tuple[int, int], bin_size: tuple[float, float], w: LossWeights) -> dict[str, torch.Tensor]:
-    """The three terms for one prediction set (unweighted, plus the weighted total)."""
+             num_bins: tuple[int, int], bin_size: tuple[float, float], w: LossWeights,
+             denominators: tuple[torch.Tensor, torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
+    """The three terms for one prediction set (unweighted, plus the weighted total).
+    denominators: (coord, vis) mask sums to divide by instead of tgt's own (None: tgt's)."""
+    coord_den, vis_den = denominators if denominators is not None else (None, None)
     by, bx = num_bins
     scale = tracks.new_tensor(bin_size)
     finite = torch.isfinite(tgt.yx).all(-1)
@@ -92,26 +97,27 @@ def set_loss(tracks: torch.Tensor, track_logits: torch.Tensor, visible_logits: t
     else:
         ce = F.cross_entropy(logits[..., :by].flatten(0, -2), labels[..., 0].flatten(), reduction="none") + \
             F.cross_entropy(logits[..., by:].flatten(0, -2), labels[..., 1].flatten(), reduction="none")
-    ce = _masked_mean(ce.view_as(tgt.coord_mask), tgt.coord_mask)
+    ce = _masked_mean(ce.view_as(tgt.coord_mask), tgt.coord_mask, coord_den)
     pred_bins = tracks.float() / scale
     clipped = torch.minimum(torch.clamp(target_bins, min=0.0), hi)
     dist = torch.sqrt((pred_bins - clipped).square().sum(-1) + 1e-12)
-    hub = _masked_mean(huber(dist, w.huber_delta), tgt.coord_mask)
+    hub = _masked_mean(huber(dist, w.huber_delta), tgt.coord_mask, coord_den)
     bce = F.binary_cross_entropy_with_logits(visible_logits[..., 0].float(), tgt.visible.float(), reduction="none")
-    bce = _masked_mean(bce, tgt.vis_mask)
+    bce = _masked_mean(bce, tgt.vis_mask, vis_den)
     total = w.coord_ce * ce + w.huber * hub + w.visibility * bce
     return {"total": total, "ce": ce, "huber": hub, "vis_bce": bce}
 
 
 def tracking_loss(outputs, tgt: Targets, num_bins: tuple[int, int], bin_size: tuple[float, float],
-                  w: LossWeights) -> dict[str, torch.Tensor]:
+                  w: LossWeights, denominators: tuple[torch.Tensor, torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
     """outputs = (tracks, track_logits, visible_logits, state[, intermediates]) of TAPNext.forward.
 
-    Returns 'loss' (the reduction over sets) and the final set's terms for logging."""
-    final = set_loss(outputs[0], outputs[1], outputs[2], tgt, num_bins, bin_size, w)
+    Returns 'loss' (the reduction over sets) and the final set's terms for logging. denominators:
+    see `set_loss`."""
+    final = set_loss(outputs[0], outputs[1], outputs[2], tgt, num_bins, bin_size, w, denominators)
     sets = [final]
     if w.per_layer and len(outputs) > 4:
-        sets += [set_loss(*o, tgt, num_bins, bin_size, w) for o in outputs[4]]
+        sets += [set_loss(*o, tgt, num_bins, bin_size, w, denominators) for o in outputs[4]]
     loss = torch.stack([s["total"] for s in sets]).sum()
     if w.layer_reduction == "mean":
         loss = loss / len(sets)

@@ -1,7 +1,8 @@
 """One optimizer step as a function of (state, batch): no filesystem, no logging sinks.
 
 Teacher forward on the clean clip -> pseudo-labels mapped into the student's view ->
-student forward/backward (per-layer loss) on the real and synthetic streams -> clip ->
+student forward/backward (per-layer loss) on the real and synthetic streams, whole or in
+windows carrying the recurrent state (`train.windows`, trainer.tbptt_window) -> clip ->
 AdamW -> EMA. A non-finite loss or gradient norm skips the optimizer step (counted), and
 `max_nonfinite` in a row stop the run with an error naming the step.
 """
@@ -10,18 +11,21 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import math
+from typing import Callable, ContextManager
 
 import torch
 
 from bootstap.runtime.sharding import unwrap
 from bootstap.train.feed.batch_types import Batch
-from bootstap.train.losses import supervised_targets, tracking_loss
+from bootstap.train.losses import supervised_targets
 from bootstap.train.pseudo_labels import PseudoLabelConfig, make_pseudo_labels
 from bootstap.train.schedules import cosine_ramp, warmup_cosine
 from bootstap.train.state import TrainState
 from bootstap.train.teacher import EmaTeacher
 from bootstap.train.train_config import EmaConf, LossConf, OptimConf, TrainConf
+from bootstap.train.windows import stream_backward
 
 
 @dataclasses.dataclass
@@ -36,12 +40,14 @@ class StepConfig:
     num_queries: int = 32  # teacher queries per real clip (data.num_queries)
     max_nonfinite: int = 5
     autocast_dtype: torch.dtype | None = None
+    tbptt_window: int = 0  # frames per back-propagation window (trainer.tbptt_window; 0 = the whole clip)
 
     @classmethod
     def from_conf(cls, cfg: TrainConf, autocast_dtype: torch.dtype | None = None) -> "StepConfig":
         return cls(total_steps=cfg.trainer.steps, optim=cfg.optim, ema=cfg.ema, loss=cfg.loss,
                    pseudo_label=cfg.pseudo_label, num_queries=cfg.data.num_queries,
-                   max_nonfinite=cfg.trainer.max_nonfinite, autocast_dtype=autocast_dtype)
+                   max_nonfinite=cfg.trainer.max_nonfinite, autocast_dtype=autocast_dtype,
+                   tbptt_window=cfg.trainer.tbptt_window)
 
     def lr_at(self, step: int) -> float:
         o = self.optim
@@ -61,34 +67,33 @@ def _autocast(device: torch.device, dtype: torch.dtype | None):
     return torch.autocast(device.type, dtype=dtype)
 
 
-def _micro_loss(state: TrainState, batch: Batch, cfg: StepConfig, metrics: dict) -> torch.Tensor:
+def _micro_backward(state: TrainState, batch: Batch, cfg: StepConfig, metrics: dict, scale: float,
+                    sync: Callable[[bool], ContextManager], last_micro: bool) -> float:
+    """Forward + backward (x scale) of one micro-batch's streams; returns its weighted loss (unscaled)."""
     core = unwrap(state.student)  # through DDP and torch.compile wrappers
-    dev = next(core.parameters()).device
-    total = torch.zeros((), device=dev)
     nb, bs = core.num_bins, core.bin_size
+    autocast = functools.partial(_autocast, next(core.parameters()).device, cfg.autocast_dtype)
+    streams = []
     if batch.syn is not None:
         s = batch.syn
         tgt = supervised_targets(s.query_points, s.tracks_yx, s.visible, s.weight)
-        with _autocast(dev, cfg.autocast_dtype):
-            out = state.student(s.video, s.query_points, return_intermediates=cfg.loss.per_layer)
-        terms = tracking_loss(out, tgt, nb, bs, cfg.loss)
-        total = total + cfg.loss.syn_weight * terms["loss"]
-        for k, v in terms.items():
-            metrics.setdefault(f"syn/{k}", []).append(float(v.detach()))
+        streams.append(("syn", cfg.loss.syn_weight, s.video, s.query_points, tgt))
     if batch.real is not None and state.teacher is not None:
         r = batch.real
         teacher_fn = lambda v, q: _teacher_call(state.teacher, v, q, cfg.autocast_dtype)  # noqa: E731
         pl = make_pseudo_labels(teacher_fn, r.teacher_video, r.matrices, tuple(r.student_video.shape[2:4]),
                                 cfg.num_queries, cfg.pseudo_label, state.generator, bs, r.weight, nb[0],
-                                r.frame_valid, r.refine_frames, r.refine_hw)
-        with _autocast(dev, cfg.autocast_dtype):
-            out = state.student(r.student_video, pl.query_points, return_intermediates=cfg.loss.per_layer)
-        terms = tracking_loss(out, pl.targets, nb, bs, cfg.loss)
-        total = total + cfg.loss.real_weight * terms["loss"]
-        for k, v in terms.items():
-            metrics.setdefault(f"real/{k}", []).append(float(v.detach()))
+                                r.frame_valid, r.refine_frames, r.refine_hw)  # the teacher sees the whole clip
         for k, v in pl.stats.items():
             metrics.setdefault(k, []).append(v)
+        streams.append(("real", cfg.loss.real_weight, r.student_video, pl.query_points, pl.targets))
+    total = 0.0
+    for i, (name, weight, video, queries, tgt) in enumerate(streams):
+        terms = stream_backward(state.student, video, queries, tgt, nb, bs, cfg.loss, scale * weight,
+                                cfg.tbptt_window, autocast, sync, last_stream=last_micro and i == len(streams) - 1)
+        total += weight * terms["loss"]
+        for k, v in terms.items():
+            metrics.setdefault(f"{name}/{k}", []).append(v)
     return total
 
 
@@ -105,12 +110,11 @@ def train_step(state: TrainState, micro_batches: list[Batch], cfg: StepConfig) -
     raw: dict[str, list[float]] = {}
     loss_sum = 0.0
     n = len(micro_batches)
+    def sync(last: bool):  # only the step's last forward all-reduces the accumulated gradients
+        return contextlib.nullcontext() if last or not hasattr(student, "no_sync") else student.no_sync()
+
     for i, mb in enumerate(micro_batches):
-        sync = contextlib.nullcontext() if i == n - 1 or not hasattr(student, "no_sync") else student.no_sync()
-        with sync:
-            loss = _micro_loss(state, mb, cfg, raw) / n
-            loss.backward()
-        loss_sum += float(loss.detach())
+        loss_sum += _micro_backward(state, mb, cfg, raw, 1.0 / n, sync, last_micro=i == n - 1) / n
     norm = torch.nn.utils.clip_grad_norm_(params, cfg.optim.grad_clip if cfg.optim.grad_clip > 0 else math.inf)
     grad_norm = float(norm.full_tensor() if hasattr(norm, "full_tensor") else norm)  # DTensor under FSDP
     lr = cfg.lr_at(state.step)

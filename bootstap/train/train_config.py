@@ -142,6 +142,9 @@ class TrainerConf:
     threads: int = 0  # torch intra-op threads; 0 = the free cores (bootstap/runtime/threads.py), or OMP_NUM_THREADS
     init_checkpoint_required: bool = False  # fail instead of falling back to a random model
     stop_after: Optional[int] = None  # save and exit after this many steps in this process (time-sliced runs)
+    # frames per back-propagation window on longer clips, the recurrent state carried across (truncated BPTT:
+    # memory of one window, labels of the whole clip); 0 = back-propagate through the whole clip
+    tbptt_window: int = 0
 
 
 @dataclass
@@ -282,6 +285,8 @@ def validate(cfg: TrainConf, world_size: int = 1) -> None:
         raise ConfigError("dist.fsdp=true with trainer.compile=true is untested; drop one")
     if t.steps < 1:
         raise ConfigError(f"trainer.steps must be >= 1, got {t.steps}")
+    if t.tbptt_window < 0 or t.tbptt_window == 1:
+        raise ConfigError(f"trainer.tbptt_window must be 0 (the whole clip) or >= 2 frames, got {t.tbptt_window}")
     if o.warmup_steps >= t.steps and t.steps > 1:
         raise ConfigError(f"optim.warmup_steps={o.warmup_steps} must be below trainer.steps={t.steps}")
     if o.accum_steps < 1 or o.lr <= 0:

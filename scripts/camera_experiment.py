@@ -88,6 +88,8 @@ def runs(videos: Path) -> dict[str, list[str]]:
         # §2: the robust model (conf/experiment/pretrain_robust.yaml)
         "robust": ["pretrain", "experiment=pretrain_robust", "data.synthetic=realtex", f"data.texture_videos={tex}",
                    f"eval.labeled={OUT / 'sets' / 'all.pkl'}", "eval.num_videos=8"],
+        # issue 30: ego-robust on 96-192-frame camera paths, back-propagated in windows (conf/experiment/pretrain_long.yaml)
+        "long": ["pretrain", "experiment=pretrain_long", "data.synthetic=realtex", f"data.texture_videos={tex}"],
         # §3: the adaptation test from ego-small
         "adapt": _adapt("ego_all.mcap"),
         "adapt_s1": _adapt("ego_all.mcap", "trainer.seed=1", "data.seed=1"),

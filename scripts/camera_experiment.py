@@ -73,6 +73,10 @@ REFINE = ("pseudo_label.refine.kind=zncc", "pseudo_label.cycle_filter=false", "p
           "pseudo_label.track_min_score=0.7")
 
 
+REFINE_FB = ("pseudo_label.refine.kind=zncc", "pseudo_label.cycle_filter=false", "pseudo_label.fb_max=4",
+             "data.audit_clips=8")
+
+
 def _oracle(tex: str, steps: int, *extra: str, eval_every: int = 50) -> list[str]:
     return ["pretrain", "model.checkpoint=bundled:ego-small", "model.random_init=false", "data.synthetic=realtex",
             f"data.texture_videos={tex}", "data.batch_size=4", "data.num_queries=32", "data.clip_len=16",
@@ -106,6 +110,9 @@ def runs(videos: Path) -> dict[str, list[str]]:
         "adapt_refine_s1": _adapt("ego_all.mcap", *REFINE, "trainer.seed=1", "data.seed=1"),
         "no_score_filter": _adapt("ego_all.mcap", *REFINE, "pseudo_label.score_filter=false"),
         "no_photometric_refine": _adapt("ego_all.mcap", *REFINE, "augment=default"),
+        # the forward-backward check at full resolution in the filter (pseudo_label.fb_max; thresholds 0.5), 8 audit clips
+        "adapt_refine_fb": _adapt("ego_all.mcap", *REFINE_FB),
+        "adapt_refine_fb_s1": _adapt("ego_all.mcap", *REFINE_FB, "trainer.seed=1", "data.seed=1"),
         # the refined recipe trained as long as the ceiling (oracle_long), to compare at equal steps
         "adapt_refine_long": _adapt("ego_all.mcap", *REFINE, steps=4 * STEPS, eval_every=100),
         "adapt_refine_long_s1": _adapt("ego_all.mcap", *REFINE, "trainer.seed=1", "data.seed=1", steps=4 * STEPS,

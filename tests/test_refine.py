@@ -354,3 +354,65 @@ def test_the_lucas_kanade_candidate_runs_offline_and_says_so_online(small_model)
     assert np.median(np.linalg.norm(out.tracks - truth.numpy().transpose(1, 0, 2), axis=-1)[:, 1:]) < 0.2
     with pytest.raises(ValueError, match="refine.candidates='lk' runs offline only"):
         tr.track(_rgb(frames), queries.numpy(), online=True)
+
+
+def test_the_forward_backward_check_measures_a_tracks_drift():
+    """Exact tracks come back where they began; a track drifting 0.8 px a frame off the texture comes back
+    (the chain from its last point, run back guided by it) as far from its start as it drifted."""
+    from model.refine import forward_backward
+
+    frames, queries, truth = moving_clip(t=12, q=8, gain=True)
+    yx = truth.flip(-1)[None]  # (y, x) [1, T, Q, 2]; model px = refine px here
+    hw = torch.tensor([[96, 128]])
+    last = torch.full((1, 8), 11)
+    exact = forward_backward(frames[None], hw, yx, last, (96, 128), ZNCC)[0]
+    assert exact.max() < 0.3, exact.max()
+    drift = torch.zeros_like(yx)
+    drift[..., 1] = 0.8 * torch.arange(12.0)[:, None]  # x drifts 0.8 px per frame
+    fb = forward_backward(frames[None], hw, yx + drift, last, (96, 128), ZNCC)[0]
+    assert torch.equal(fb[11], torch.zeros(8))
+    torch.testing.assert_close(fb[0], torch.full((8,), 8.8), atol=0.4, rtol=0)
+    torch.testing.assert_close(fb[6], torch.full((8,), 0.8 * 5), atol=0.4, rtol=0)
+
+
+def test_pseudo_labels_with_the_forward_backward_check_drop_a_drifted_track():
+    from bootstap.train.pseudo_labels import PseudoLabelConfig, make_pseudo_labels
+
+    frames, _, truth = moving_clip(size=(128, 128), q=4, t=10, gain=False)
+    shift = (truth - truth[:1])[:, :1].flip(-1)  # [T, 1, 2] (y, x) refine px: the texture's translation
+    gray = torch.from_numpy(np.clip(frames.numpy(), 0, 255).astype(np.uint8))[None]
+
+    def teacher(video, queries):  # exact, but track 0 slides 1 px a frame: the refinement follows it (a look-alike)
+        t, q = video.shape[1], queries.shape[1]
+        yx = queries[:, None, :, 1:] + shift[None, :t]
+        return yx, torch.zeros(1, t, q, 256), torch.full((1, t, q, 1), 10.0)
+
+    base = PseudoLabelConfig(use_certainty=False, cycle_filter=False, p_first=1.0, p_same_query=1.0, margin=2.0,
+                             refine=RefineConfig(kind="zncc"))
+    import bootstap.train.pseudo_labels as pl_mod
+
+    real_refine = pl_mod.refine_model_tracks
+
+    def sliding_refine(*args):  # the refinement's output with track 0 drifting 1.2 px a frame along x
+        out, score = real_refine(*args)
+        out = out.clone()
+        out[0, :, 0, 1] += 1.2 * torch.arange(out.shape[1], dtype=out.dtype)
+        return out, score
+
+    pl_mod.refine_model_tracks = sliding_refine
+    try:
+        res = {}
+        for fb in (0.0, 4.0):
+            cfg = dataclasses_replace(base, fb_max=fb)
+            res[fb] = make_pseudo_labels(teacher, torch.zeros(1, 10, 128, 128, 3), torch.eye(3).expand(1, 10, 3, 3).clone(),
+                                         (128, 128), 4, cfg, torch.Generator().manual_seed(0), refine_frames=gray,
+                                         refine_hw=torch.tensor([[128, 128]]))
+    finally:
+        pl_mod.refine_model_tracks = real_refine
+    sup0, sup4 = res[0.0].targets.coord_mask[0] > 0, res[4.0].targets.coord_mask[0] > 0
+    assert sup0[1:, 0].all() and not sup4[1:, 0].any()  # 10.8 px back at its query frame: every frame dropped
+    assert torch.equal(sup4[:, 1:], sup0[:, 1:])  # the exact tracks keep every frame
+    assert (res[4.0].score[0, 1:, 0] < res[0.0].score[0, 1:, 0] - 2).all()  # confidence: score - fb / fb_max
+    assert res[4.0].stats["refine_fb_px"] > 0
+    with pytest.raises(ValueError, match="pseudo_label.fb_max must be >= 0"):
+        PseudoLabelConfig(fb_max=-1)

@@ -17,7 +17,7 @@ from augment.affine import inside_view, warp_points
 from bootstap.train.losses import Targets
 from model.frames import from_model_range
 from model.heads import tracker_certainty
-from model.refine import RefineConfig, refine_model_tracks
+from model.refine import RefineConfig, forward_backward, refine_model_tracks
 
 TeacherFn = Callable[[torch.Tensor, torch.Tensor], tuple]  # (video, queries) -> (tracks, logits, vis, ...)
 
@@ -40,6 +40,10 @@ class PseudoLabelConfig:
     score_filter: bool = True  # with refine: frames and tracks whose match is weak supervise nothing
     frame_min_score: float = 0.5  # a frame's label counts when its ZNCC score is at least this
     track_min_score: float = 0.5  # a track counts when its mean score over the frames it labels is at least this
+    # forward-backward check at full resolution (model.refine.forward_backward): a frame's label counts when the
+    # chain run back from the track's last trusted label passes within fb_max px (at refine.size) of it, there
+    # and at the query frame; a label's confidence is its score minus that distance / fb_max. 0 = no check
+    fb_max: float = 0.0
 
     def __post_init__(self) -> None:
         if isinstance(self.refine, dict):
@@ -54,6 +58,8 @@ class PseudoLabelConfig:
             raise ValueError(f"pseudo_label.ignore_low {self.ignore_low} > ignore_high {self.ignore_high}")
         if self.cycle_threshold <= 0 or self.certainty_radius <= 0:
             raise ValueError("pseudo_label.cycle_threshold and certainty_radius must be > 0")
+        if self.fb_max < 0:
+            raise ValueError(f"pseudo_label.fb_max must be >= 0 px (0 = no forward-backward check), got {self.fb_max}")
         for name in ("frame_min_score", "track_min_score"):
             if not -1.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"pseudo_label.{name} must lie in [-1, 1] (a ZNCC score), got {getattr(self, name)}")
@@ -98,6 +104,18 @@ def _feature_points(video: torch.Tensor, times: torch.Tensor, q: int, gen: torch
             pts = torch.from_numpy(pts[:, 0, ::-1].copy()) + 0.5  # cv2 pixel index (x, y) -> raster (y, x)
             out[i, sel[: len(pts)]] = pts[: len(sel)].float()
     return out
+
+
+def _fb_distance(frames, hw, tracks, queries, trusted, size, refine: RefineConfig) -> torch.Tensor:
+    """Per label [B, T, Q]: the larger of the forward-backward distance at its frame and at its track's query
+    frame (px at refine.size), from a chain started at each track's last trusted frame (else its query frame)."""
+    t = tracks.shape[1]
+    frames_t = torch.arange(t, device=tracks.device)[None, :, None]
+    tq = queries[..., 0].round().long().clamp(0, t - 1)
+    last = torch.where(trusted, frames_t, -1).amax(1)
+    start = torch.where(last >= 0, last, tq)
+    fb = forward_backward(frames, hw, tracks, start, size, refine)
+    return torch.maximum(fb, fb.gather(1, tq[:, None]))
 
 
 def warp_yx(yx: torch.Tensor, matrices: torch.Tensor) -> torch.Tensor:
@@ -169,7 +187,7 @@ class PseudoLabels:
     track_weight: torch.Tensor  # [B, Q]: 0 = dropped track
     stats: dict[str, float]
     raw_yx: torch.Tensor | None = None  # [B, T, Q, 2] the network's labels before refinement (student px)
-    score: torch.Tensor | None = None  # [B, T, Q] the refinement's match score (ZNCC) per label
+    score: torch.Tensor | None = None  # [B, T, Q] a label's confidence: its match score (ZNCC), less FB / fb_max
 
 
 @torch.no_grad()
@@ -203,9 +221,17 @@ def make_pseudo_labels(teacher: TeacherFn, teacher_video: torch.Tensor, matrices
             good = score >= cfg.frame_min_score
             mean = (score * labels).sum(1) / labels.sum(1).clamp_min(1)
             good = good & (mean >= cfg.track_min_score)[:, None, :]
-        refine_stats = {"refine_score": (score * labels).sum().item() / max(labels.sum().item(), 1),
+        if cfg.fb_max > 0:
+            fb = _fb_distance(refine_frames, refine_hw, tv.tracks, q_teacher, labels & (score >= cfg.frame_min_score),
+                              (h, w), cfg.refine)
+            if cfg.score_filter:
+                good = good & (fb <= cfg.fb_max)
+            refine_stats["refine_fb_px"] = (fb * labels).sum().item() / max(labels.sum().item(), 1)
+        refine_stats |= {"refine_score": (score * labels).sum().item() / max(labels.sum().item(), 1),
                         "refine_moved_bins": (moved * labels).sum().item() / max(labels.sum().item(), 1),
                         "refine_good_rate": (good & labels).sum().item() / max(labels.sum().item(), 1)}
+        if cfg.fb_max > 0:
+            score = score - fb / cfg.fb_max  # the label's confidence
     yx_s = warp_yx(tv.tracks, matrices)
     inside = inside_view(yx_s.flip(-1), student_size, margin=cfg.margin)  # the one border rule; NaN is outside
     valid = torch.ones(b, t, dtype=torch.bool, device=dev) if frame_valid is None else frame_valid.to(dev).bool()

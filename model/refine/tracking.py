@@ -107,3 +107,22 @@ def refine_model_tracks(frames: torch.Tensor, frames_hw: torch.Tensor, tracks_yx
     if cfg.candidates == "lk":
         out, score, _ = choose_lk(frames.to(dev).float(), out, score, q, cfg.template)
     return (out / scale[:, None, None]).flip(-1), score
+
+
+def forward_backward(frames: torch.Tensor, frames_hw: torch.Tensor, tracks_yx: torch.Tensor, start: torch.Tensor,
+                     model_hw: tuple[int, int], cfg: RefineConfig) -> torch.Tensor:
+    """The forward-backward check of refined tracks at full resolution: from each track's `start` frame [B, Q]
+    (its last trusted label), a chain runs back over the clip (and on after it) with its template taken at the
+    track's point there, guided by the track itself. Returns the chain's distance to the track [B, T, Q] in
+    pixels of the frames (0 at the start frame, and where the chain loses its match and keeps the guide's point).
+    A track that drifted onto a look-alike patch comes back somewhere else than where it began.
+
+    frames [B, T, H, W] and frames_hw as `refine_model_tracks`; tracks (y, x) model pixels [B, T, Q, 2]."""
+    dev = tracks_yx.device
+    hw = frames_hw.to(dev, torch.float32)
+    scale = torch.stack([hw[:, 1] / model_hw[1], hw[:, 0] / model_hw[0]], -1)
+    xy = tracks_yx.float().flip(-1) * scale[:, None, None]
+    s = start.to(dev).long().clamp(0, xy.shape[1] - 1)
+    at = xy.gather(1, s[:, None, :, None].expand(-1, 1, -1, 2))[:, 0]
+    back, _ = refine_tracks(frames.to(dev), xy, torch.cat([s[..., None].float(), at], -1), cfg, valid_hw=frames_hw.to(dev))
+    return (back - xy).norm(dim=-1)

@@ -11,6 +11,7 @@ SOFT_ARGMAX_BETA = 0.5  # logits x 0.5 ("temperature 2")
 DECODES = ("axis", "motion")  # how a tracker turns coordinate logits into points (decode_near, decode_clip)
 MOTION_WINDOW = 12  # decode="motion": bins either side of the current estimate
 MOTION_ITERS = 4  # decode="motion": mean-shift steps from the previous frame's point
+MOTION_FINAL = SOFT_ARGMAX_WINDOW  # decode="motion": the last soft-argmax's bins either side of the mode found (0: none)
 
 
 def make_head(width: int, out: int) -> nn.Sequential:
@@ -38,16 +39,22 @@ def decode_tracks(track_logits: torch.Tensor, bins_y: int) -> torch.Tensor:
 
 
 def soft_argmax_near(logits: torch.Tensor, centre: torch.Tensor, radius: float = MOTION_WINDOW,
-                     iters: int = MOTION_ITERS) -> torch.Tensor:
+                     iters: int = MOTION_ITERS, final: float | None = None) -> torch.Tensor:
     """The mode nearest `centre` ([...], bin coordinates: index + 0.5) of logits [..., n]: `iters` mean-shift
-    steps, each the truncated soft-argmax over the bins within `radius` of the current estimate. Where no mass
-    lies in the window the estimate stays."""
+    steps, each the truncated soft-argmax over the bins within `radius` of the current estimate, then the
+    official truncated soft-argmax over the bins within `final` (default MOTION_FINAL, the official window) of
+    that mode instead of the argmax. Where no mass lies in a window the estimate stays."""
     n = logits.shape[-1]
     index = torch.arange(n, device=logits.device, dtype=logits.dtype) + 0.5
     probs = F.softmax(logits * SOFT_ARGMAX_BETA, dim=-1)
     c = centre.to(logits.dtype)
     for _ in range(iters):
         p = probs * ((index - c[..., None]).abs() <= radius)
+        mass = p.sum(-1)
+        c = torch.where(mass > 0, (p * index).sum(-1) / mass.clamp_min(1e-30), c)
+    final = MOTION_FINAL if final is None else final
+    if final > 0:  # the window of `soft_argmax`, on the mode's bin instead of the argmax's
+        p = probs * ((index - 0.5 - torch.floor(c)[..., None]).abs() <= final)
         mass = p.sum(-1)
         c = torch.where(mass > 0, (p * index).sum(-1) / mass.clamp_min(1e-30), c)
     return c

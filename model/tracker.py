@@ -70,7 +70,8 @@ class Tracker:
     then carries the match score per point and frame, and a point whose match is lost is reported occluded
     (`RefineConfig.occlude_below`). Default: none (the network alone).
     decode: "motion" (default) takes, from the frame after each query's frame on, each axis's mode nearest the
-    previous frame's point (`model.heads.decode_near`: a mean shift of the soft-argmax window); "axis" is the
+    previous frame's point (`model.heads.decode_near`: a mean shift of the soft-argmax window, then the official
+    soft-argmax around that mode's bin); "axis" is the
     official decoding (each axis's argmax, then the soft-argmax around it), which jumps along one axis where
     that axis's distribution is broad (docs/results.md §6). The network, its losses and its exported formats
     are the same either way: only the reading of its coordinate logits differs. Online and offline alike.

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from model.heads import (MOTION_ITERS, MOTION_WINDOW, SOFT_ARGMAX_BETA, decode_clip, decode_near, decode_tracks,
-                         soft_argmax_near)
+from model.heads import (MOTION_FINAL, MOTION_ITERS, MOTION_WINDOW, SOFT_ARGMAX_BETA, decode_clip, decode_near,
+                         decode_tracks, soft_argmax, soft_argmax_near)
 
 
 def _bimodal(n=128, a=30.0, b=90.0, wa=1.0, wb=1.2, width=2.0):
@@ -26,9 +26,25 @@ def test_the_mode_nearest_the_centre_is_found_by_mean_shift():
     for _ in range(MOTION_ITERS):
         w = p * (np.abs(i - c) <= MOTION_WINDOW)
         c = (w * i).sum() / w.sum()
+    w = p * (np.abs(np.arange(128) - np.floor(c)) <= MOTION_FINAL)  # then the official window on the mode's bin
+    c = (w * i).sum() / w.sum()
     got = soft_argmax_near(logits, torch.tensor(36.0, dtype=torch.float64))
     assert got.item() == pytest.approx(c, abs=1e-9) and abs(c - 30.0) < 0.1
     assert decode_tracks(torch.cat([logits, logits])[None], 128)[0, 0].item() == pytest.approx(90.0, abs=0.1)
+
+
+def test_on_the_argmaxs_mode_the_reading_is_the_official_one():
+    """Once the mode is found, the last step is the official truncated soft-argmax around its bin: where that mode
+    holds the argmax the two readings agree (a skewed bump, so no symmetry hides a difference), and the tail
+    beyond the mean shift's window still counts, as it does officially."""
+    i = np.arange(256) + 0.5
+    p = np.exp(-0.5 * ((i - 100.3) / 1.5) ** 2) + 0.3 * np.exp(-0.5 * ((i - 116.0) / 1.0) ** 2) + 1e-9
+    logits = torch.tensor(np.log(p) / SOFT_ARGMAX_BETA, dtype=torch.float64)
+    official = soft_argmax(logits).item()
+    for start in (95.0, 100.0, 106.0):
+        assert soft_argmax_near(logits, torch.tensor(start, dtype=torch.float64)).item() == pytest.approx(official, abs=1e-9)
+    no_final = soft_argmax_near(logits, torch.tensor(100.0, dtype=torch.float64), final=0).item()
+    assert abs(no_final - official) > 0.05  # the mean shift alone misses the shoulder beyond its 12 bins
 
 
 def test_a_broad_axis_does_not_jump_between_its_modes_from_frame_to_frame():

@@ -2,7 +2,8 @@
 
 - train: whole training steps of `experiment=finetune_ego augment=camera` (the bundled size: 64², width 128,
   2 real + 2 synthetic clips of 16 frames, 32 queries) with `pseudo_label.refine.kind=zncc`, and inside them
-  the time spent in the refinement (`refine_tracks`, timed where it runs); the same steps without it beside.
+  the time spent in the refinement (`refine_tracks`, timed where it runs); the same steps without it, and with
+  the forward-backward check (`pseudo_label.fb_max=4`), beside.
 - feed: a real batch made with and without the clean frames at 256 (the data side's time and the bytes added).
 - track: `Tracker` online per frame, 64 points on a 368x480 video, with and without `refine="zncc"`.
 - command: the whole `bootstap track` (decode, track, write its four outputs) per frame, with and without --refine.
@@ -51,7 +52,10 @@ def write_video(path: Path, t: int, h: int, w: int, seed: int = 0) -> None:
             c.mux(p)
 
 
-def compose(video: Path, refine: str):
+VARIANTS = {"none": ("none",), "zncc": ("zncc",), "zncc+fb": ("zncc", "pseudo_label.fb_max=4")}
+
+
+def compose(video: Path, refine: str, *extra: str):
     from hydra import compose as hydra_compose, initialize_config_dir
     from omegaconf import OmegaConf
 
@@ -61,12 +65,12 @@ def compose(video: Path, refine: str):
     with initialize_config_dir(version_base="1.3", config_dir=str(REPO / "conf")):
         return OmegaConf.to_object(hydra_compose("train", [
             "experiment=finetune_ego", "model.checkpoint=bundled:ego-small", "augment=camera",
-            f"data.real=[{video}]", f"pseudo_label.refine.kind={refine}", "pseudo_label.cycle_filter=false"]))
+            f"data.real=[{video}]", f"pseudo_label.refine.kind={refine}", "pseudo_label.cycle_filter=false", *extra]))
 
 
 class Timed:
-    """Wraps refine_tracks where the pseudo-labels reach it (model.refine.tracking.refine_model_tracks) and adds up
-    its time."""
+    """Wraps refine_tracks where the pseudo-labels reach it (model.refine.tracking: refine_model_tracks, and the
+    forward-backward check's chain) and adds up its time."""
 
     def __init__(self):
         import model.refine.tracking as z
@@ -89,18 +93,18 @@ def bench_train(video: Path, reps: int) -> dict:
     from bootstap.train.run.build import build_state
     from bootstap.train.step import StepConfig, train_step
 
-    cfgs = {r: compose(video, r) for r in ("none", "zncc")}
+    cfgs = {r: compose(video, *v) for r, v in VARIANTS.items()}
     state, _ = build_state(cfgs["zncc"], DistInfo(), torch.device("cpu"))
     size = state.student.image_size
     makers = {r: BatchMaker(cfgs[r].data, cfgs[r].augment, size, 2, 2, seed=0,
-                            refine_side=256 if r == "zncc" else 0) for r in cfgs}
+                            refine_side=256 if r != "none" else 0) for r in cfgs}
     steps = {r: StepConfig.from_conf(cfgs[r]) for r in cfgs}
     timer = Timed()
     out = {r: [] for r in cfgs}
     feed = {r: [] for r in cfgs}
-    inside = []
+    inside: dict[str, list[float]] = {}
     for i in range(reps + 1):
-        for r in ("none", "zncc"):
+        for r in cfgs:
             t0 = time.perf_counter()
             batch = makers[r].next_batch()
             t1 = time.perf_counter()
@@ -110,13 +114,13 @@ def bench_train(video: Path, reps: int) -> dict:
             if i:  # the first round warms up
                 out[r].append(t2 - t1)
                 feed[r].append(t1 - t0)
-                if r == "zncc":
-                    inside.append(timer.total)
+                if r != "none":
+                    inside.setdefault(r, []).append(timer.total)
     rb = makers["zncc"].next_batch().real
     med = {r: statistics.median(v) for r, v in out.items()}
-    return {"step_s": med, "refine_s": statistics.median(inside),
-            "refine_share_of_step": statistics.median(inside) / med["zncc"],
-            "step_ratio": med["zncc"] / med["none"],
+    return {"step_s": med, "refine_s": {r: statistics.median(v) for r, v in inside.items()},
+            "refine_share_of_step": {r: statistics.median(v) / med[r] for r, v in inside.items()},
+            "step_ratio": {r: med[r] / med["none"] for r in inside},
             "feed_s": {r: statistics.median(v) for r, v in feed.items()},
             "refine_frames_bytes_per_clip": int(rb.refine_frames[0].numel()), "refine_frames_shape": list(rb.refine_frames.shape),
             "teacher_video_bytes_per_clip_uint8": int(rb.teacher_video[0].numel())}

@@ -23,8 +23,6 @@ template: |
   ${bootstap_key:eval.baselines,'extra rows on the same clips: static, lk'}
   ${bootstap_key:eval.checkpoints,'several models in one table (instead of model.checkpoint)'}
   ${bootstap_key:eval.refine,'none | zncc | zncc+lk: refine the tracks at full resolution'}
-  ${bootstap_key:eval.decode,'axis (official) | motion: the mode of each axis nearest the last point (bootstap track)'}
-  ${bootstap_key:eval.window,'null | n: the network in windows of n frames, re-anchored (bootstap track: 16)'}
   ${bootstap_key:data.num_videos,'generator: validation clips'}
   ${bootstap_key:data.num_frames,'generator / kubric: frames per clip'}
   ${bootstap_key:eval.support_grid,'0 = all queries jointly; n = one at a time with an n×n support grid'}

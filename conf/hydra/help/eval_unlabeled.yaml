@@ -27,8 +27,6 @@ template: |
   ${bootstap_key:eval.num_queries,'query points per clip'}
   ${bootstap_key:eval.baselines,'extra rows on the same clips: static, lk'}
   ${bootstap_key:eval.refine,'none | zncc | zncc+lk: refine the tracks at full resolution'}
-  ${bootstap_key:eval.decode,'axis (official) | motion: the mode of each axis nearest the last point (bootstap track)'}
-  ${bootstap_key:eval.window,'null | n: the network in windows of n frames, re-anchored (bootstap track: 16)'}
   ${bootstap_key:view.kind,'drift (similarity warp + JPEG) | augment (the augment group)'}
 
   ${hydra.help.footer}

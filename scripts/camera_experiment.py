@@ -117,6 +117,8 @@ def runs(videos: Path) -> dict[str, list[str]]:
         "adapt_refine_long": _adapt("ego_all.mcap", *REFINE, steps=4 * STEPS, eval_every=100),
         "adapt_refine_long_s1": _adapt("ego_all.mcap", *REFINE, "trainer.seed=1", "data.seed=1", steps=4 * STEPS,
                                        eval_every=100),
+        # today's recipe (no refinement) as long, so the refined recipe's 1000 steps compare at equal steps
+        "adapt_long": _adapt("ego_all.mcap", steps=4 * STEPS, eval_every=100),
         # a real ceiling: the oracle's exact labels for 4x the steps (eval every 100 to see where it stops rising)
         "oracle_long": _oracle(tex, 4 * STEPS, eval_every=100),
         "oracle_long_s1": _oracle(tex, 4 * STEPS, "trainer.seed=1", "data.seed=1", eval_every=100),

@@ -94,6 +94,13 @@ def runs(videos: Path) -> dict[str, list[str]]:
                    f"eval.labeled={OUT / 'sets' / 'all.pkl'}", "eval.num_videos=8"],
         # issue 30: ego-robust on 96-192-frame camera paths, back-propagated in windows (conf/experiment/pretrain_long.yaml)
         "long": ["pretrain", "experiment=pretrain_long", "data.synthetic=realtex", f"data.texture_videos={tex}"],
+        # 'long' lost 1-2 AJ on the 24-frame clips at twice the motion: 100 steps more from it, mostly those clips
+        "long_fast": ["pretrain", "experiment=pretrain_long", "data.synthetic=realtex", f"data.texture_videos={tex}",
+                      f"model.checkpoint={OUT / 'runs' / 'long' / 'export' / 'teacher.pt'}", "trainer.steps=100",
+                      "optim.lr=5e-5", "optim.warmup_steps=5",
+                      "data.curriculum=[{until: 30, length: 24, motion_scale: 2.0}, {until: 50, length: 96, "
+                      "motion_scale: 1.0}, {until: 80, length: 24, motion_scale: 2.0}, {until: 100, length: 24, "
+                      "motion_scale: 1.0}]"],
         # §3: the adaptation test from ego-small
         "adapt": _adapt("ego_all.mcap"),
         "adapt_s1": _adapt("ego_all.mcap", "trainer.seed=1", "data.seed=1"),

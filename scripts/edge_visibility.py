@@ -6,7 +6,8 @@
 The tracker is `model.Tracker` as `bootstap track --refine` runs it (decode="motion", windows of 16, the
 refinement with its occlusion rule; `--no-refine` for the network alone). Over the frames after each query's
 frame it counts, per tracker: the ground-truth occluded frames, how many of them lie outside the frame, and how
-many the tracker calls visible (with how far outside the frame the truth is and the match score there); the
+many the tracker calls visible (with how far outside the frame the truth is, how far inside it the prediction
+is, and the match score there); the
 visible frames it calls occluded (their error, the score, the truth's distance to the frame's edge); the
 position error (median, share within 1 px); and the set's AJ / δavg / OA (`evaluate_labeled`). Prints JSON.
 """
@@ -39,7 +40,8 @@ def _pct(x: np.ndarray, q) -> list[float] | None:
 def breakdown(clips, predictions) -> dict:
     """The visibility errors of predictions [{tracks [Q, T, 2] (x, y), occluded [Q, T], score?}] on clips."""
     n = gt_occ = gt_out = 0
-    false_vis_out, false_vis_score, false_occ_err, false_occ_score, false_occ_edge, vis_err = [], [], [], [], [], []
+    false_vis_out, false_vis_score, false_vis_inside, false_occ_err, false_occ_score, false_occ_edge, vis_err = (
+        [], [], [], [], [], [], [])
     for clip, p in zip(clips, predictions):
         occ = np.asarray(clip.occluded, bool)
         gt, h, w = clip.tracks, *clip.video.shape[1:3]
@@ -50,12 +52,15 @@ def breakdown(clips, predictions) -> dict:
         outside = np.hypot(np.clip(np.maximum(-gt[..., 0], gt[..., 0] - (w - 1)), 0, None),
                            np.clip(np.maximum(-gt[..., 1], gt[..., 1] - (h - 1)), 0, None))
         edge = np.minimum(np.minimum(gt[..., 0], w - 1 - gt[..., 0]), np.minimum(gt[..., 1], h - 1 - gt[..., 1]))
+        pt = p["tracks"]
+        inside = np.minimum(np.minimum(pt[..., 0], w - 1 - pt[..., 0]), np.minimum(pt[..., 1], h - 1 - pt[..., 1]))
         n += int(after.sum())
         gt_occ += int((occ & after).sum())
         gt_out += int((occ & after & (outside > 0)).sum())
         fv, fo = occ & vis & after, ~occ & ~vis & after
         false_vis_out.append(outside[fv])
         false_vis_score.append(score[fv])
+        false_vis_inside.append(inside[fv])
         false_occ_err.append(err[fo])
         false_occ_score.append(score[fo])
         false_occ_edge.append(edge[fo])
@@ -66,6 +71,7 @@ def breakdown(clips, predictions) -> dict:
             "called_visible_while_occluded": int(len(cat(false_vis_out))),
             "false_visible_truth_px_outside_p25_50_75": _pct(cat(false_vis_out), [25, 50, 75]),
             "false_visible_score_p10_50_90": _pct(cat(false_vis_score), [10, 50, 90]),
+            "false_visible_prediction_px_inside_frame_p25_50_75": _pct(cat(false_vis_inside), [25, 50, 75]),
             "called_occluded_while_visible": int(len(fo_err)),
             "false_occluded_within_1px": int((fo_err <= 1).sum()),
             "false_occluded_score_p10_50_90": _pct(cat(false_occ_score), [10, 50, 90]),

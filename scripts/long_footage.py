@@ -35,6 +35,7 @@ from bootstap.evaluation.labeled import evaluate_labeled  # noqa: E402
 from bootstap.evaluation.long_footage import ALIGNED_MIN_MOVE, ALIGNED_RATIO, moves  # noqa: E402
 from model.frames import model_frames, queries_to_model, tracks_from_model  # noqa: E402
 from model.points import grid_points  # noqa: E402
+from model.refine import RefineConfig  # noqa: E402
 from model.tracker import Tracker  # noqa: E402
 from model.weights import load_model  # noqa: E402
 
@@ -53,6 +54,9 @@ SETTINGS = {
     "motion+zncc": ({"decode": "motion", "refine": "zncc"}, {}),
     "axis+win16+zncc": ({"decode": "axis", "window": 16, "refine": "zncc"}, {}),
     "motion+win16+zncc": ({"decode": "motion", "window": 16, "refine": "zncc"}, {}),
+    # the refinement without its strong-match rule (RefineConfig.visible_above=None: the network's call stands)
+    "motion+win16+zncc-netvis": ({"decode": "motion", "window": 16,
+                                  "refine": RefineConfig(kind="zncc", visible_above=None)}, {}),
 }
 
 

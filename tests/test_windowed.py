@@ -70,6 +70,22 @@ def test_a_lost_match_is_reported_occluded_and_the_point_re_acquired(small_model
     assert keep.visible[:, 6:9].mean() > r.visible[:, 6:9].mean()  # occlude_below=None: the network's call
 
 
+def test_a_strong_match_says_visible_and_a_lost_one_occluded():
+    """RefineConfig.occluded: below occlude_below the point is occluded, at visible_above or more it is visible
+    whatever the network said, in between (and where no match was made: nan) the network's call stands."""
+    from model.refine import RefineConfig
+
+    net = np.array([True, False, True, False, True, False, False])
+    score = np.array([0.2, 0.2, 0.7, 0.7, 0.95, 0.95, np.nan])
+    got = RefineConfig(kind="zncc").occluded(net, score)
+    assert got.tolist() == [False, False, True, False, True, True, False]
+    assert RefineConfig(kind="zncc", visible_above=None).occluded(net, score).tolist() == [
+        False, False, True, False, True, False, False]
+    assert RefineConfig(kind="zncc", occlude_below=None, visible_above=None).occluded(net, score).tolist() == net.tolist()
+    with pytest.raises(ValueError, match="visible_above"):
+        RefineConfig(kind="zncc", visible_above=1.5)
+
+
 def test_window_settings_are_checked(small_model, tmp_path):
     from bootstap.cli.video.track_cmd import main as track_main
     from model.refine import RefineConfig

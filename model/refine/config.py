@@ -21,6 +21,9 @@ class RefineConfig:
     # a tracker's point whose match scores below this is reported occluded, not guessed (None: the network's
     # call stands); pseudo-labels use their own score filter (pseudo_label.frame_min_score)
     occlude_below: Optional[float] = 0.5
+    # and a point whose match scores at least this is reported visible, whatever the network says (None: the
+    # network's call stands there); on the held-out sets +0.2 to +1.4 AJ refined, blur -0.1 (docs/results.md §5.8)
+    visible_above: Optional[float] = 0.9
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -37,15 +40,20 @@ class RefineConfig:
             raise ValueError(f"refine.candidates must be none or lk, got {self.candidates!r}")
         if self.occlude_below is not None and not -1.0 <= self.occlude_below <= 1.0:
             raise ValueError(f"refine.occlude_below must lie in [-1, 1] or be None, got {self.occlude_below}")
+        if self.visible_above is not None and not -1.0 <= self.visible_above <= 1.0:
+            raise ValueError(f"refine.visible_above must lie in [-1, 1] or be None, got {self.visible_above}")
         if self.lk_iters < 0:
             raise ValueError(f"refine.lk_iters must be >= 0, got {self.lk_iters}")
 
     def occluded(self, visible, score):
-        """visible (bool array) with the points whose match was lost (score < occlude_below) turned occluded; a
-        nan score (before a query frame, no match made) keeps the network's call."""
-        if self.occlude_below is None:
-            return visible
-        return visible & ~(score < self.occlude_below)
+        """visible (bool array) with the points whose match was lost (score < occlude_below) turned occluded and
+        those matched at least visible_above turned visible; a nan score (before a query frame, no match made)
+        keeps the network's call."""
+        if self.occlude_below is not None:
+            visible = visible & ~(score < self.occlude_below)
+        if self.visible_above is not None:
+            visible = visible | (score >= self.visible_above)
+        return visible
 
     @property
     def enabled(self) -> bool:

@@ -48,15 +48,17 @@ def soft_argmax_near(logits: torch.Tensor, centre: torch.Tensor, radius: float =
     index = torch.arange(n, device=logits.device, dtype=logits.dtype) + 0.5
     probs = F.softmax(logits * SOFT_ARGMAX_BETA, dim=-1)
     c = centre.to(logits.dtype)
-    for _ in range(iters):
-        p = probs * ((index - c[..., None]).abs() <= radius)
+
+    def mean_within(window: torch.Tensor, c: torch.Tensor) -> torch.Tensor:  # c where the window holds no mass
+        p = probs * window
         mass = p.sum(-1)
-        c = torch.where(mass > 0, (p * index).sum(-1) / mass.clamp_min(1e-30), c)
+        return torch.where(mass > 0, (p * index).sum(-1) / mass.clamp_min(1e-30), c)
+
+    for _ in range(iters):
+        c = mean_within((index - c[..., None]).abs() <= radius, c)
     final = MOTION_FINAL if final is None else final
     if final > 0:  # the window of `soft_argmax`, on the mode's bin instead of the argmax's
-        p = probs * ((index - 0.5 - torch.floor(c)[..., None]).abs() <= final)
-        mass = p.sum(-1)
-        c = torch.where(mass > 0, (p * index).sum(-1) / mass.clamp_min(1e-30), c)
+        c = mean_within((index - 0.5 - torch.floor(c)[..., None]).abs() <= final, c)
     return c
 
 

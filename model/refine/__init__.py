@@ -7,5 +7,4 @@ from model.refine.views import pad_views, refine_size, refine_view, to_gray
 from model.refine.zncc import ZnccChain, refine_tracks
 
 __all__ = ["CHOICES", "KINDS", "OnlineRefiner", "RefineConfig", "Refiner", "ZnccChain", "as_config", "forward_backward",
-           "pad_views",
-           "refine_model_tracks", "refine_size", "refine_tracks", "refine_view", "to_gray"]
+           "pad_views", "refine_model_tracks", "refine_size", "refine_tracks", "refine_view", "to_gray"]

@@ -93,15 +93,21 @@ class OnlineRefiner:
         return (out / s).cpu().numpy(), score.cpu().numpy()
 
 
+def _frame_xy(frames_hw: torch.Tensor, tracks_yx: torch.Tensor, model_hw: tuple[int, int]):
+    """(scale [B, 2] (sx, sy) per clip, tracks (x, y) [B, T, Q, 2] in pixels of each clip's frames) from (y, x)
+    model pixels."""
+    hw = frames_hw.to(tracks_yx.device, torch.float32)
+    scale = torch.stack([hw[:, 1] / model_hw[1], hw[:, 0] / model_hw[0]], -1)
+    return scale, tracks_yx.float().flip(-1) * scale[:, None, None]
+
+
 def refine_model_tracks(frames: torch.Tensor, frames_hw: torch.Tensor, tracks_yx: torch.Tensor,
                         queries_tyx: torch.Tensor, model_hw: tuple[int, int], cfg: RefineConfig):
     """`refine_tracks` for tracks in the model's convention: (y, x) model pixels [B, T, Q, 2] and queries
     (t, y, x) [B, Q, 3] of the model-size frames, refined on frames [B, T, H, W] (each clip's real size
     frames_hw [B, 2], the full frame resized) -> ((y, x) model pixels, score [B, T, Q])."""
     dev = tracks_yx.device
-    hw = frames_hw.to(dev, torch.float32)
-    scale = torch.stack([hw[:, 1] / model_hw[1], hw[:, 0] / model_hw[0]], -1)  # (sx, sy) per clip
-    xy = tracks_yx.float().flip(-1) * scale[:, None, None]
+    scale, xy = _frame_xy(frames_hw, tracks_yx, model_hw)
     q = torch.cat([queries_tyx[..., :1].float(), queries_tyx[..., 1:].float().flip(-1) * scale[:, None]], -1)
     out, score = refine_tracks(frames.to(dev), xy, q, cfg, valid_hw=frames_hw.to(dev))
     if cfg.candidates == "lk":
@@ -119,9 +125,7 @@ def forward_backward(frames: torch.Tensor, frames_hw: torch.Tensor, tracks_yx: t
 
     frames [B, T, H, W] and frames_hw as `refine_model_tracks`; tracks (y, x) model pixels [B, T, Q, 2]."""
     dev = tracks_yx.device
-    hw = frames_hw.to(dev, torch.float32)
-    scale = torch.stack([hw[:, 1] / model_hw[1], hw[:, 0] / model_hw[0]], -1)
-    xy = tracks_yx.float().flip(-1) * scale[:, None, None]
+    _, xy = _frame_xy(frames_hw, tracks_yx, model_hw)
     s = start.to(dev).long().clamp(0, xy.shape[1] - 1)
     at = xy.gather(1, s[:, None, :, None].expand(-1, 1, -1, 2))[:, 0]
     back, _ = refine_tracks(frames.to(dev), xy, torch.cat([s[..., None].float(), at], -1), cfg, valid_hw=frames_hw.to(dev))

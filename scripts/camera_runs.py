@@ -82,6 +82,14 @@ def runs(videos: Path) -> dict[str, list[str]]:
                       "data.curriculum=[{until: 30, length: 24, motion_scale: 2.0}, {until: 50, length: 96, "
                       "motion_scale: 1.0}, {until: 80, length: 24, motion_scale: 2.0}, {until: 100, length: 24, "
                       "motion_scale: 1.0}]"],
+        # 'long_fast' won back the fast clips but lost 1.3 AJ under all nuisances: from 'long' again, the three
+        # kinds of clip alternated every 20 steps at half the rate, so no kind is forgotten between stages
+        "long_mix": ["pretrain", "experiment=pretrain_long", "data.synthetic=realtex", f"data.texture_videos={tex}",
+                     f"model.checkpoint={OUT / 'runs' / 'long' / 'export' / 'teacher.pt'}", "trainer.steps=240",
+                     "optim.lr=5e-5", "optim.warmup_steps=5", "data.curriculum=[" + ", ".join(
+                         f"{{until: {20 * (i + 1)}, length: {n}, motion_scale: {m}}}"
+                         for i, (n, m) in enumerate([(24, 1.0), (24, 2.0), (96, 0.5), (24, 1.0), (24, 2.0), (96, 1.0)] * 2))
+                     + "]"],
         # §3: the adaptation test from ego-small
         "adapt": _adapt("ego_all.mcap"),
         "adapt_s1": _adapt("ego_all.mcap", "trainer.seed=1", "data.seed=1"),

@@ -5,7 +5,8 @@
   the time spent in the refinement (`refine_tracks`, timed where it runs); the same steps without it, and with
   the forward-backward check (`pseudo_label.fb_max=4`), beside.
 - feed: a real batch made with and without the clean frames at 256 (the data side's time and the bytes added).
-- track: `Tracker` online per frame, 64 points on a 368x480 video, with and without `refine="zncc"`.
+- track: `Tracker` online per frame, 64 points on a 368x480 video, with and without `refine="zncc"`, and with
+  the refinement whose matches stay inside the frame (`min_overlap=None`).
 - command: the whole `bootstap track` (decode, track, write its four outputs) per frame, with and without --refine.
 
 Variants alternate within each measure, so the machine's drift hits them alike; ratios come from one run.
@@ -135,7 +136,11 @@ def bench_track(video: Path, reps: int) -> dict:
     h, w = frames.shape[1:3]
     gy, gx = np.meshgrid(np.linspace(20, h - 20, 8), np.linspace(20, w - 20, 8), indexing="ij")
     q = np.stack([np.zeros(64), gx.ravel(), gy.ravel()], 1).astype(np.float32)
-    trackers = {"none": Tracker(model), "zncc": Tracker(model, refine="zncc")}
+    from model.refine import RefineConfig
+
+    # zncc-inside: the refinement whose matches stay inside the frame (min_overlap=None, before session 12)
+    trackers = {"none": Tracker(model), "zncc": Tracker(model, refine="zncc"),
+                "zncc-inside": Tracker(model, refine=RefineConfig(kind="zncc", min_overlap=None))}
     times = {r: [] for r in trackers}
     for i in range(reps + 1):
         for r, tr in (trackers.items() if i % 2 else reversed(trackers.items())):  # ABBA: no order bias
@@ -145,7 +150,7 @@ def bench_track(video: Path, reps: int) -> dict:
                 times[r].append((time.perf_counter() - t0) / len(frames))
     med = {r: statistics.median(v) for r, v in times.items()}
     return {"ms_per_frame": {r: 1000 * v for r, v in med.items()}, "ratio": med["zncc"] / med["none"],
-            "frames": len(frames), "size_hw": [h, w], "points": 64}
+            "ratio_inside": med["zncc-inside"] / med["none"], "frames": len(frames), "size_hw": [h, w], "points": 64}
 
 
 def bench_command(video: Path, reps: int) -> dict:

@@ -187,7 +187,7 @@ class OnlineSession:
         if self._refine is not None:
             xy, score = self._refine.step(self.next_frame, frame, ids, xy)
             xy, score = xy.astype(np.float32), score.astype(np.float32)
-            vis = self._refine.cfg.occluded(vis, score)
+            vis = self._refine.cfg.occluded(vis, score, xy, frame.shape[:2])
         out = StepResult(self.next_frame, ids, xy, vis, prob[0].index_select(0, j).cpu().numpy().astype(np.float32),
                          score)
         self.next_frame += 1

@@ -182,7 +182,8 @@ class Tracker:
         if self.refiner is not None:
             tracks, score = self.refiner.offline(frames, result.tracks, queries)
             result = dataclasses.replace(result, tracks=tracks.astype(np.float32), score=score.astype(np.float32),
-                                         visible=self.refiner.cfg.occluded(result.visible, score))
+                                         visible=self.refiner.cfg.occluded(result.visible, score, tracks,
+                                                                           frames.shape[1:3]))
         return result
 
     # ------------------------------------------------------------------ API

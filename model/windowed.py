@@ -50,8 +50,12 @@ class WindowedSession:
         """A fresh inner session from frame `start`: tracks begun by then are re-anchored at their current point."""
         tq = self.queries[:, 0]
         begun = tq <= start
+        anchor = self.anchor
+        if self.size is not None:  # a refined point past the frame's edge: the network restarts at the edge
+            h, w = self.size
+            anchor = np.stack([anchor[:, 0].clip(0, w - 1e-3), anchor[:, 1].clip(0, h - 1e-3)], -1)
         q = np.concatenate([np.where(begun, 0.0, tq - start)[:, None],
-                            np.where(begun[:, None], self.anchor, self.queries[:, 1:])], 1).astype(np.float32)
+                            np.where(begun[:, None], anchor, self.queries[:, 1:])], 1).astype(np.float32)
         self._inner = OnlineSession(self.tracker, q, template=False, refine=False)
         self._start = start
         self.windows += 1
@@ -70,7 +74,7 @@ class WindowedSession:
         if self._refine is not None:
             xy, score = self._refine.step(t, frame, self.ids, xy)
             xy, score = xy.astype(np.float32), score.astype(np.float32)
-            visible = self._refine.cfg.occluded(visible, score)
+            visible = self._refine.cfg.occluded(visible, score, xy, frame.shape[:2])
         begun = self.queries[:, 0] <= t
         self.anchor = np.where(begun[:, None], xy, self.anchor)
         self._last_frame = frame

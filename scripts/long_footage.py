@@ -30,7 +30,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from bootstap.data.labeled.tapvid import load_tapvid  # noqa: E402
-from bootstap.evaluation.baselines import static_predictor  # noqa: E402
+from bootstap.evaluation.baselines import lucas_kanade_predictor, static_predictor  # noqa: E402
 from bootstap.evaluation.labeled import evaluate_labeled  # noqa: E402
 from bootstap.evaluation.long_footage import ALIGNED_MIN_MOVE, ALIGNED_RATIO, moves  # noqa: E402
 from model.frames import model_frames, queries_to_model, tracks_from_model  # noqa: E402
@@ -57,12 +57,17 @@ SETTINGS = {
     # the refinement without its strong-match rule (RefineConfig.visible_above=None: the network's call stands)
     "motion+win16+zncc-netvis": ({"decode": "motion", "window": 16,
                                   "refine": RefineConfig(kind="zncc", visible_above=None)}, {}),
+    # the refinement whose matches stay inside the frame (RefineConfig.min_overlap=None: before session 12)
+    "motion+win16+zncc-inside": ({"decode": "motion", "window": 16,
+                                  "refine": RefineConfig(kind="zncc", min_overlap=None)}, {}),
 }
 
 
 def predictor(checkpoint: str, name: str):
     if name == "static":
         return static_predictor
+    if name == "lucas-kanade":
+        return lucas_kanade_predictor()
     kw, overrides = SETTINGS[name]
     tracker = Tracker(load_model(checkpoint, **overrides)[0], **kw)
 
@@ -171,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sets", nargs="+", default=[])
     p.add_argument("--checkpoint", default="bundled:ego-robust")
     p.add_argument("--settings", default="static,axis,motion,axis+win16,motion+win16,axis+fgclip",
-                   help=f"comma list of: static, {', '.join(SETTINGS)}")
+                   help=f"comma list of: static, lucas-kanade, {', '.join(SETTINGS)}")
     p.add_argument("--max-side", type=int, default=480)
     p.add_argument("--grid", type=int, default=8)
     p.add_argument("--max-videos", type=int, default=None)
@@ -180,9 +185,9 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     names = args.settings.split(",")
-    unknown = [n for n in names if n != "static" and n not in SETTINGS]
+    unknown = [n for n in names if n not in ("static", "lucas-kanade") and n not in SETTINGS]
     if unknown:
-        p.error(f"unknown setting(s) {unknown}; choose from static, {', '.join(SETTINGS)}")
+        p.error(f"unknown setting(s) {unknown}; choose from static, lucas-kanade, {', '.join(SETTINGS)}")
     if args.what == "modes":
         res = modes(args.videos, args.checkpoint, args.max_side, args.grid)
     elif args.what == "growth":

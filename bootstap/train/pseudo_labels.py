@@ -215,7 +215,8 @@ def make_pseudo_labels(teacher: TeacherFn, teacher_video: torch.Tensor, matrices
         raw_s = warp_yx(tv.tracks, matrices)
         refined, score = refine_model_tracks(refine_frames, refine_hw, tv.tracks, q_teacher, (h, w), cfg.refine)
         moved = ((refined - tv.tracks) / refined.new_tensor(bin_size)).norm(dim=-1)
-        tv = dataclasses.replace(tv, tracks=refined)
+        # a refined point past the frame's edge (refine.min_overlap) is out of the clip: an occluded label
+        tv = dataclasses.replace(tv, tracks=refined, confident=tv.confident & inside_view(refined.flip(-1), (h, w)))
         labels = tv.confident & tv.known
         if cfg.score_filter:
             good = score >= cfg.frame_min_score

@@ -17,6 +17,9 @@ class RefineConfig:
     radius: int = 10  # search radius around each centre, pixels at `size`
     min_score: float = 0.5  # best ZNCC below this: the network's point is kept
     lk_iters: int = 1  # Gauss-Newton steps of the final sub-pixel fit (0: the parabola alone)
+    # a match may lie past the frame's edge while this share of the template lies inside (scored on the overlap),
+    # so a chain follows its point out of the frame; there the point is occluded. None: matches stay inside
+    min_overlap: Optional[float] = 0.15
     candidates: str = "none"  # none | lk: Lucas-Kanade's track too, the better match per frame (refine/choice.py)
     # a tracker's point whose match scores below this is reported occluded, not guessed (None: the network's
     # call stands); pseudo-labels use their own score filter (pseudo_label.frame_min_score)
@@ -42,17 +45,23 @@ class RefineConfig:
             raise ValueError(f"refine.occlude_below must lie in [-1, 1] or be None, got {self.occlude_below}")
         if self.visible_above is not None and not -1.0 <= self.visible_above <= 1.0:
             raise ValueError(f"refine.visible_above must lie in [-1, 1] or be None, got {self.visible_above}")
+        if self.min_overlap is not None and not 0.0 < self.min_overlap <= 1.0:
+            raise ValueError(f"refine.min_overlap must lie in (0, 1] or be None, got {self.min_overlap}")
         if self.lk_iters < 0:
             raise ValueError(f"refine.lk_iters must be >= 0, got {self.lk_iters}")
 
-    def occluded(self, visible, score):
+    def occluded(self, visible, score, xy=None, size=None):
         """visible (bool array) with the points whose match was lost (score < occlude_below) turned occluded and
         those matched at least visible_above turned visible; a nan score (before a query frame, no match made)
-        keeps the network's call."""
+        keeps the network's call. With xy [..., 2] (x, y) and size (h, w) of the frames: a point outside them
+        is occluded, whatever its match."""
         if self.occlude_below is not None:
             visible = visible & ~(score < self.occlude_below)
         if self.visible_above is not None:
             visible = visible | (score >= self.visible_above)
+        if xy is not None:
+            h, w = size
+            visible = visible & (xy[..., 0] >= 0) & (xy[..., 0] < w) & (xy[..., 1] >= 0) & (xy[..., 1] < h)
         return visible
 
     @property

@@ -96,6 +96,33 @@ def _bilinear(frames: _Padded, bi: torch.Tensor, pts: torch.Tensor, n: int) -> t
     return (top + (bot - top) * fy).reshape(-1, n * n)
 
 
+def _inside(xy: torch.Tensor, hw: torch.Tensor) -> torch.Tensor:
+    """[...] bool: (x, y) points [..., 2] inside the real area (h, w) [..., 2]."""
+    return ((xy >= 0) & (xy < hw.flip(-1))).all(-1)
+
+
+def _masked_zncc(region: torch.Tensor, inside: torch.Tensor, tmpl: torch.Tensor, tmask: torch.Tensor,
+                 min_overlap: float) -> torch.Tensor:
+    """ZNCC of templates tmpl [N, p*p] at every position of regions [N, S, S] over the pixels both inside their
+    frames (inside [N, S, S], tmask [N, p*p] of 0/1) -> [N, (S - p + 1)²]; -2 where the overlap is below
+    min_overlap of the template. Six sums per position, as grouped convolutions (the masked form of the ZNCC)."""
+    n, s, _ = region.shape
+    p = int(round(tmpl.shape[-1] ** 0.5))
+    cnt_in = inside.sum((-1, -2), keepdim=True).clamp_min(1)
+    fr = (region - (region * inside).sum((-1, -2), keepdim=True) / cnt_in) * inside  # centred: float32 stays exact
+    x = torch.stack([inside, fr, fr * fr], 1).reshape(1, 3 * n, s, s)
+    t = tmpl * tmask
+    k = torch.stack([tmask, t, t * tmpl], 1).reshape(n, 1, 3, p, p).expand(n, 3, 3, p, p).reshape(9 * n, 1, p, p)
+    out = F.conv2d(x, k, groups=3 * n)[0].reshape(n, 3, 3, -1)  # [point, input, kernel, position]
+    cnt, st, stt, si, sti, sii = out[:, 0, 0], out[:, 0, 1], out[:, 0, 2], out[:, 1, 0], out[:, 1, 1], out[:, 2, 0]
+    c = cnt.clamp_min(1)
+    cov = sti - st * si / c
+    vt = (stt - st * st / c).clamp_min(0)
+    vi = (sii - si * si / c).clamp_min(0)
+    score = cov / (vt.sqrt().clamp_min(1e-3) * vi.sqrt().clamp_min(1e-3 * p))
+    return torch.where(cnt >= min_overlap * p * p - 0.5, score.clamp(-1, 1), torch.full_like(score, -2.0))
+
+
 def _grid(n: int, device) -> torch.Tensor:
     """Integer offsets [n*n, 2] (x, y) of an n x n square centred on 0, row-major (y outer)."""
     r = torch.arange(n, device=device, dtype=torch.float32) - (n - 1) / 2
@@ -130,7 +157,7 @@ class ZnccChain:
     call touches (only those are computed; the others keep their state). Used forwards and, from the query
     frame back, backwards."""
 
-    STATE = ("template", "last", "prev_net")
+    STATE = ("template", "tmask", "last", "prev_net")
 
     def __init__(self, cfg: RefineConfig, b: int, q: int, device=None, valid_hw: torch.Tensor | None = None):
         self.cfg = cfg
@@ -139,6 +166,7 @@ class ZnccChain:
         self.s_off = _grid(2 * cfg.radius + p, device)
         self.band = _band(2 * cfg.radius + p, p, device)
         self.template = torch.zeros(b, q, p * p, device=device)
+        self.tmask = torch.ones(b, q, p * p, device=device)  # 1 where a template pixel lay inside its frame
         self.last = torch.zeros(b, q, 2, device=device)
         self.prev_net = torch.zeros(b, q, 2, device=device)
         self.valid_hw = valid_hw  # [B, 2] (h, w) of each clip's real area (padded batches), or None
@@ -170,28 +198,54 @@ class ZnccChain:
         tmpl, _ = _normalize(_sample(frame, pts, self.t_off))
         m = mask[..., None]
         self.template = torch.where(m, tmpl, self.template)
+        hw = self._hw(frame, pts.device)[:, None, None, :]  # [B, 1, 1, 2] (h, w)
+        xy = pts[:, :, None, :] + self.t_off[None, None]
+        inside = ((xy >= 0) & (xy < hw.flip(-1))).all(-1).float()
+        self.tmask = torch.where(m, inside, self.tmask)
         self.last = torch.where(m, pts, self.last)
         self.prev_net = torch.where(m, pts if net is None else net, self.prev_net)
 
-    def _search(self, frame, bi, centre, tmpl, hw):
+    def _hw(self, frame: torch.Tensor, device) -> torch.Tensor:
+        """[B, 2] (h, w) of each clip's real area."""
+        if self.valid_hw is None:
+            return torch.tensor(frame.shape[-2:], dtype=torch.float32, device=device).expand(frame.shape[0], 2)
+        return self.valid_hw.to(device, torch.float32)
+
+    def _search(self, frame, bi, centre, tmpl, hw, tmask):
         """Best ZNCC of tmpl [N, K] in the window around centre [N, 2]: (score [N], integer peak [N, 2], maps
-        [N, D], peak index [N]). Positions outside the clip's real area (hw [N, 2]) score -2."""
+        [N, D], peak index [N]). With `min_overlap` a position may lie past the clip's real area (hw [N, 2]) while
+        that share of the template (its pixels inside their own frame, tmask [N, K]) lies inside: there the score
+        is the ZNCC over the overlap. Other positions score -2."""
         n = centre.shape[0]
         p, r = self.cfg.template, self.cfg.radius
-        s = 2 * r + p
+        s, reach = 2 * r + p, r + p // 2
+        lim = frame.pad - reach  # the window reads exact pixels (or the padding) this far outside the frames
         base = torch.floor(centre) + 0.5  # window positions on pixel centres: samples are exact pixels
-        region = _pixels(frame, bi, base, self.s_off, r + p // 2).reshape(1, n, s, s)
+        base = torch.stack([base[:, 0].clamp(0.5 - lim, frame.w - 0.5 + lim),
+                            base[:, 1].clamp(0.5 - lim, frame.h - 0.5 + lim)], -1)
+        region = _pixels(frame, bi, base, self.s_off, reach).reshape(1, n, s, s)
         num = F.conv2d(region, tmpl.reshape(n, 1, p, p), groups=n)[0].reshape(n, -1)
         reg = region[0] - region[0].mean((-1, -2), keepdim=True)  # zero-mean: the float32 sums stay exact enough
         s1, s2 = _box_sums(torch.cat([reg, reg * reg]), self.band).split(n)
         var = (s2 - s1 * s1 / (p * p)).clamp_min(0).reshape(n, -1)
         score = num / var.sqrt().clamp_min(1e-3 * p)  # flat windows score ~0
-        lo, hi = base - r, base + r  # the window's first and last positions, (x, y)
-        if bool(((lo < 0) | (hi >= hw.flip(-1))).any()):  # some window reaches past its clip's real area
-            d = torch.arange(-r, r + 1, device=base.device, dtype=base.dtype)
-            ox = (base[:, :1] + d >= 0) & (base[:, :1] + d < hw[:, 1:])  # [N, 2r + 1]
-            oy = (base[:, 1:] + d >= 0) & (base[:, 1:] + d < hw[:, :1])
-            score = torch.where((oy[:, :, None] & ox[:, None, :]).reshape(n, -1), score, torch.full_like(score, -2.0))
+        if self.cfg.min_overlap is not None:
+            edge = ((base - reach < 0) | (base + reach >= hw.flip(-1))).any(-1) | (tmask < 1).any(-1)
+            if bool(edge.any()):  # some window reads past its clip's real area, or a template did
+                e = edge.nonzero()[:, 0]
+                d = torch.arange(-reach, reach + 1, device=base.device, dtype=base.dtype)
+                ox = (base[e, :1] + d >= 0) & (base[e, :1] + d < hw[e, 1:])  # [Ne, S]
+                oy = (base[e, 1:] + d >= 0) & (base[e, 1:] + d < hw[e, :1])
+                inside = (oy[:, :, None] & ox[:, None, :]).float()
+                score[e] = _masked_zncc(region[0, e], inside, tmpl[e], tmask[e], self.cfg.min_overlap)
+        else:
+            lo, hi = base - r, base + r  # the window's first and last positions, (x, y)
+            if bool(((lo < 0) | (hi >= hw.flip(-1))).any()):  # some window reaches past its clip's real area
+                d = torch.arange(-r, r + 1, device=base.device, dtype=base.dtype)
+                ox = (base[:, :1] + d >= 0) & (base[:, :1] + d < hw[:, 1:])  # [N, 2r + 1]
+                oy = (base[:, 1:] + d >= 0) & (base[:, 1:] + d < hw[:, :1])
+                ok = (oy[:, :, None] & ox[:, None, :]).reshape(n, -1)
+                score = torch.where(ok, score, torch.full_like(score, -2.0))
         best, idx = score.max(-1)
         w = 2 * r + 1
         peak = base + torch.stack([idx % w, idx // w], -1).to(base.dtype) - r
@@ -234,16 +288,19 @@ class ZnccChain:
 
     SURE = 0.8  # a chained match this good is not searched for again around the network's point
 
-    def _match(self, frame, bi, net, moved, tmpl, hw):
+    def _match(self, frame, bi, net, moved, tmpl, hw, tmask, gone):
         """Best refined point [N, 2] and score [N] over the two centres. The chained centre (the last refined
         point moved by the network's step) is taken unless its match is below SURE or peaks on the window's
         edge; there the network's point is taken instead where it matches better, and the two centres are more
-        than a pixel apart (the first window covers it otherwise). Both windows are searched in one batch."""
+        than a pixel apart (the first window covers it otherwise). A chain that has left the frame (gone [N]) is
+        taken back inside by the network's point only at a match of SURE or better. Both windows are searched in
+        one batch."""
         far = (moved - net).abs().amax(-1) > 1.0
         j = far.nonzero()[:, 0]
         m = len(bi)
         s, peak, maps, idx = self._search(frame, torch.cat([bi, bi[j]]), torch.cat([moved, net[j]]),
-                                          torch.cat([tmpl, tmpl[j]]), torch.cat([hw, hw[j]]))
+                                          torch.cat([tmpl, tmpl[j]]), torch.cat([hw, hw[j]]),
+                                          torch.cat([tmask, tmask[j]]))
         pt = peak + self._parabola(maps, idx)
         if len(j) == 0:
             return s, pt
@@ -251,7 +308,7 @@ class ZnccChain:
         iy, ix = idx[j] // n, idx[j] % n
         edge = (iy == 0) | (iy == n - 1) | (ix == 0) | (ix == n - 1)  # the best may lie outside the first window
         s1, s2 = s[j], s[m:]
-        take = ((s1 < self.SURE) | edge) & (s2 > s1)
+        take = ((s1 < self.SURE) | edge) & (s2 > s1) & (~gone[j] | (s2 >= self.SURE))
         best_s, best_pt = s[:m].clone(), pt[:m].clone()
         best_s[j] = torch.where(take, s2, s1)
         best_pt[j] = torch.where(take[:, None], pt[m:], pt[j])
@@ -269,20 +326,26 @@ class ZnccChain:
         bi, qi = active.nonzero(as_tuple=True)
         if len(bi) == 0:
             return out, score_out
-        if self.valid_hw is None:
-            hw = torch.tensor(frame.shape[1:], dtype=torch.float32, device=net.device).expand(len(bi), 2)
-        else:
-            hw = self.valid_hw.to(net.device, torch.float32)[bi]
-        n, tmpl = net[bi, qi], self.template[bi, qi]
+        hw = self._hw(frame, net.device)[bi]
+        n, tmpl, tmask = net[bi, qi], self.template[bi, qi], self.tmask[bi, qi]
         moved = self.last[bi, qi] + (n - self.prev_net[bi, qi])
-        frame = _Padded(frame, cfg.radius + cfg.template // 2 + 4)
-        score, pt = self._match(frame, bi, n, moved, tmpl, hw)
+        reach = cfg.radius + cfg.template // 2
+        # with min_overlap a window may be centred up to half a template past the frame: its reads stay exact
+        frame = _Padded(frame, reach + 4 + (reach if cfg.min_overlap is not None else 0))
+        partial = cfg.min_overlap is not None
+        gone = ~_inside(moved, hw) if partial else torch.zeros_like(bi, dtype=torch.bool)
+        score, pt = self._match(frame, bi, n, moved, tmpl, hw, tmask, gone)
         if cfg.lk_iters:
             fit = self._lk(frame, bi, pt, tmpl)
             s_fit = self._score_at(frame, bi, fit, tmpl)
             better = s_fit >= score
+            if partial:  # the fit reads the whole template: only where it lies inside, from a whole template
+                h = cfg.template // 2 + 2
+                better &= _inside(pt - h, hw) & _inside(pt + h, hw) & (tmask >= 1).all(-1)
             pt, score = torch.where(better[:, None], fit, pt), torch.where(better, s_fit, score)
         res = torch.where((score >= cfg.min_score)[:, None], pt, n)
+        if partial:  # a chain lost past the frame's edge stays there, moved on by the network's step
+            res = torch.where(((score < cfg.min_score) & gone)[:, None], moved, res)
         out[bi, qi], score_out[bi, qi] = res, score
         self.last[bi, qi] = res
         self.prev_net[bi, qi] = n

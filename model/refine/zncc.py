@@ -314,6 +314,23 @@ class ZnccChain:
         best_pt[j] = torch.where(take[:, None], pt[m:], pt[j])
         return best_s, best_pt
 
+    def _refine(self, frame, bi, qi, n, moved, hw, gone: bool):
+        """The refined points [N, 2] and scores [N] of the points (bi, qi) from the centres n (the network's) and
+        moved (the chain's). gone: these chains lie past the frame's edge; a lost one stays where `moved` is."""
+        cfg = self.cfg
+        tmpl, tmask = self.template[bi, qi], self.tmask[bi, qi]
+        flag = torch.full_like(bi, gone, dtype=torch.bool)
+        score, pt = self._match(frame, bi, n, moved, tmpl, hw, tmask, flag)
+        if cfg.lk_iters:
+            fit = self._lk(frame, bi, pt, tmpl)
+            s_fit = self._score_at(frame, bi, fit, tmpl)
+            better = s_fit >= score
+            if cfg.min_overlap is not None:  # the fit reads the whole template: only inside, from a whole one
+                h = cfg.template // 2 + 2
+                better &= _inside(pt - h, hw) & _inside(pt + h, hw) & (tmask >= 1).all(-1)
+            pt, score = torch.where(better[:, None], fit, pt), torch.where(better, s_fit, score)
+        return torch.where((score >= cfg.min_score)[:, None], pt, moved if gone else n), score
+
     def step(self, frame: torch.Tensor, net: torch.Tensor, active: torch.Tensor | None = None):
         """Refine the network's points net [B, Q, 2] in frame [B, H, W]: (points [B, Q, 2], score [B, Q]).
         The score is the ZNCC at the returned point, or of the best match where the network's point is kept
@@ -327,25 +344,26 @@ class ZnccChain:
         if len(bi) == 0:
             return out, score_out
         hw = self._hw(frame, net.device)[bi]
-        n, tmpl, tmask = net[bi, qi], self.template[bi, qi], self.tmask[bi, qi]
-        moved = self.last[bi, qi] + (n - self.prev_net[bi, qi])
+        n, last = net[bi, qi], self.last[bi, qi]
+        moved = last + (n - self.prev_net[bi, qi])
         reach = cfg.radius + cfg.template // 2
         # with min_overlap a window may be centred up to half a template past the frame: its reads stay exact
         frame = _Padded(frame, reach + 4 + (reach if cfg.min_overlap is not None else 0))
-        partial = cfg.min_overlap is not None
-        gone = ~_inside(moved, hw) if partial else torch.zeros_like(bi, dtype=torch.bool)
-        score, pt = self._match(frame, bi, n, moved, tmpl, hw, tmask, gone)
-        if cfg.lk_iters:
-            fit = self._lk(frame, bi, pt, tmpl)
-            s_fit = self._score_at(frame, bi, fit, tmpl)
-            better = s_fit >= score
-            if partial:  # the fit reads the whole template: only where it lies inside, from a whole template
-                h = cfg.template // 2 + 2
-                better &= _inside(pt - h, hw) & _inside(pt + h, hw) & (tmask >= 1).all(-1)
-            pt, score = torch.where(better[:, None], fit, pt), torch.where(better, s_fit, score)
-        res = torch.where((score >= cfg.min_score)[:, None], pt, n)
-        if partial:  # a chain lost past the frame's edge stays there, moved on by the network's step
-            res = torch.where(((score < cfg.min_score) & gone)[:, None], moved, res)
+        gone = ~_inside(last, hw) if cfg.min_overlap is not None else torch.zeros_like(bi, dtype=torch.bool)
+        res, score = torch.empty_like(n), torch.empty_like(n[:, 0])
+        here = (~gone).nonzero()[:, 0]
+        if len(here):
+            res[here], score[here] = self._refine(frame, bi[here], qi[here], n[here], moved[here], hw[here], False)
+        if bool(gone.any()):  # chains past the edge move with the scene: the median step of the sure matches
+            sure = score[here] >= self.SURE
+            d = (res[here] - last[here])[sure]
+            b_sure = bi[here][sure]
+            g = gone.nonzero()[:, 0]
+            scene = torch.zeros(len(g), 2, device=n.device)
+            for c in bi[g].unique().tolist():
+                if int((b_sure == c).sum()) >= 3:
+                    scene[bi[g] == c] = d[b_sure == c].median(0).values
+            res[g], score[g] = self._refine(frame, bi[g], qi[g], n[g], last[g] + scene, hw[g], True)
         out[bi, qi], score_out[bi, qi] = res, score
         self.last[bi, qi] = res
         self.prev_net[bi, qi] = n

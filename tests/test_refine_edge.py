@@ -135,3 +135,34 @@ def test_a_pseudo_label_that_left_the_frame_is_an_occluded_target():
     assert (pl.targets.visible[0][x < w - 12] == 1).all()
     old, x = labels(RefineConfig(kind="zncc", min_overlap=None))  # before: held at the edge, labelled visible
     assert (old.targets.visible[0][x >= w + 1] == 1).any()
+
+
+def test_a_point_that_left_the_frame_is_taken_back_when_the_scene_brings_it_in():
+    rng = np.random.default_rng(3)
+    h, w, t = 64, 96, 20
+    big = cv2.GaussianBlur(rng.uniform(0, 255, (h + 80, w + 80)).astype(np.float32), (0, 0), 1.5)
+    sx = np.concatenate([np.arange(10) * 1.6, 14.4 - np.arange(10) * 1.6])  # out to the right and back
+    frames = torch.tensor(np.stack([cv2.warpAffine(big, np.float32([[1, 0, -40 + s], [0, 1, -40]]), (w, h),
+                                                   flags=cv2.INTER_CUBIC) for s in sx]), dtype=torch.float32)
+    leaving = np.stack([np.full(4, w - 5.0), np.linspace(16, 48, 4)], -1)
+    inner = rng.uniform([16, 16], [w - 30, h - 16], (10, 2))
+    pts = np.concatenate([leaving, inner])
+    truth = torch.tensor(pts[None] + np.stack([sx, np.zeros(t)], -1)[:, None], dtype=torch.float32)
+    # the network is exact until its point leaves the frame; it sticks to the edge there, and once the point is
+    # 4 px out it has lost it for good: 15 px off, beyond the search radius, from then on
+    net = truth.clone()
+    lost = (net[..., 0] >= w + 4).cumsum(0) > 0
+    net[..., 0] = net[..., 0].clamp(max=w - 0.5)
+    net[..., 1] = torch.where(lost, net[..., 1] + 15.0, net[..., 1])
+    queries = torch.tensor(np.concatenate([np.zeros((len(pts), 1)), pts], 1), dtype=torch.float32)
+    cfg = RefineConfig(kind="zncc")
+    got, score = refine_tracks(frames[None], net[None], queries[None], cfg)
+    err = (got[0] - truth).norm(dim=-1)
+    far_out = truth[..., 0] >= w + 8
+    assert far_out[:, :4].sum() >= 8  # the leaving points were well outside for a while
+    vis = cfg.occluded(np.ones(score[0].shape, bool), score[0].numpy(), got[0].numpy(), (h, w))
+    assert not vis[truth[..., 0].numpy() >= w].any()
+    back = truth[..., 0] < w - 2  # in again
+    assert err[-3:, :4].max() < 0.5 and vis[-3:, :4].all(), err[-3:, :4]
+    assert err[back].max() < 0.5
+    # moved by the network's steps instead, the chain comes back in on a wrong patch, called visible (tried by hand)

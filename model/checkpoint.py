@@ -24,7 +24,7 @@ from model.tapnext import TAPNext, TAPNextConfig
 
 PROJECT_FORMAT = "bootstap.tapnext"
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"  # the bundled checkpoints
-DEFAULT_WEIGHTS = WEIGHTS_DIR / "ego-robust.pt"  # what runs when no checkpoint is given (README, the model cards)
+DEFAULT_WEIGHTS = WEIGHTS_DIR / "ego-long.pt"  # what runs when no checkpoint is given (README, the model cards)
 BUNDLED = "bundled:"  # `bundled:ego-small` names model/weights/ego-small.pt wherever the command runs
 FORMATS = ("bootstap", "torch", "npz")
 _BUFFERS = ("query_pos_embed",)

@@ -14,8 +14,9 @@ SMALL_SYNTHETIC = WEIGHTS_DIR / "small-synthetic.pt"  # generator pretraining: s
 SMALL_FINETUNED = WEIGHTS_DIR / "small-finetuned-real.pt"  # its BootsTAP finetune: no better
 EGO_SMALL = WEIGHTS_DIR / "ego-small.pt"  # camera-motion pretraining (experiment=pretrain_ego)
 EGO_ROBUST = WEIGHTS_DIR / "ego-robust.pt"  # ego-small under camera nuisances, clips up to 96 frames (pretrain_robust)
+EGO_LONG = WEIGHTS_DIR / "ego-long.pt"  # ego-robust on camera paths of 24-192 frames, in windows (pretrain_long + long_mix)
 EGO_ADAPTED = WEIGHTS_DIR / "ego-small-adapted.pt"  # ego-small's BootsTAP finetune on unlabeled nuisance logs
-DEFAULT = DEFAULT_WEIGHTS  # what runs when no checkpoint is given: ego-robust.pt (docs/results.md §4)
+DEFAULT = DEFAULT_WEIGHTS  # what runs when no checkpoint is given: ego-long.pt (docs/results.md §6.10)
 
 # The size of the bundled small model (and of the random fallback when it is absent).
 SMALL_CONFIG = TAPNextConfig(image_size=(64, 64), width=128, patch_size=(8, 8), num_heads=4, lru_width=256,

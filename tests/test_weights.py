@@ -4,11 +4,11 @@ import pytest
 import torch
 
 from model.checkpoint import load_checkpoint
-from model.weights import (DEFAULT, EGO_ADAPTED, EGO_ROBUST, EGO_SMALL, SMALL_CONFIG, SMALL_FINETUNED, SMALL_SYNTHETIC,
-                           load_model)
+from model.weights import (DEFAULT, EGO_ADAPTED, EGO_LONG, EGO_ROBUST, EGO_SMALL, SMALL_CONFIG, SMALL_FINETUNED,
+                           SMALL_SYNTHETIC, load_model)
 
 
-@pytest.mark.parametrize("path", [SMALL_SYNTHETIC, SMALL_FINETUNED, EGO_SMALL, EGO_ROBUST, EGO_ADAPTED],
+@pytest.mark.parametrize("path", [SMALL_SYNTHETIC, SMALL_FINETUNED, EGO_SMALL, EGO_ROBUST, EGO_LONG, EGO_ADAPTED],
                          ids=lambda p: p.name)
 def test_bundled_checkpoint_loads_with_the_documented_size(path):
     if not path.is_file():
@@ -34,7 +34,8 @@ def test_finetuned_checkpoint_is_a_finetune_of_the_default():
 
 
 @pytest.mark.parametrize("init, tuned", [(SMALL_SYNTHETIC, SMALL_FINETUNED), (EGO_SMALL, EGO_ADAPTED),
-                                         (EGO_SMALL, EGO_ROBUST)], ids=["small", "ego-adapted", "ego-robust"])
+                                         (EGO_SMALL, EGO_ROBUST), (EGO_ROBUST, EGO_LONG)],
+                         ids=["small", "ego-adapted", "ego-robust", "ego-long"])
 def test_each_finetune_is_close_to_its_start(init, tuned):
     if not (init.is_file() and tuned.is_file()):
         pytest.skip("bundled checkpoints are not in this checkout")
@@ -43,10 +44,10 @@ def test_each_finetune_is_close_to_its_start(init, tuned):
     assert 0 < max(rel) < 0.5
 
 
-def test_the_default_is_the_robust_model():
+def test_the_default_is_the_long_footage_model():
     if not DEFAULT.is_file():
         pytest.skip(f"{DEFAULT} is not in this checkout")
-    assert DEFAULT == EGO_ROBUST
+    assert DEFAULT == EGO_LONG
     _, source = load_model()
     assert source == str(DEFAULT)
     assert not (DEFAULT.parent / "ego-small-finetuned.pt").exists()  # replaced by ego-small-adapted.pt

@@ -3,7 +3,7 @@
     bootstap eval data.path=/data/tapvid_davis/tapvid_davis.pkl model.checkpoint=ckpt.pt
     bootstap eval data.path=generator data.num_videos=16 eval.baselines=[static,lk]
     bootstap eval data.path='/data/kinetics/*_of_0010.pkl' eval.query_mode=strided
-    bootstap eval data.path=set.pkl 'eval.checkpoints=[bundled:ego-robust,run/final.pt]' 'eval.baselines=[static,lk]'
+    bootstap eval data.path=set.pkl 'eval.checkpoints=[bundled:ego-long,run/final.pt]' 'eval.baselines=[static,lk]'
 
 Hydra stops here: the composed config becomes an `EvalAppConfig` (bootstap.evaluation.eval_config) and
 `evaluate(cfg, out_dir)` is a plain function. Writes `metrics.json` (averages as fractions,

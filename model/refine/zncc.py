@@ -101,26 +101,40 @@ def _inside(xy: torch.Tensor, hw: torch.Tensor) -> torch.Tensor:
     return ((xy >= 0) & (xy < hw.flip(-1))).all(-1)
 
 
-def _masked_zncc(region: torch.Tensor, inside: torch.Tensor, tmpl: torch.Tensor, tmask: torch.Tensor,
+def _masked_zncc(region: torch.Tensor, ox: torch.Tensor, oy: torch.Tensor, tmpl: torch.Tensor, tmask: torch.Tensor,
                  min_overlap: float) -> torch.Tensor:
     """ZNCC of templates tmpl [N, p*p] at every position of regions [N, S, S] over the pixels both inside their
-    frames (inside [N, S, S], tmask [N, p*p] of 0/1) -> [N, (S - p + 1)²]; -2 where the overlap is below
-    min_overlap of the template. Six sums per position, as grouped convolutions (the masked form of the ZNCC)."""
+    frames -> [N, (S - p + 1)²]; -2 where the overlap is below min_overlap of the template. The region's pixels
+    inside are columns ox [N, S] x rows oy [N, S] (0/1), the template's tmask [N, p*p], a rectangle too (a frame's
+    real area is one). Of the six sums per position only the cross term is a correlation (one grouped
+    convolution); the masks being rectangles, the other five are products of small matrices."""
     n, s, _ = region.shape
     p = int(round(tmpl.shape[-1] ** 0.5))
-    cnt_in = inside.sum((-1, -2), keepdim=True).clamp_min(1)
-    fr = (region - (region * inside).sum((-1, -2), keepdim=True) / cnt_in) * inside  # centred: float32 stays exact
-    x = torch.stack([inside, fr, fr * fr], 1).reshape(1, 3 * n, s, s)
-    t = tmpl * tmask
-    k = torch.stack([tmask, t, t * tmpl], 1).reshape(n, 1, 3, p, p).expand(n, 3, 3, p, p).reshape(9 * n, 1, p, p)
-    out = F.conv2d(x, k, groups=3 * n)[0].reshape(n, 3, 3, -1)  # [point, input, kernel, position]
-    cnt, st, stt, si, sti, sii = out[:, 0, 0], out[:, 0, 1], out[:, 0, 2], out[:, 1, 0], out[:, 1, 1], out[:, 2, 0]
+    d = s - p + 1
+    ox, oy = ox.float(), oy.float()
+    inside = oy[:, :, None] * ox[:, None, :]
+    fr = (region - (region * inside).sum((-1, -2), keepdim=True) / inside.sum((-1, -2), keepdim=True).clamp_min(1))
+    fr = fr * inside  # centred on the inside pixels' mean: the float32 sums stay exact
+    m2 = tmask.reshape(n, p, p)
+    my, mx = m2.amax(-1), m2.amax(-2)  # the template's rows and columns inside
+    t = tmpl.reshape(n, p, p) * m2
+    gx, gy = ox.unfold(1, p, 1).transpose(1, 2), oy.unfold(1, p, 1).transpose(1, 2)  # [N, p, D]: inside at k + u
+    cnt = (my[:, :, None] * gy).sum(1)[:, :, None] * (mx[:, :, None] * gx).sum(1)[:, None, :]  # [N, D(y), D(x)]
+    st = gy.transpose(1, 2) @ t @ gx
+    stt = gy.transpose(1, 2) @ (t * tmpl.reshape(n, p, p)) @ gx
+    k = torch.arange(p, device=region.device)
+    e = ((torch.arange(s, device=region.device)[None, :, None] - torch.arange(d, device=region.device)[None, None, :])
+         == k[:, None, None]).float()  # [p, S, D]: row i of the region is template row k at position v
+    by, bx = torch.einsum("nk,kiv->niv", my, e), torch.einsum("nk,kiv->niv", mx, e)  # [N, S, D]
+    si = by.transpose(1, 2) @ fr @ bx
+    sii = by.transpose(1, 2) @ (fr * fr) @ bx
+    sti = F.conv2d(fr[None], t[:, None], groups=n)[0]
     c = cnt.clamp_min(1)
     cov = sti - st * si / c
     vt = (stt - st * st / c).clamp_min(0)
     vi = (sii - si * si / c).clamp_min(0)
-    score = cov / (vt.sqrt().clamp_min(1e-3) * vi.sqrt().clamp_min(1e-3 * p))
-    return torch.where(cnt >= min_overlap * p * p - 0.5, score.clamp(-1, 1), torch.full_like(score, -2.0))
+    score = (cov / (vt.sqrt().clamp_min(1e-3) * vi.sqrt().clamp_min(1e-3 * p))).reshape(n, -1)
+    return torch.where(cnt.reshape(n, -1) >= min_overlap * p * p - 0.5, score.clamp(-1, 1), torch.full_like(score, -2.0))
 
 
 def _grid(n: int, device) -> torch.Tensor:
@@ -170,6 +184,7 @@ class ZnccChain:
         self.last = torch.zeros(b, q, 2, device=device)
         self.prev_net = torch.zeros(b, q, 2, device=device)
         self.valid_hw = valid_hw  # [B, 2] (h, w) of each clip's real area (padded batches), or None
+        self.scene = torch.zeros(b, 2, device=device)  # each clip's last median step of its sure matches
 
     def select(self, keep: torch.Tensor) -> None:
         """Keep the queries keep [Q] (bool or indices) of every clip (an online session dropping queries)."""
@@ -236,8 +251,7 @@ class ZnccChain:
                 d = torch.arange(-reach, reach + 1, device=base.device, dtype=base.dtype)
                 ox = (base[e, :1] + d >= 0) & (base[e, :1] + d < hw[e, 1:])  # [Ne, S]
                 oy = (base[e, 1:] + d >= 0) & (base[e, 1:] + d < hw[e, :1])
-                inside = (oy[:, :, None] & ox[:, None, :]).float()
-                score[e] = _masked_zncc(region[0, e], inside, tmpl[e], tmask[e], self.cfg.min_overlap)
+                score[e] = _masked_zncc(region[0, e], ox, oy, tmpl[e], tmask[e], self.cfg.min_overlap)
         else:
             lo, hi = base - r, base + r  # the window's first and last positions, (x, y)
             if bool(((lo < 0) | (hi >= hw.flip(-1))).any()):  # some window reaches past its clip's real area
@@ -314,13 +328,12 @@ class ZnccChain:
         best_pt[j] = torch.where(take[:, None], pt[m:], pt[j])
         return best_s, best_pt
 
-    def _refine(self, frame, bi, qi, n, moved, hw, gone: bool):
+    def _refine(self, frame, bi, qi, n, moved, hw, gone):
         """The refined points [N, 2] and scores [N] of the points (bi, qi) from the centres n (the network's) and
-        moved (the chain's). gone: these chains lie past the frame's edge; a lost one stays where `moved` is."""
+        moved (the chain's). gone [N]: chains past the frame's edge; a lost one stays where `moved` is."""
         cfg = self.cfg
         tmpl, tmask = self.template[bi, qi], self.tmask[bi, qi]
-        flag = torch.full_like(bi, gone, dtype=torch.bool)
-        score, pt = self._match(frame, bi, n, moved, tmpl, hw, tmask, flag)
+        score, pt = self._match(frame, bi, n, moved, tmpl, hw, tmask, gone)
         if cfg.lk_iters:
             fit = self._lk(frame, bi, pt, tmpl)
             s_fit = self._score_at(frame, bi, fit, tmpl)
@@ -329,7 +342,7 @@ class ZnccChain:
                 h = cfg.template // 2 + 2
                 better &= _inside(pt - h, hw) & _inside(pt + h, hw) & (tmask >= 1).all(-1)
             pt, score = torch.where(better[:, None], fit, pt), torch.where(better, s_fit, score)
-        return torch.where((score >= cfg.min_score)[:, None], pt, moved if gone else n), score
+        return torch.where((score >= cfg.min_score)[:, None], pt, torch.where(gone[:, None], moved, n)), score
 
     def step(self, frame: torch.Tensor, net: torch.Tensor, active: torch.Tensor | None = None):
         """Refine the network's points net [B, Q, 2] in frame [B, H, W]: (points [B, Q, 2], score [B, Q]).
@@ -350,20 +363,15 @@ class ZnccChain:
         # with min_overlap a window may be centred up to half a template past the frame: its reads stay exact
         frame = _Padded(frame, reach + 4 + (reach if cfg.min_overlap is not None else 0))
         gone = ~_inside(last, hw) if cfg.min_overlap is not None else torch.zeros_like(bi, dtype=torch.bool)
-        res, score = torch.empty_like(n), torch.empty_like(n[:, 0])
-        here = (~gone).nonzero()[:, 0]
-        if len(here):
-            res[here], score[here] = self._refine(frame, bi[here], qi[here], n[here], moved[here], hw[here], False)
-        if bool(gone.any()):  # chains past the edge move with the scene: the median step of the sure matches
-            sure = score[here] >= self.SURE
-            d = (res[here] - last[here])[sure]
-            b_sure = bi[here][sure]
-            g = gone.nonzero()[:, 0]
-            scene = torch.zeros(len(g), 2, device=n.device)
-            for c in bi[g].unique().tolist():
-                if int((b_sure == c).sum()) >= 3:
-                    scene[bi[g] == c] = d[b_sure == c].median(0).values
-            res[g], score[g] = self._refine(frame, bi[g], qi[g], n[g], last[g] + scene, hw[g], True)
+        # a chain past the edge moves with the scene: the median step of its clip's sure matches a frame before
+        moved = torch.where(gone[:, None], last + self.scene[bi], moved)
+        res, score = self._refine(frame, bi, qi, n, moved, hw, gone)
+        if cfg.min_overlap is not None:
+            sure = ~gone & (score >= self.SURE)
+            d, b_sure = (res - last)[sure], bi[sure]
+            for c in bi.unique().tolist():
+                at = b_sure == c
+                self.scene[c] = d[at].median(0).values if int(at.sum()) >= 3 else 0.0
         out[bi, qi], score_out[bi, qi] = res, score
         self.last[bi, qi] = res
         self.prev_net[bi, qi] = n

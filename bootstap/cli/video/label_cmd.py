@@ -3,7 +3,7 @@
     bootstap label /data/my_log.mcap --topic /camera/front --out sets/my_log.pkl     # serves the page
     bootstap label /data/my_log.mcap --out sets/my_log.pkl --export-cvat my_log.xml  # tracks for CVAT
     bootstap label /data/my_log.mcap --out sets/my_log.pkl --import-cvat cvat.xml    # tracks from CVAT
-    bootstap eval data.path=sets/my_log.pkl 'eval.checkpoints=[bundled:ego-robust,runs/mine/export/teacher.pt]'
+    bootstap eval data.path=sets/my_log.pkl 'eval.checkpoints=[bundled:ego-long,runs/mine/export/teacher.pt]'
 
 INPUT: a video, an image folder, an MCAP log or a ROS bag (`bootstap.label.clips`: ``--clips`` clips of
 ``--clip-len`` frames on ingest's grid, spread over the input). The page (`bootstap.label.server`,

@@ -182,5 +182,6 @@ def test_bundled_model_on_real_footage(shared_videos):
     d_new = np.linalg.norm(got[9:] - ref.tracks[9:, 8:], axis=-1)
     d_old = np.linalg.norm(got[:9] - ref.tracks[:9, 8:], axis=-1)
     # measured here: median 0.0026 px (new, max 0.005) and 0.027 px (originals, max 5.3) against the
-    # reference; over whole clips bench/midstream_bench.py gives medians 0.04-0.07 px and 0.12-0.5 px
-    assert np.median(d_new) < 0.03 and np.median(d_old) < 0.3
+    # reference with ego-robust.pt, 0.031 px (new) with ego-long.pt, the default since session 12; over whole
+    # clips bench/midstream_bench.py gives medians 0.04-0.07 px and 0.12-0.5 px
+    assert np.median(d_new) < 0.1 and np.median(d_old) < 0.3

@@ -10,7 +10,8 @@ import pytest
 import torch
 
 from model.refine import RefineConfig, refine_tracks
-from model.refine.zncc import _masked_zncc, _normalize
+from model.refine.overlap import masked_zncc
+from model.refine.zncc import _normalize
 
 
 def _direct(region, inside, tmpl, tmask, min_overlap):
@@ -39,14 +40,14 @@ def test_the_overlap_zncc_equals_a_direct_computation_and_the_full_one_inside():
     tmask = np.ones((3, p * p), np.float32)
     tmask[2].reshape(p, p)[:, :2] = 0  # a template taken at its frame's left edge
     tmpl, _ = _normalize(torch.tensor(rng.uniform(0, 255, (3, p * p)), dtype=torch.float32))
-    got = _masked_zncc(torch.tensor(region), torch.tensor(ox), torch.tensor(oy), tmpl, torch.tensor(tmask), 0.3).numpy()
+    got = masked_zncc(torch.tensor(region), torch.tensor(ox), torch.tensor(oy), tmpl, torch.tensor(tmask), 0.3).numpy()
     for i in range(3):
         want = _direct(region[i], oy[i][:, None] * ox[i][None], tmpl[i].numpy(), tmask[i], 0.3)
         assert np.array_equal(got[i] == -2, want == -2)
         np.testing.assert_allclose(got[i][want > -2], want[want > -2], atol=2e-4)
     # wholly inside with a whole template it is the plain ZNCC (the fast path's score)
     one = torch.ones(3, s)
-    full = _masked_zncc(torch.tensor(region), one, one, tmpl, torch.ones(3, p * p), 0.3).numpy()
+    full = masked_zncc(torch.tensor(region), one, one, tmpl, torch.ones(3, p * p), 0.3).numpy()
     np.testing.assert_allclose(full[0], _direct(region[0], np.ones((s, s)), tmpl[0].numpy(), np.ones(p * p), 0.3),
                                atol=2e-4)
 

@@ -16,6 +16,10 @@ best score is below `min_score` the network's point is kept. The template is the
 chain that renews its template from its own matches drifts with them (a recent template, renewed from strong
 matches and matched beside the query's, was tried and labelled worse on the audit: docs/results.md §5).
 
+At the frame's edge (`RefineConfig.min_overlap`) a match may lie past it while that share of the template is
+inside, scored over the overlap (model/refine/overlap.py); a chain that loses its point out there moves with its
+clip's median step of sure matches until the point comes back.
+
 Conventions: (x, y) raster pixels of the given frames (pixel i spans [i, i + 1)), queries (t, x, y); the
 same for offline clips (`refine_tracks`) and live streams (`ZnccChain`, one frame at a time). The
 trainer (pseudo-labels), `model.Tracker` and the evaluation adapter all call this module.
@@ -28,6 +32,7 @@ import torch
 import torch.nn.functional as F
 
 from model.refine.config import RefineConfig
+from model.refine.overlap import masked_zncc
 from model.refine.views import to_gray
 
 
@@ -99,42 +104,6 @@ def _bilinear(frames: _Padded, bi: torch.Tensor, pts: torch.Tensor, n: int) -> t
 def _inside(xy: torch.Tensor, hw: torch.Tensor) -> torch.Tensor:
     """[...] bool: (x, y) points [..., 2] inside the real area (h, w) [..., 2]."""
     return ((xy >= 0) & (xy < hw.flip(-1))).all(-1)
-
-
-def _masked_zncc(region: torch.Tensor, ox: torch.Tensor, oy: torch.Tensor, tmpl: torch.Tensor, tmask: torch.Tensor,
-                 min_overlap: float) -> torch.Tensor:
-    """ZNCC of templates tmpl [N, p*p] at every position of regions [N, S, S] over the pixels both inside their
-    frames -> [N, (S - p + 1)²]; -2 where the overlap is below min_overlap of the template. The region's pixels
-    inside are columns ox [N, S] x rows oy [N, S] (0/1), the template's tmask [N, p*p], a rectangle too (a frame's
-    real area is one). Of the six sums per position only the cross term is a correlation (one grouped
-    convolution); the masks being rectangles, the other five are products of small matrices."""
-    n, s, _ = region.shape
-    p = int(round(tmpl.shape[-1] ** 0.5))
-    d = s - p + 1
-    ox, oy = ox.float(), oy.float()
-    inside = oy[:, :, None] * ox[:, None, :]
-    fr = (region - (region * inside).sum((-1, -2), keepdim=True) / inside.sum((-1, -2), keepdim=True).clamp_min(1))
-    fr = fr * inside  # centred on the inside pixels' mean: the float32 sums stay exact
-    m2 = tmask.reshape(n, p, p)
-    my, mx = m2.amax(-1), m2.amax(-2)  # the template's rows and columns inside
-    t = tmpl.reshape(n, p, p) * m2
-    gx, gy = ox.unfold(1, p, 1).transpose(1, 2), oy.unfold(1, p, 1).transpose(1, 2)  # [N, p, D]: inside at k + u
-    cnt = (my[:, :, None] * gy).sum(1)[:, :, None] * (mx[:, :, None] * gx).sum(1)[:, None, :]  # [N, D(y), D(x)]
-    st = gy.transpose(1, 2) @ t @ gx
-    stt = gy.transpose(1, 2) @ (t * tmpl.reshape(n, p, p)) @ gx
-    k = torch.arange(p, device=region.device)
-    e = ((torch.arange(s, device=region.device)[None, :, None] - torch.arange(d, device=region.device)[None, None, :])
-         == k[:, None, None]).float()  # [p, S, D]: row i of the region is template row k at position v
-    by, bx = torch.einsum("nk,kiv->niv", my, e), torch.einsum("nk,kiv->niv", mx, e)  # [N, S, D]
-    si = by.transpose(1, 2) @ fr @ bx
-    sii = by.transpose(1, 2) @ (fr * fr) @ bx
-    sti = F.conv2d(fr[None], t[:, None], groups=n)[0]
-    c = cnt.clamp_min(1)
-    cov = sti - st * si / c
-    vt = (stt - st * st / c).clamp_min(0)
-    vi = (sii - si * si / c).clamp_min(0)
-    score = (cov / (vt.sqrt().clamp_min(1e-3) * vi.sqrt().clamp_min(1e-3 * p))).reshape(n, -1)
-    return torch.where(cnt.reshape(n, -1) >= min_overlap * p * p - 0.5, score.clamp(-1, 1), torch.full_like(score, -2.0))
 
 
 def _grid(n: int, device) -> torch.Tensor:
@@ -239,20 +208,21 @@ class ZnccChain:
         base = torch.stack([base[:, 0].clamp(0.5 - lim, frame.w - 0.5 + lim),
                             base[:, 1].clamp(0.5 - lim, frame.h - 0.5 + lim)], -1)
         region = _pixels(frame, bi, base, self.s_off, reach).reshape(1, n, s, s)
-        num = F.conv2d(region, tmpl.reshape(n, 1, p, p), groups=n)[0].reshape(n, -1)
-        reg = region[0] - region[0].mean((-1, -2), keepdim=True)  # zero-mean: the float32 sums stay exact enough
-        s1, s2 = _box_sums(torch.cat([reg, reg * reg]), self.band).split(n)
-        var = (s2 - s1 * s1 / (p * p)).clamp_min(0).reshape(n, -1)
-        score = num / var.sqrt().clamp_min(1e-3 * p)  # flat windows score ~0
-        if self.cfg.min_overlap is not None:
+        edge = torch.zeros(n, dtype=torch.bool, device=base.device)
+        if self.cfg.min_overlap is not None:  # windows that read past their clip's real area, or templates that did
             edge = ((base - reach < 0) | (base + reach >= hw.flip(-1))).any(-1) | (tmask < 1).any(-1)
-            if bool(edge.any()):  # some window reads past its clip's real area, or a template did
-                e = edge.nonzero()[:, 0]
-                d = torch.arange(-reach, reach + 1, device=base.device, dtype=base.dtype)
-                ox = (base[e, :1] + d >= 0) & (base[e, :1] + d < hw[e, 1:])  # [Ne, S]
-                oy = (base[e, 1:] + d >= 0) & (base[e, 1:] + d < hw[e, :1])
-                score[e] = _masked_zncc(region[0, e], ox, oy, tmpl[e], tmask[e], self.cfg.min_overlap)
+        if bool(edge.any()):
+            score = torch.empty(n, (2 * r + 1) ** 2, device=base.device)
+            e, f = edge.nonzero()[:, 0], (~edge).nonzero()[:, 0]
+            if len(f):
+                score[f] = self._plain(region[0, f], tmpl[f])
+            d = torch.arange(-reach, reach + 1, device=base.device, dtype=base.dtype)
+            ox = (base[e, :1] + d >= 0) & (base[e, :1] + d < hw[e, 1:])  # [Ne, S]
+            oy = (base[e, 1:] + d >= 0) & (base[e, 1:] + d < hw[e, :1])
+            score[e] = masked_zncc(region[0, e], ox, oy, tmpl[e], tmask[e], self.cfg.min_overlap)
         else:
+            score = self._plain(region[0], tmpl)
+        if self.cfg.min_overlap is None:
             lo, hi = base - r, base + r  # the window's first and last positions, (x, y)
             if bool(((lo < 0) | (hi >= hw.flip(-1))).any()):  # some window reaches past its clip's real area
                 d = torch.arange(-r, r + 1, device=base.device, dtype=base.dtype)
@@ -264,6 +234,15 @@ class ZnccChain:
         w = 2 * r + 1
         peak = base + torch.stack([idx % w, idx // w], -1).to(base.dtype) - r
         return best, peak, score, idx
+
+    def _plain(self, region: torch.Tensor, tmpl: torch.Tensor) -> torch.Tensor:
+        """ZNCC of tmpl [N, p*p] (zero-mean, unit-norm) at every position of regions [N, S, S] -> [N, D²]."""
+        n, p = region.shape[0], self.cfg.template
+        num = F.conv2d(region[None], tmpl.reshape(n, 1, p, p), groups=n)[0].reshape(n, -1)
+        reg = region - region.mean((-1, -2), keepdim=True)  # zero-mean: the float32 sums stay exact enough
+        s1, s2 = _box_sums(torch.cat([reg, reg * reg]), self.band).split(n)
+        var = (s2 - s1 * s1 / (p * p)).clamp_min(0).reshape(n, -1)
+        return num / var.sqrt().clamp_min(1e-3 * p)  # flat windows score ~0
 
     def _parabola(self, maps: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
         """Sub-pixel (dx, dy) [N, 2] of the integer peak idx [N] from its 4 neighbours in the maps [N, D]."""

@@ -183,8 +183,7 @@ class ZnccChain:
         m = mask[..., None]
         self.template = torch.where(m, tmpl, self.template)
         hw = self._hw(frame, pts.device)[:, None, None, :]  # [B, 1, 1, 2] (h, w)
-        xy = pts[:, :, None, :] + self.t_off[None, None]
-        inside = ((xy >= 0) & (xy < hw.flip(-1))).all(-1).float()
+        inside = _inside(pts[:, :, None, :] + self.t_off[None, None], hw).float()
         self.tmask = torch.where(m, inside, self.tmask)
         self.last = torch.where(m, pts, self.last)
         self.prev_net = torch.where(m, pts if net is None else net, self.prev_net)

@@ -113,6 +113,14 @@ def runs(videos: Path) -> dict[str, list[str]]:
         "adapt_refine_long": _adapt("ego_all.mcap", *REFINE, steps=4 * STEPS, eval_every=100),
         "adapt_refine_long_s1": _adapt("ego_all.mcap", *REFINE, "trainer.seed=1", "data.seed=1", steps=4 * STEPS,
                                        eval_every=100),
+        # the ablations as long as the refined recipe, to compare at equal steps (session 13; run from a frozen copy
+        # of commit ef6021d, the code adapt_refine_long ran with, where these three lines were added)
+        "no_score_filter_long": _adapt("ego_all.mcap", *REFINE, "pseudo_label.score_filter=false", steps=4 * STEPS,
+                                       eval_every=100),
+        "no_photometric_refine_long": _adapt("ego_all.mcap", *REFINE, "augment=default", steps=4 * STEPS,
+                                             eval_every=100),
+        "no_real_long": ["pretrain", *_adapt("ego_all.mcap", "data.real_ratio=0.0", "model.random_init=false",
+                                             steps=4 * STEPS, eval_every=100)[1:]],
         # today's recipe (no refinement) as long, so the refined recipe's 1000 steps compare at equal steps
         "adapt_long": _adapt("ego_all.mcap", steps=4 * STEPS, eval_every=100),
         # a real ceiling: the oracle's exact labels for 4x the steps (eval every 100 to see where it stops rising)

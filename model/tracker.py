@@ -112,6 +112,9 @@ class Tracker:
 
     @contextlib.contextmanager
     def _eval_mode(self):
+        if not self.model.training:  # the usual case, and an online session's every frame: nothing to switch
+            yield
+            return
         was_training = self.model.training
         self.model.eval()
         try:

@@ -185,3 +185,15 @@ def test_bundled_model_on_real_footage(shared_videos):
     # reference with ego-robust.pt, 0.031 px (new) with ego-long.pt, the default since session 12; over whole
     # clips bench/midstream_bench.py gives medians 0.04-0.07 px and 0.12-0.5 px
     assert np.median(d_new) < 0.1 and np.median(d_old) < 0.3
+
+
+def test_a_model_in_training_mode_tracks_in_eval_mode_and_stays_in_training_mode(runs):
+    tr, base, _ = runs
+    model = tiny()
+    model.train()
+    tr2 = Tracker(model, decode="axis")
+    res = tr2.track(FRAMES, A)
+    assert model.training  # put back as it was
+    assert np.array_equal(res.tracks, base.tracks) and np.array_equal(res.visible, base.visible)
+    steps = run(tr2.session(A))
+    assert model.training and gap(tracks(steps, [0, 1]), base.tracks) <= 1e-5

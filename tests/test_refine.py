@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from model.refine import (RefineConfig, ZnccChain, pad_views, refine_model_tracks, refine_size, refine_tracks,
+from model.refine import (RefineConfig, ZnccChain, pad_views, refine_model_tracks, refine_size, refine_tracks, smooth,
                           refine_view, to_gray)
 
 ZNCC = RefineConfig(kind="zncc")
@@ -109,6 +109,7 @@ def test_online_chain_with_a_query_added_mid_stream_equals_offline():
     all_q = torch.cat([queries, later])
     all_net = torch.cat([net, net[:, :4]], 1)
     offline, off_score = refine_tracks(frames[None], all_net[None], all_q[None], ZNCC)
+    frames = smooth(frames, ZNCC.smooth)  # the chain reads the frames refine_tracks smooths first
     chain = ZnccChain(ZNCC, 1, 16)
     chain.start(frames[:1], queries[None, :, 1:], torch.ones(1, 16, dtype=torch.bool), net=net[None, 0])
     rows = [queries[:, 1:]]

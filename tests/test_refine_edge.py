@@ -88,7 +88,7 @@ def test_a_chain_follows_its_point_out_of_the_frame_and_calls_it_occluded_there(
     # min_overlap=None: the old behaviour, matches stay inside the frame (the sub-pixel fit moves them 1 px at most)
     old, _ = refine_tracks(frames[None], net[None], queries[None], RefineConfig(kind="zncc", min_overlap=None))
     assert truth[..., 0].max() > w + 8 and old[0][..., 0].max() <= w + 1
-    assert (old[0] - truth).norm(dim=-1)[partly].min() > 0.4
+    assert (old[0] - truth).norm(dim=-1)[partly].median() > 1.5  # against < 0.5 everywhere above
 
 
 def test_a_point_outside_the_frame_is_occluded_whatever_its_match():

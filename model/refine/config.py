@@ -16,6 +16,9 @@ class RefineConfig:
     template: int = 21  # template side, pixels at `size` (odd)
     radius: int = 10  # search radius around each centre, pixels at `size`
     min_score: float = 0.5  # best ZNCC below this: the network's point is kept
+    # the Gaussian sigma (px at `size`) the frames are smoothed by before matching; 0: none. Under sensor noise a
+    # true match scores far higher on smoothed frames (noise set +3.7 AJ, clean -0.1: docs/results.md §5.10)
+    smooth: float = 0.6
     lk_iters: int = 1  # Gauss-Newton steps of the final sub-pixel fit (0: the parabola alone)
     # a match may lie past the frame's edge while this share of the template lies inside (scored on the overlap),
     # so a chain follows its point out of the frame; there the point is occluded. None: matches stay inside
@@ -33,6 +36,8 @@ class RefineConfig:
             raise ValueError(f"refine.kind must be one of {', '.join(KINDS)}, got {self.kind!r}")
         if self.template < 3 or self.template % 2 == 0:
             raise ValueError(f"refine.template must be odd and >= 3, got {self.template}")
+        if not 0.0 <= self.smooth <= 8.0:
+            raise ValueError(f"refine.smooth must lie in [0, 8] (a Gaussian sigma in px; 0: none), got {self.smooth}")
         if self.radius < 1:
             raise ValueError(f"refine.radius must be >= 1, got {self.radius}")
         if self.size < 16:

@@ -8,7 +8,7 @@ import torch
 
 from model.refine.choice import choose_lk
 from model.refine.config import RefineConfig
-from model.refine.views import refine_size, refine_view
+from model.refine.views import refine_size, refine_view, smooth
 from model.refine.zncc import ZnccChain, refine_tracks
 
 
@@ -35,7 +35,7 @@ class Refiner:
         q = torch.cat([q[:, :1], q[:, 1:] * s], -1)
         out, score = refine_tracks(gray[None], xy[None], q[None], self.cfg)
         if self.cfg.candidates == "lk":
-            out, score, _ = choose_lk(gray[None], out, score, q[None], self.cfg.template)
+            out, score, _ = choose_lk(smooth(gray, self.cfg.smooth)[None], out, score, q[None], self.cfg.template)
         return (out[0] / s).transpose(0, 1).cpu().numpy(), score[0].transpose(0, 1).cpu().numpy()
 
     def session(self) -> "OnlineRefiner":
@@ -72,7 +72,7 @@ class OnlineRefiner:
         """Frame t (RGB [H, W, 3]) and the network's points xy [Q, 2] of the tracks ids [Q] -> (xy, score)."""
         s = self.refiner._scale(frame.shape[:2])
         dev = self.refiner.device
-        gray = torch.from_numpy(refine_view(frame[None], self.cfg.size)).float().to(dev)
+        gray = smooth(torch.from_numpy(refine_view(frame[None], self.cfg.size)).to(dev), self.cfg.smooth)
         if self.chain is None:
             self.chain = ZnccChain(self.cfg, 1, 0, dev)
         net = torch.as_tensor(xy, dtype=torch.float32, device=dev) * s

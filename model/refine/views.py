@@ -1,10 +1,14 @@
 """The frames the refinement matches on: the clean clip at `RefineConfig.size` on the long side (never above
-the source), gray, and batches of clips of different sizes padded to one."""
+the source), gray, smoothed a little (`RefineConfig.smooth`), and batches of clips of different sizes padded to
+one."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 
 def refine_size(src_hw: tuple[int, int], size: int) -> tuple[int, int]:
@@ -48,3 +52,22 @@ def to_gray(frames) -> torch.Tensor:
     if x.shape[-1] == 3:
         x = x[..., 0] * 0.299 + x[..., 1] * 0.587 + x[..., 2] * 0.114
     return x
+
+
+def smooth(gray: torch.Tensor, sigma: float) -> torch.Tensor:
+    """float gray frames [..., H, W] blurred by a Gaussian of `sigma` px (separable, 3 sigma each side, edge pixels
+    repeated, so a clip padded by `pad_views` smooths as it does alone); sigma 0: unchanged. Sensor noise is
+    independent from pixel to pixel and the scene is not: a little smoothing lifts the match of the true patch under
+    noise far more than it flattens the texture (docs/results.md §5.10)."""
+    g = gray.float()
+    if sigma <= 0:
+        return g
+    r = max(1, math.ceil(3 * sigma))
+    x = torch.arange(-r, r + 1, dtype=torch.float32, device=g.device)
+    k = torch.exp(-x * x / (2 * sigma * sigma))
+    k = k / k.sum()
+    h, w = g.shape[-2:]
+    y = g.reshape(-1, 1, h, w)
+    y = F.conv2d(F.pad(y, (r, r, 0, 0), mode="replicate"), k.view(1, 1, 1, -1))
+    y = F.conv2d(F.pad(y, (0, 0, r, r), mode="replicate"), k.view(1, 1, -1, 1))
+    return y.reshape(g.shape)

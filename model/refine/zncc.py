@@ -20,6 +20,9 @@ At the frame's edge (`RefineConfig.min_overlap`) a match may lie past it while t
 inside, scored over the overlap (model/refine/overlap.py); a chain that loses its point out there moves with its
 clip's median step of sure matches until the point comes back.
 
+The frames are smoothed a little first (`RefineConfig.smooth`, a Gaussian of 0.6 px): sensor noise differs from
+pixel to pixel and the scene does not, so under noise the true patch matches far better on smoothed frames.
+
 Conventions: (x, y) raster pixels of the given frames (pixel i spans [i, i + 1)), queries (t, x, y); the
 same for offline clips (`refine_tracks`) and live streams (`ZnccChain`, one frame at a time). The
 trainer (pseudo-labels), `model.Tracker` and the evaluation adapter all call this module.
@@ -33,7 +36,7 @@ import torch.nn.functional as F
 
 from model.refine.config import RefineConfig
 from model.refine.overlap import masked_zncc
-from model.refine.views import to_gray
+from model.refine.views import smooth, to_gray
 
 
 def _sample(frames: torch.Tensor, pts: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
@@ -362,8 +365,9 @@ def refine_tracks(frames: torch.Tensor, tracks: torch.Tensor, queries: torch.Ten
     [B, Q, 3] (t, x, y), all in pixels of the frames -> (tracks [B, T, Q, 2], score [B, T, Q]).
 
     Forwards from each query frame and backwards before it; at the query frame the query point itself,
-    score 1. valid_hw [B, 2]: the real (h, w) of each clip where a batch pads frames to one size."""
+    score 1. The frames are smoothed by `cfg.smooth` here (`views.smooth`). valid_hw [B, 2]: the real (h, w) of each clip where a batch pads frames to one size."""
     gray = to_gray(frames) if frames.shape[-1] == 3 and frames.dim() == 5 else frames.float()
+    gray = smooth(gray, cfg.smooth)
     b, t = gray.shape[:2]
     q = tracks.shape[2]
     dev = tracks.device

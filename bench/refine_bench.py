@@ -6,7 +6,7 @@
   the forward-backward check (`pseudo_label.fb_max=4`), beside.
 - feed: a real batch made with and without the clean frames at 256 (the data side's time and the bytes added).
 - track: `Tracker` online per frame, 64 points on a 368x480 video, with and without `refine="zncc"`, and with
-  the refinement whose matches stay inside the frame (`min_overlap=None`).
+  the refinement whose matches stay inside the frame (`min_overlap=None`) and with unsmoothed frames (`smooth=0`).
 - command: the whole `bootstap track` (decode, track, write its four outputs) per frame, with and without --refine.
 
 Variants alternate within each measure, so the machine's drift hits them alike; ratios come from one run.
@@ -138,9 +138,11 @@ def bench_track(video: Path, reps: int) -> dict:
     q = np.stack([np.zeros(64), gx.ravel(), gy.ravel()], 1).astype(np.float32)
     from model.refine import RefineConfig
 
-    # zncc-inside: the refinement whose matches stay inside the frame (min_overlap=None, before session 12)
+    # zncc-inside: the refinement whose matches stay inside the frame (min_overlap=None, before session 12);
+    # zncc-unsmoothed: frames not smoothed before matching (smooth=0, before session 13)
     trackers = {"none": Tracker(model), "zncc": Tracker(model, refine="zncc"),
-                "zncc-inside": Tracker(model, refine=RefineConfig(kind="zncc", min_overlap=None))}
+                "zncc-inside": Tracker(model, refine=RefineConfig(kind="zncc", min_overlap=None)),
+                "zncc-unsmoothed": Tracker(model, refine=RefineConfig(kind="zncc", smooth=0.0))}
     times = {r: [] for r in trackers}
     for i in range(reps + 1):
         for r, tr in (trackers.items() if i % 2 else reversed(trackers.items())):  # ABBA: no order bias
@@ -150,7 +152,8 @@ def bench_track(video: Path, reps: int) -> dict:
                 times[r].append((time.perf_counter() - t0) / len(frames))
     med = {r: statistics.median(v) for r, v in times.items()}
     return {"ms_per_frame": {r: 1000 * v for r, v in med.items()}, "ratio": med["zncc"] / med["none"],
-            "ratio_inside": med["zncc-inside"] / med["none"], "frames": len(frames), "size_hw": [h, w], "points": 64}
+            "ratio_inside": med["zncc-inside"] / med["none"], "ratio_unsmoothed": med["zncc-unsmoothed"] / med["none"],
+            "frames": len(frames), "size_hw": [h, w], "points": 64}
 
 
 def bench_command(video: Path, reps: int) -> dict:

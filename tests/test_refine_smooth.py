@@ -27,7 +27,7 @@ def test_a_padded_clip_smooths_as_it_does_alone():
     frames, hw = pad_views([a, b])
     both = smooth(frames, 0.6)
     alone = smooth(torch.from_numpy(b), 0.6)
-    assert torch.allclose(both[1, :, :22, :31], alone, atol=1e-4)
+    assert torch.equal(both[1, :, :22, :31], alone)  # the same to the bit: every pixel sums its slices alike
 
 
 def _noisy_clip(seed, t=12, h=96, w=128, noise=10.0, contrast=12.0):

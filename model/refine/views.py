@@ -63,11 +63,16 @@ def smooth(gray: torch.Tensor, sigma: float) -> torch.Tensor:
     if sigma <= 0:
         return g
     r = max(1, math.ceil(3 * sigma))
-    x = torch.arange(-r, r + 1, dtype=torch.float32, device=g.device)
+    x = torch.arange(-r, r + 1, dtype=torch.float64)
     k = torch.exp(-x * x / (2 * sigma * sigma))
-    k = k / k.sum()
+    k = (k / k.sum()).tolist()
     h, w = g.shape[-2:]
-    y = g.reshape(-1, 1, h, w)
-    y = F.conv2d(F.pad(y, (r, r, 0, 0), mode="replicate"), k.view(1, 1, 1, -1))
-    y = F.conv2d(F.pad(y, (0, 0, r, r), mode="replicate"), k.view(1, 1, -1, 1))
-    return y.reshape(g.shape)
+    pad = F.pad(g.reshape(-1, 1, h, w), (r, r, r, r), mode="replicate")[:, 0]  # [N, H + 2r, W + 2r]
+    # the kernel is symmetric: shifted slices, summed in pairs (a small convolution is slower on the CPU)
+    rows = pad[..., r:r + w] * k[r]
+    for i in range(r):
+        rows.add_(pad[..., i:i + w] + pad[..., 2 * r - i:2 * r - i + w], alpha=k[i])
+    out = rows[:, r:r + h] * k[r]
+    for i in range(r):
+        out.add_(rows[:, i:i + h] + rows[:, 2 * r - i:2 * r - i + h], alpha=k[i])
+    return out.reshape(g.shape)

@@ -2,8 +2,8 @@
 
 - train: whole training steps of `experiment=finetune_ego augment=camera` (the bundled size: 64², width 128,
   2 real + 2 synthetic clips of 16 frames, 32 queries) with `pseudo_label.refine.kind=zncc`, and inside them
-  the time spent in the refinement (`refine_tracks`, timed where it runs); the same steps without it, and with
-  the forward-backward check (`pseudo_label.fb_max=4`), beside.
+  the time spent in the refinement (`refine_tracks`, timed where it runs); the same steps without it, with
+  the forward-backward check (`pseudo_label.fb_max=4`) and with the learned verifier (`pseudo_label.verifier`) beside.
 - feed: a real batch made with and without the clean frames at 256 (the data side's time and the bytes added).
 - track: `Tracker` online per frame, 64 points on a 368x480 video, with and without `refine="zncc"`, and with
   the refinement whose matches stay inside the frame (`min_overlap=None`) and with unsmoothed frames (`smooth=0`).
@@ -53,7 +53,8 @@ def write_video(path: Path, t: int, h: int, w: int, seed: int = 0) -> None:
             c.mux(p)
 
 
-VARIANTS = {"none": ("none",), "zncc": ("zncc",), "zncc+fb": ("zncc", "pseudo_label.fb_max=4")}
+VARIANTS = {"none": ("none",), "zncc": ("zncc",), "zncc+fb": ("zncc", "pseudo_label.fb_max=4"),
+            "zncc+verifier": ("zncc", "pseudo_label.verifier=bundled")}
 
 
 def compose(video: Path, refine: str, *extra: str):

@@ -9,6 +9,7 @@ raster (x, y, 1) to student-view raster (x, y, 1). Distances and thresholds are 
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Callable
 
 import torch
@@ -17,7 +18,8 @@ from augment.affine import inside_view, warp_points
 from bootstap.train.losses import Targets
 from model.frames import from_model_range
 from model.heads import tracker_certainty
-from model.refine import RefineConfig, forward_backward, refine_model_tracks
+from model.refine import RefineConfig, forward_backward, refine_model_tracks, smooth
+from model.refine.verifier import Verifier, features as verifier_features
 
 TeacherFn = Callable[[torch.Tensor, torch.Tensor], tuple]  # (video, queries) -> (tracks, logits, vis, ...)
 
@@ -44,6 +46,11 @@ class PseudoLabelConfig:
     # chain run back from the track's last trusted label passes within fb_max px (at refine.size) of it, there
     # and at the query frame; a label's confidence is its score minus that distance / fb_max. 0 = no check
     fb_max: float = 0.0
+    # the learned verifier of refined labels (model.refine.verifier; docs/results.md §5.11): "" = none, "bundled"
+    # or a file `Verifier.save` wrote. A frame's label counts when P(within 2 px) >= verifier_min, and that
+    # probability is the label's confidence
+    verifier: str = ""
+    verifier_min: float = 0.5
 
     def __post_init__(self) -> None:
         if isinstance(self.refine, dict):
@@ -60,6 +67,11 @@ class PseudoLabelConfig:
             raise ValueError("pseudo_label.cycle_threshold and certainty_radius must be > 0")
         if self.fb_max < 0:
             raise ValueError(f"pseudo_label.fb_max must be >= 0 px (0 = no forward-backward check), got {self.fb_max}")
+        if not 0.0 <= self.verifier_min <= 1.0:
+            raise ValueError(f"pseudo_label.verifier_min must lie in [0, 1] (a probability), got {self.verifier_min}")
+        if self.verifier and not self.refine.enabled:
+            raise ValueError(f"pseudo_label.verifier={self.verifier!r} judges refined labels: it needs "
+                             "pseudo_label.refine.kind=zncc")
         for name in ("frame_min_score", "track_min_score"):
             if not -1.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"pseudo_label.{name} must lie in [-1, 1] (a ZNCC score), got {getattr(self, name)}")
@@ -118,6 +130,24 @@ def _fb_distance(frames, hw, tracks, queries, trusted, size, refine: RefineConfi
     return torch.maximum(fb, fb.gather(1, tq[:, None]))
 
 
+@functools.lru_cache(maxsize=4)
+def _load_verifier(path: str) -> Verifier:
+    return Verifier.load(path)
+
+
+def _verify(cfg: PseudoLabelConfig, frames, hw, raw, refined, score, p_visible, queries, size) -> torch.Tensor:
+    """P(the refined label lies within 2 px) [B, T, Q] by the verifier of `cfg.verifier`, from the candidates on the
+    refinement's frames [B, T, H, W] (each clip's real size hw [B, 2]); tracks (y, x) and queries (t, y, x) in
+    teacher model pixels of size (h, w)."""
+    dev = raw.device
+    scale = torch.stack([hw[:, 1] / size[1], hw[:, 0] / size[0]], -1).to(dev, torch.float32)[:, None, None]
+    gray = smooth(frames.to(dev).float(), cfg.refine.smooth)
+    q = torch.cat([queries[..., :1].float(), queries[..., 1:].float().flip(-1) * scale[:, 0]], -1)
+    feat = verifier_features(gray, q, raw.flip(-1) * scale, refined.flip(-1) * scale, score, p_visible, hw.to(dev),
+                             cfg.refine.template)
+    return _load_verifier(cfg.verifier)(feat)[..., 1].to(dev)
+
+
 def warp_yx(yx: torch.Tensor, matrices: torch.Tensor) -> torch.Tensor:
     """(y, x) [B, T, Q, 2] through per-frame (x, y) matrices [B, T, 3, 3] -> (y, x) (`augment.warp_points`)."""
     return warp_points(yx.flip(-1), matrices[:, :, None]).flip(-1)
@@ -129,6 +159,7 @@ class TeacherView:
     confident: torch.Tensor  # bool [B, T, Q]: confidently visible
     ignore: torch.Tensor  # bool [B, T, Q]: too uncertain to supervise visibility
     known: torch.Tensor  # bool [B, T, Q]: the teacher has made a prediction here
+    p_visible: torch.Tensor | None = None  # [B, T, Q] the teacher's sigmoid(visibility logit)
 
 
 def _confidence(tracks, logits, vis, cfg: PseudoLabelConfig, bin_size, bins_y: int | None = None):
@@ -156,6 +187,7 @@ def run_teacher(teacher: TeacherFn, video: torch.Tensor, queries: torch.Tensor, 
     t = video.shape[1]
     tracks, logits, vis = teacher(video, queries)[:3]
     conf, ignore = _confidence(tracks, logits, vis, cfg, bin_size, bins_y)
+    p_vis = torch.sigmoid(vis.float())[..., 0]
     frames = torch.arange(t, device=video.device)[None, :, None]
     known = (frames >= queries[..., 0].round().long()[:, None, :]).expand_as(conf).clone()
     if cfg.reverse_teacher:
@@ -166,8 +198,9 @@ def run_teacher(teacher: TeacherFn, video: torch.Tensor, queries: torch.Tensor, 
         tracks = torch.where(before[..., None], r_tracks.flip(1), tracks)
         conf = torch.where(before, r_conf.flip(1), conf)
         ignore = torch.where(before, r_ignore.flip(1), ignore)
+        p_vis = torch.where(before, torch.sigmoid(r_vis.float())[..., 0].flip(1), p_vis)
         known = torch.ones_like(known)
-    return TeacherView(tracks.float(), conf, ignore, known)
+    return TeacherView(tracks.float(), conf, ignore, known, p_vis)
 
 
 def _pick_student_frames(cand: torch.Tensor, tq: torch.Tensor, p_same: float, gen: torch.Generator) -> torch.Tensor:
@@ -187,7 +220,8 @@ class PseudoLabels:
     track_weight: torch.Tensor  # [B, Q]: 0 = dropped track
     stats: dict[str, float]
     raw_yx: torch.Tensor | None = None  # [B, T, Q, 2] the network's labels before refinement (student px)
-    score: torch.Tensor | None = None  # [B, T, Q] a label's confidence: its match score (ZNCC), less FB / fb_max
+    score: torch.Tensor | None = None  # [B, T, Q] a label's confidence: its match score (ZNCC), less FB / fb_max;
+    # with pseudo_label.verifier the verifier's P(within 2 px)
 
 
 @torch.no_grad()
@@ -212,8 +246,9 @@ def make_pseudo_labels(teacher: TeacherFn, teacher_video: torch.Tensor, matrices
         if refine_frames is None or refine_hw is None:
             raise ValueError("pseudo_label.refine.kind=zncc needs the full-resolution frames of the real stream "
                              "(RealBatch.refine_frames); they are fed when the trainer's feed is built with it")
-        raw_s = warp_yx(tv.tracks, matrices)
+        raw_s, raw_tracks = warp_yx(tv.tracks, matrices), tv.tracks
         refined, score = refine_model_tracks(refine_frames, refine_hw, tv.tracks, q_teacher, (h, w), cfg.refine)
+        chain_score = score
         moved = ((refined - tv.tracks) / refined.new_tensor(bin_size)).norm(dim=-1)
         # a refined point past the frame's edge (refine.min_overlap) is out of the clip: an occluded label
         tv = dataclasses.replace(tv, tracks=refined, confident=tv.confident & inside_view(refined.flip(-1), (h, w)))
@@ -228,11 +263,19 @@ def make_pseudo_labels(teacher: TeacherFn, teacher_video: torch.Tensor, matrices
             if cfg.score_filter:
                 good = good & (fb <= cfg.fb_max)
             refine_stats["refine_fb_px"] = (fb * labels).sum().item() / max(labels.sum().item(), 1)
+        if cfg.verifier:
+            p_ref = _verify(cfg, refine_frames, refine_hw, raw_tracks, refined, chain_score, tv.p_visible, q_teacher,
+                            (h, w))
+            if cfg.score_filter:
+                good = good & (p_ref >= cfg.verifier_min)
+            refine_stats["verifier_p"] = (p_ref * labels).sum().item() / max(labels.sum().item(), 1)
         refine_stats |= {"refine_score": (score * labels).sum().item() / max(labels.sum().item(), 1),
                         "refine_moved_bins": (moved * labels).sum().item() / max(labels.sum().item(), 1),
                         "refine_good_rate": (good & labels).sum().item() / max(labels.sum().item(), 1)}
-        if cfg.fb_max > 0:
-            score = score - fb / cfg.fb_max  # the label's confidence
+        if cfg.verifier:
+            score = p_ref  # the label's confidence
+        elif cfg.fb_max > 0:
+            score = score - fb / cfg.fb_max
     yx_s = warp_yx(tv.tracks, matrices)
     inside = inside_view(yx_s.flip(-1), student_size, margin=cfg.margin)  # the one border rule; NaN is outside
     valid = torch.ones(b, t, dtype=torch.bool, device=dev) if frame_valid is None else frame_valid.to(dev).bool()

@@ -127,6 +127,8 @@ def test_verifier_settings_are_checked():
 
     with pytest.raises(ValueError, match=r"pseudo_label.verifier_min must lie in \[0, 1\]"):
         PseudoLabelConfig(refine=RefineConfig(kind="zncc"), verifier="bundled", verifier_min=1.5)
+    with pytest.raises(ValueError, match="pseudo_label.verifier: /no/such/verifier.pt is not a file"):
+        PseudoLabelConfig(refine=RefineConfig(kind="zncc"), verifier="/no/such/verifier.pt")
     with pytest.raises(ValueError, match="pseudo_label.verifier='bundled' judges refined labels: it needs "
                                          "pseudo_label.refine.kind=zncc"):
         PseudoLabelConfig(verifier="bundled")

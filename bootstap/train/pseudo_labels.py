@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import os
 from typing import Callable
 
 import torch
@@ -69,6 +70,9 @@ class PseudoLabelConfig:
             raise ValueError(f"pseudo_label.fb_max must be >= 0 px (0 = no forward-backward check), got {self.fb_max}")
         if not 0.0 <= self.verifier_min <= 1.0:
             raise ValueError(f"pseudo_label.verifier_min must lie in [0, 1] (a probability), got {self.verifier_min}")
+        if self.verifier not in ("", "bundled") and not os.path.isfile(self.verifier):
+            raise ValueError(f"pseudo_label.verifier: {self.verifier} is not a file (a verifier `Verifier.save` "
+                             "wrote, or 'bundled')")
         if self.verifier and not self.refine.enabled:
             raise ValueError(f"pseudo_label.verifier={self.verifier!r} judges refined labels: it needs "
                              "pseudo_label.refine.kind=zncc")

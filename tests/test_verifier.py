@@ -118,7 +118,8 @@ def test_the_shipped_verifier_drops_a_drifted_track_and_keeps_exact_ones():
     assert not on[5:, 0].any()  # 6 px and more off the truth: dropped
     assert on[1:, 1:].all()  # the exact tracks keep every frame
     p = res["bundled"].score[0]
-    assert (p[1:, 1:] > 0.5).all() and (p[5:, 0] < 0.5).all()  # the label's confidence is P(within 2 px)
+    cut = base.verifier_min
+    assert (p[1:, 1:] > cut).all() and (p[5:, 0] < cut).all()  # the label's confidence is P(within 2 px)
     assert 0 < res["bundled"].stats["verifier_p"] < 1
 
 

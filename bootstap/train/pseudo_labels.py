@@ -51,7 +51,7 @@ class PseudoLabelConfig:
     # or a file `Verifier.save` wrote. A frame's label counts when P(within 2 px) >= verifier_min, and that
     # probability is the label's confidence
     verifier: str = ""
-    verifier_min: float = 0.5
+    verifier_min: float = 0.3  # the best kept / dropped ratio on the audit (docs/results.md §5.11: 0.1-0.9)
 
     def __post_init__(self) -> None:
         if isinstance(self.refine, dict):

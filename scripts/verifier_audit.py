@@ -35,16 +35,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-
-def compose(overrides: list[str]):
-    from hydra import compose as hydra_compose, initialize_config_dir
-    from omegaconf import OmegaConf
-
-    from bootstap.train.train_config import register
-
-    register()
-    with initialize_config_dir(version_base="1.3", config_dir=str(REPO / "conf")):
-        return OmegaConf.to_object(hydra_compose("train", ["experiment=finetune_ego", "augment=camera", *overrides]))
+from refine_audit import compose  # noqa: E402  (the same recipe, experiment=finetune_ego augment=camera)
 
 
 def collect(clips, model, cfg, seed: int) -> dict[str, np.ndarray]:

@@ -20,6 +20,7 @@ from bootstap.train.losses import Targets
 from model.frames import from_model_range
 from model.heads import tracker_certainty
 from model.refine import RefineConfig, forward_backward, refine_model_tracks, smooth
+from model.refine.tracking import _frame_xy as frame_xy
 from model.refine.verifier import Verifier, features as verifier_features
 
 TeacherFn = Callable[[torch.Tensor, torch.Tensor], tuple]  # (video, queries) -> (tracks, logits, vis, ...)
@@ -144,11 +145,11 @@ def _verify(cfg: PseudoLabelConfig, frames, hw, raw, refined, score, p_visible, 
     refinement's frames [B, T, H, W] (each clip's real size hw [B, 2]); tracks (y, x) and queries (t, y, x) in
     teacher model pixels of size (h, w)."""
     dev = raw.device
-    scale = torch.stack([hw[:, 1] / size[1], hw[:, 0] / size[0]], -1).to(dev, torch.float32)[:, None, None]
+    scale, raw_xy = frame_xy(hw, raw, size)
+    _, ref_xy = frame_xy(hw, refined, size)
     gray = smooth(frames.to(dev).float(), cfg.refine.smooth)
-    q = torch.cat([queries[..., :1].float(), queries[..., 1:].float().flip(-1) * scale[:, 0]], -1)
-    feat = verifier_features(gray, q, raw.flip(-1) * scale, refined.flip(-1) * scale, score, p_visible, hw.to(dev),
-                             cfg.refine.template)
+    q = torch.cat([queries[..., :1].float(), queries[..., 1:].float().flip(-1) * scale[:, None]], -1)
+    feat = verifier_features(gray, q, raw_xy, ref_xy, score, p_visible, hw.to(dev), cfg.refine.template)
     return _load_verifier(cfg.verifier)(feat)[..., 1].to(dev)
 
 

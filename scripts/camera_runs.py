@@ -121,6 +121,10 @@ def runs(videos: Path) -> dict[str, list[str]]:
                                              eval_every=100),
         "no_real_long": ["pretrain", *_adapt("ego_all.mcap", "data.real_ratio=0.0", "model.random_init=false",
                                              steps=4 * STEPS, eval_every=100)[1:]],
+        # issue 29, session 14: the refined recipe as today's code runs it (frames smoothed before matching,
+        # RefineConfig.smooth) with the learned verifier as the keep rule and the label's confidence
+        "adapt_verifier_long": _adapt("ego_all.mcap", *REFINE, "pseudo_label.verifier=bundled", steps=4 * STEPS,
+                                      eval_every=100),
         # today's recipe (no refinement) as long, so the refined recipe's 1000 steps compare at equal steps
         "adapt_long": _adapt("ego_all.mcap", steps=4 * STEPS, eval_every=100),
         # a real ceiling: the oracle's exact labels for 4x the steps (eval every 100 to see where it stops rising)

@@ -125,6 +125,8 @@ def runs(videos: Path) -> dict[str, list[str]]:
         # RefineConfig.smooth) with the learned verifier as the keep rule and the label's confidence
         "adapt_verifier_long": _adapt("ego_all.mcap", *REFINE, "pseudo_label.verifier=bundled", steps=4 * STEPS,
                                       eval_every=100),
+        "adapt_verifier_long_s1": _adapt("ego_all.mcap", *REFINE, "pseudo_label.verifier=bundled", "trainer.seed=1",
+                                         "data.seed=1", steps=4 * STEPS, eval_every=100),
         # today's recipe (no refinement) as long, so the refined recipe's 1000 steps compare at equal steps
         "adapt_long": _adapt("ego_all.mcap", steps=4 * STEPS, eval_every=100),
         # a real ceiling: the oracle's exact labels for 4x the steps (eval every 100 to see where it stops rising)

@@ -50,12 +50,20 @@ def train_flops(c: dict[str, int], t: int, per_layer: bool, checkpointing: bool)
 
 # ------------------------------------------------------------------------------------------- machine
 def machine_info() -> dict:
-    cpu = "unknown"
+    cpu, cpu_id, isa = "unknown", None, None
     with contextlib.suppress(OSError):
-        m = re.search(r"model name\s*:\s*(.*)", Path("/proc/cpuinfo").read_text())
+        info = Path("/proc/cpuinfo").read_text()
+        m = re.search(r"model name\s*:\s*(.*)", info)
         cpu = m.group(1).strip() if m else cpu
+        # one brand name covers several generations ("AMD EPYC"): family / model / stepping tell them apart
+        ids = [re.search(rf"^{k}\s*:\s*(\S+)", info, re.M) for k in ("cpu family", "model", "stepping")]
+        cpu_id = "/".join(i.group(1) for i in ids) if all(ids) else None
+        flags = re.search(r"^flags\s*:\s*(.*)$", info, re.M)
+        have = set(flags.group(1).split()) if flags else set()
+        isa = [f for f in ("avx2", "avx512f", "avx512_bf16", "amx_bf16") if f in have]
     load = os.getloadavg() if hasattr(os, "getloadavg") else None
-    return {"nproc": os.cpu_count(), "cpu": cpu, "torch": torch.__version__, "python": platform.python_version(),
+    return {"nproc": os.cpu_count(), "cpu": cpu, "cpu_family_model_stepping": cpu_id, "isa": isa,
+            "torch": torch.__version__, "python": platform.python_version(),
             "threads": torch.get_num_threads(), "mkldnn": torch.backends.mkldnn.is_available(),
             "loadavg_at_start": load, "date": time.strftime("%Y-%m-%d %H:%M:%S %Z")}
 

@@ -37,6 +37,16 @@ def _target_overrides() -> list[str]:
     return out
 
 
+def _robust_overrides() -> list[str]:
+    """data.syn_nuisance = the robust model's pretraining conditions (conf/experiment/pretrain_robust.yaml): the
+    synthetic stream of an adaptation from the default model is the domain it was pretrained on."""
+    from omegaconf import OmegaConf
+
+    n = OmegaConf.to_container(OmegaConf.load(REPO / "conf" / "experiment" / "pretrain_robust.yaml").data.syn_nuisance)
+    out = [f"data.syn_nuisance.{k}={_yaml(v)}" for k, v in n.items() if k != "drift"]
+    return out + [f"data.syn_nuisance.drift.{k}={_yaml(v)}" for k, v in n.get("drift", {}).items()]
+
+
 def _yaml(v) -> str:
     if isinstance(v, (tuple, list)):
         return "[" + ",".join(str(x) for x in v) + "]"
@@ -127,6 +137,15 @@ def runs(videos: Path) -> dict[str, list[str]]:
                                       eval_every=100),
         "adapt_verifier_long_s1": _adapt("ego_all.mcap", *REFINE, "pseudo_label.verifier=bundled", "trainer.seed=1",
                                          "data.seed=1", steps=4 * STEPS, eval_every=100),
+        # issue 29 (session 14): the default model (ego-long) adapted by the fixed recipe on the target log, its
+        # synthetic stream its own pretraining domain (real textures, the robust model's nuisances): does the
+        # refined teacher make the users' default better? 250 steps
+        "adapt_default": ["train", "experiment=finetune_ego", "model.checkpoint=bundled:ego-long", "augment=camera",
+                          f"data.real=[{OUT / 'logs' / 'ego_all.mcap'}]",
+                          f"data.audit=[{OUT / 'logs' / 'ego_all.mcap'}.truth.npz]", f"trainer.steps={STEPS}",
+                          "eval.every=50", f"eval.labeled={OUT / 'sets' / 'all.pkl'}", "eval.num_videos=6",
+                          "data.synthetic=realtex", f"data.texture_videos={tex}", *_robust_overrides(), *REFINE,
+                          "pseudo_label.verifier=bundled"],
         # today's recipe (no refinement) as long, so the refined recipe's 1000 steps compare at equal steps
         "adapt_long": _adapt("ego_all.mcap", steps=4 * STEPS, eval_every=100),
         # a real ceiling: the oracle's exact labels for 4x the steps (eval every 100 to see where it stops rising)

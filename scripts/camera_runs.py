@@ -137,6 +137,9 @@ def runs(videos: Path) -> dict[str, list[str]]:
                                       eval_every=100),
         "adapt_verifier_long_s1": _adapt("ego_all.mcap", *REFINE, "pseudo_label.verifier=bundled", "trainer.seed=1",
                                          "data.seed=1", steps=4 * STEPS, eval_every=100),
+        # its ablation on the same code: no keep rule at all (neither the verifier nor the score filter)
+        "no_filter_long": _adapt("ego_all.mcap", *REFINE, "pseudo_label.score_filter=false", steps=4 * STEPS,
+                                 eval_every=100),
         # issue 29 (session 14): the default model (ego-long) adapted by the fixed recipe on the target log, its
         # synthetic stream its own pretraining domain (real textures, the robust model's nuisances): does the
         # refined teacher make the users' default better? 250 steps

@@ -29,12 +29,15 @@ SETS = {  # name: make_real_texture_set.py arguments
 STEPS = 250
 
 
+def _nuisance_overrides(n: dict) -> list[str]:
+    """data.syn_nuisance = the conditions n (NuisanceConfig's fields, drift nested), as command-line overrides."""
+    out = [f"data.syn_nuisance.{k}={_yaml(v)}" for k, v in n.items() if k != "drift"]
+    return out + [f"data.syn_nuisance.drift.{k}={_yaml(v)}" for k, v in n.get("drift", {}).items()]
+
+
 def _target_overrides() -> list[str]:
     """data.syn_nuisance = the target domain's conditions (the oracle's labeled clips)."""
-    n = NUISANCES["all"]
-    out = [f"data.syn_nuisance.{k}={_yaml(v)}" for k, v in dataclasses.asdict(n).items() if k != "drift"]
-    out += [f"data.syn_nuisance.drift.{k}={_yaml(v)}" for k, v in dataclasses.asdict(n.drift).items()]
-    return out
+    return _nuisance_overrides(dataclasses.asdict(NUISANCES["all"]))
 
 
 def _robust_overrides() -> list[str]:
@@ -42,9 +45,8 @@ def _robust_overrides() -> list[str]:
     synthetic stream of an adaptation from the default model is the domain it was pretrained on."""
     from omegaconf import OmegaConf
 
-    n = OmegaConf.to_container(OmegaConf.load(REPO / "conf" / "experiment" / "pretrain_robust.yaml").data.syn_nuisance)
-    out = [f"data.syn_nuisance.{k}={_yaml(v)}" for k, v in n.items() if k != "drift"]
-    return out + [f"data.syn_nuisance.drift.{k}={_yaml(v)}" for k, v in n.get("drift", {}).items()]
+    conf = OmegaConf.load(REPO / "conf" / "experiment" / "pretrain_robust.yaml")
+    return _nuisance_overrides(OmegaConf.to_container(conf.data.syn_nuisance))
 
 
 def _yaml(v) -> str:
@@ -53,9 +55,10 @@ def _yaml(v) -> str:
     return str(v).lower() if isinstance(v, bool) else str(v)
 
 
-def _adapt(log: str, *extra: str, steps: int = STEPS, eval_every: int = 50) -> list[str]:
+def _adapt(log: str, *extra: str, steps: int = STEPS, eval_every: int = 50,
+           checkpoint: str = "bundled:ego-small") -> list[str]:
     logs = OUT / "logs"
-    return ["train", "experiment=finetune_ego", "model.checkpoint=bundled:ego-small", "augment=camera",
+    return ["train", "experiment=finetune_ego", f"model.checkpoint={checkpoint}", "augment=camera",
             f"data.real=[{logs / log}]", f"data.audit=[{logs / log}.truth.npz]", f"trainer.steps={steps}",
             f"eval.every={eval_every}", f"eval.labeled={OUT / 'sets' / 'all.pkl'}", "eval.num_videos=6", *extra]
 
@@ -143,12 +146,9 @@ def runs(videos: Path) -> dict[str, list[str]]:
         # issue 29 (session 14): the default model (ego-long) adapted by the fixed recipe on the target log, its
         # synthetic stream its own pretraining domain (real textures, the robust model's nuisances): does the
         # refined teacher make the users' default better? 250 steps
-        "adapt_default": ["train", "experiment=finetune_ego", "model.checkpoint=bundled:ego-long", "augment=camera",
-                          f"data.real=[{OUT / 'logs' / 'ego_all.mcap'}]",
-                          f"data.audit=[{OUT / 'logs' / 'ego_all.mcap'}.truth.npz]", f"trainer.steps={STEPS}",
-                          "eval.every=50", f"eval.labeled={OUT / 'sets' / 'all.pkl'}", "eval.num_videos=6",
-                          "data.synthetic=realtex", f"data.texture_videos={tex}", *_robust_overrides(), *REFINE,
-                          "pseudo_label.verifier=bundled"],
+        "adapt_default": _adapt("ego_all.mcap", "data.synthetic=realtex", f"data.texture_videos={tex}",
+                                *_robust_overrides(), *REFINE, "pseudo_label.verifier=bundled",
+                                checkpoint="bundled:ego-long"),
         # today's recipe (no refinement) as long, so the refined recipe's 1000 steps compare at equal steps
         "adapt_long": _adapt("ego_all.mcap", steps=4 * STEPS, eval_every=100),
         # a real ceiling: the oracle's exact labels for 4x the steps (eval every 100 to see where it stops rising)

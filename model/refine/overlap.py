@@ -25,7 +25,7 @@ def masked_zncc(region: torch.Tensor, ox: torch.Tensor, oy: torch.Tensor, tmpl: 
     my, mx = m2.amax(-1), m2.amax(-2)  # the template's rows and columns inside
     t = tmpl.reshape(n, p, p) * m2
     # [N, p, D]: inside at k + u; contiguous, since a product with unfold's overlapping view copies each element's
-    # matrix apart (3-4x slower, session 14)
+    # matrix apart (about 4x slower, session 14)
     gx, gy = ox.unfold(1, p, 1).transpose(1, 2).contiguous(), oy.unfold(1, p, 1).transpose(1, 2).contiguous()
     cnt = (my[:, :, None] * gy).sum(1)[:, :, None] * (mx[:, :, None] * gx).sum(1)[:, None, :]  # [N, D(y), D(x)]
     st = gy.transpose(1, 2) @ t @ gx

@@ -143,6 +143,10 @@ def runs(videos: Path) -> dict[str, list[str]]:
         # its ablation on the same code: no keep rule at all (neither the verifier nor the score filter)
         "no_filter_long": _adapt("ego_all.mcap", *REFINE, "pseudo_label.score_filter=false", steps=4 * STEPS,
                                  eval_every=100),
+        # session 15: the photometric student views' ablation of that recipe on the same code (the camera
+        # nuisances off in the student's augmentation)
+        "no_photometric_verifier_long": _adapt("ego_all.mcap", *REFINE, "pseudo_label.verifier=bundled",
+                                               "augment=default", steps=4 * STEPS, eval_every=100),
         # issue 29 (session 14): the default model (ego-long) adapted by the fixed recipe on the target log, its
         # synthetic stream its own pretraining domain (real textures, the robust model's nuisances): does the
         # refined teacher make the users' default better? 250 steps

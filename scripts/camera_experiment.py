@@ -50,6 +50,32 @@ def make_sets(videos: Path) -> None:
         if not log.is_file():
             sh([sys.executable, "scripts/make_ego_mcap.py", "--videos", *train, "--nuisance", cond, "--cameras", "8",
                 "--seed", "100", "--out", log])
+    if not (OUT / "logs" / "ego_all_frames").is_dir():
+        dump_log_frames(OUT / "logs" / "ego_all.mcap", OUT / "logs" / "ego_all_frames")
+
+
+def dump_log_frames(log: Path, out: Path, clips: int = 202) -> None:
+    """The frames of the target log as image folders, one per camera topic (the `selfwarp` runs' textures, session
+    15): the frames of the first `clips` clips of `McapClipSource(log)` as training samples them (48 frames at
+    random starts, seed 0), each frame once, so a topic keeps 91-96 of its 96 frames. Written to a temporary folder
+    first, then renamed."""
+    from PIL import Image
+
+    from bootstap.data.robot.mcap_source import McapClipSource
+
+    tmp = out.with_name(out.name + ".tmp")
+    seen: set[tuple[str, float]] = set()
+    for i, clip in enumerate(McapClipSource(str(log))):
+        topic = clip.source.split(":")[-1].strip("/").replace("/", "_")
+        (tmp / topic).mkdir(parents=True, exist_ok=True)
+        for t, frame in zip(clip.timestamps, clip.frames):
+            if (topic, round(float(t), 6)) not in seen:
+                seen.add((topic, round(float(t), 6)))
+                Image.fromarray(frame).save(tmp / topic / f"{int(round(t * 1e6)):012d}.png")
+        if i + 1 >= clips:
+            break
+    tmp.rename(out)
+    print(f"{out}: {len(seen)} frames")
 
 
 def train(videos: Path, names: list[str], threads: int, stop_after: int | None) -> None:

@@ -27,6 +27,7 @@ SETS = {  # name: make_real_texture_set.py arguments
     "clean_96": ["--nuisance", "clean", "--motion-scale", "0.5", "--length", "96"],
 }
 STEPS = 250
+SELF_FRAMES = OUT / "logs" / "ego_all_frames" / "*"  # the target log's frames, one folder per camera topic
 
 
 def _nuisance_overrides(n: dict) -> list[str]:
@@ -147,6 +148,20 @@ def runs(videos: Path) -> dict[str, list[str]]:
         # nuisances off in the student's augmentation)
         "no_photometric_verifier_long": _adapt("ego_all.mcap", *REFINE, "pseudo_label.verifier=bundled",
                                                "augment=default", steps=4 * STEPS, eval_every=100),
+        # session 15 probes (250 steps): the recipe's real clips are half of each batch and its synthetic half is
+        # the procedural pretraining domain, where the oracle's whole batch is real textures. r1: every clip real;
+        # selfwarp: the synthetic half made of the target footage's own frames under known camera motion
+        "adapt_verifier_r1": _adapt("ego_all.mcap", *REFINE, "pseudo_label.verifier=bundled", "data.real_ratio=1.0"),
+        "adapt_verifier_selfwarp": _adapt("ego_all.mcap", *REFINE, "pseudo_label.verifier=bundled",
+                                          "data.synthetic=realtex",
+                                          f"data.texture_videos=[{SELF_FRAMES}]"),
+        # selfwarp gave +0.4 / +0.5 at 250 steps (target / clean) over adapt_refine: as long as the ceiling, 2 seeds
+        "adapt_verifier_selfwarp_long": _adapt("ego_all.mcap", *REFINE, "pseudo_label.verifier=bundled",
+                                               "data.synthetic=realtex", f"data.texture_videos=[{SELF_FRAMES}]",
+                                               steps=4 * STEPS, eval_every=100),
+        "adapt_verifier_selfwarp_long_s1": _adapt("ego_all.mcap", *REFINE, "pseudo_label.verifier=bundled",
+                                                  "data.synthetic=realtex", f"data.texture_videos=[{SELF_FRAMES}]",
+                                                  "trainer.seed=1", "data.seed=1", steps=4 * STEPS, eval_every=100),
         # issue 29 (session 14): the default model (ego-long) adapted by the fixed recipe on the target log, its
         # synthetic stream its own pretraining domain (real textures, the robust model's nuisances): does the
         # refined teacher make the users' default better? 250 steps

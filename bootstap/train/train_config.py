@@ -50,7 +50,7 @@ class DataConf:
     topics: Optional[List[str]] = None  # MCAP topics (names or globs); null = every camera topic
     held_out: List[str] = field(default_factory=list)  # real videos kept out of training, for label-free eval
     synthetic: str = "generator"  # generator | realtex | kubric:<root> | tapvid:<pickle>
-    texture_videos: List[str] = field(default_factory=list)  # data.synthetic=realtex: videos (files/folders/globs)
+    texture_videos: List[str] = field(default_factory=list)  # data.synthetic=realtex: any input data.real takes
     real_ratio: float = 0.5  # share of each batch that is real (pseudo-labelled) clips
     batch_size: int = 2  # clips per step (all ranks together), real + synthetic
     num_queries: int = 32  # queries per clip (teacher queries on the real stream)
@@ -255,7 +255,7 @@ def validate(cfg: TrainConf, world_size: int = 1) -> None:
     remote.configure(d.storage)  # before anything reads a URL (this process and the ones it starts)
     for key, specs in (("data.real", d.real), ("data.held_out", d.held_out), ("data.texture_videos", d.texture_videos)):
         try:
-            classify_lenient(specs, kinds=("video", "frames") if key == "data.texture_videos" else KINDS, what=key)
+            classify_lenient(specs, kinds=KINDS, what=key)
         except InputError as e:
             raise ConfigError(str(e)) from None
     if d.synthetic == "realtex":

@@ -7,7 +7,8 @@ domain of `experiment=pretrain_ego`.
 
 Clip ``k`` of reader ``g`` is global index ``g + k * readers`` and seeded by
 ``(split, seed, index)`` like `SyntheticSource`, so readers are disjoint and resume needs only the
-next index. The frame pool (evenly spaced frames of every video) is decoded once, lazily.
+next index. The frame pool (evenly spaced frames of every video, or of every camera stream of a recording or
+shard set: `texture_pool`) is decoded once, lazily.
 """
 
 from __future__ import annotations
@@ -15,12 +16,75 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Sequence
 
+import numpy as np
+
+from bootstap.data.core.inputs import by_kind, classify
+from bootstap.data.core.types import ClipSampling
 from bootstap.data.labeled.real_texture import RealTextureConfig, load_frame_pool, make_real_texture_clip
 from bootstap.data.labeled.synthetic import SPLITS, SyntheticSource
 from bootstap.data.core.types import NoUsableData, SkipLog
 
 _FIELDS = {f.name for f in dataclasses.fields(RealTextureConfig)}
 MAX_FAILURES_IN_A_ROW = 50  # then the frames cannot give clips at all (too flat, too small)
+SKIP_ENDS = 0.05  # the share of each stream's frames left out at either end (as `load_frame_pool`)
+
+
+def texture_pool(specs: Sequence[str], frames_per_video: int, max_side: int | None) -> tuple[list, list[int]]:
+    """The frames clips are made of: (frames, stream index per frame), for any input `bootstap train` reads.
+
+    Videos and image folders decode only their evenly spaced frames (`load_frame_pool`). MCAP logs, ROS bags and
+    shards are read once, clip by clip, through the real-clip source. Each camera stream (topic, or shard key)
+    holds at most ``4 * frames_per_video`` of its frames: past that, it keeps the first frame of each of half as
+    many equal spans of the time seen so far. It gives ``frames_per_video`` of those, evenly spaced, its ends left
+    out (all frames held: `load_frame_pool`'s choice)."""
+    groups = by_kind(classify(specs, what="data.texture_videos"))
+    videos = sorted(groups.pop("video", []) + groups.pop("frames", []))  # as `video_streams.discover` orders them
+    frames, index = load_frame_pool(videos, frames_per_video, max_side) if videos else ([], [])
+    recorded = [p for paths in groups.values() for p in paths]
+    if recorded:
+        for got in _stream_frames(recorded, frames_per_video, max_side):
+            index += [index[-1] + 1 if index else 0] * len(got)
+            frames += got
+    if not frames:
+        raise ValueError(f"data.texture_videos: no frame could be read from {', '.join(map(str, specs))}")
+    return frames, index
+
+
+def _stream_frames(paths: list[str], frames_per_video: int, max_side: int | None) -> list[list[np.ndarray]]:
+    from bootstap.data.sources import build_clip_source
+
+    cap = 4 * frames_per_video
+    kept: dict[str, dict[float, np.ndarray]] = {}
+    seen: dict[str, list[float]] = {}  # [first time, last time, frames] of each stream
+    sampling = ClipSampling(length=16, random_start=False, pad_short=True, max_side=max_side)
+    for clip in build_clip_source(paths, sampling, one_pass=True, what="data.texture_videos"):
+        stream, span = kept.setdefault(clip.source, {}), seen.setdefault(clip.source, [np.inf, -np.inf, 0])
+        valid = np.ones(len(clip.frames), bool) if clip.valid is None else clip.valid
+        for t, frame in zip(clip.timestamps[valid], clip.frames[valid]):
+            stream[float(t)] = np.ascontiguousarray(frame)
+            span[:] = min(span[0], t), max(span[1], t), span[2] + 1
+        if len(stream) > cap:  # thinned: the frame nearest each of cap / 2 evenly spaced times of the span seen
+            _keep_nearest(stream, np.linspace(span[0], span[1], cap // 2))
+    out = []
+    for source in sorted(kept):
+        times, (t0, t1, n) = np.array(sorted(kept[source])), seen[source]
+        lo, hi = int(SKIP_ENDS * n), max(int(SKIP_ENDS * n) + 1, n - int(SKIP_ENDS * n))
+        ranks = np.linspace(lo, hi - 1, min(frames_per_video, hi - lo))
+        if len(times) == n:  # every frame held: load_frame_pool's choice, by rank
+            pick = times[np.unique(ranks.round().astype(int))]
+        else:  # the frames held nearest the times of those ranks at a steady rate
+            want = t0 + (t1 - t0) * ranks / max(n - 1, 1)
+            pick = np.unique(times[np.abs(times[None, :] - want[:, None]).argmin(1)])
+        out.append([kept[source][float(t)] for t in pick])
+    return out
+
+
+def _keep_nearest(stream: dict[float, np.ndarray], want: np.ndarray) -> None:
+    times = np.array(sorted(stream))
+    keep = set(times[np.abs(times[None, :] - want[:, None]).argmin(1)].tolist())
+    for t in times.tolist():
+        if t not in keep:
+            del stream[t]
 
 
 def realtex_config(size: tuple[int, int], length: int, num_points: int, overrides: dict[str, Any]) -> RealTextureConfig:
@@ -53,7 +117,7 @@ class RealTextureSource(SyntheticSource):
     @property
     def pool(self) -> tuple[list, list]:
         if self._pool is None:
-            self._pool = load_frame_pool(self.videos, self.frames_per_video, self.max_side)
+            self._pool = texture_pool(self.videos, self.frames_per_video, self.max_side)
         return self._pool
 
     def __iter__(self):
@@ -80,4 +144,4 @@ class RealTextureSource(SyntheticSource):
                                       name=f"realtex:{self.seed}:{global_index}")
 
 
-__all__ = ["RealTextureSource", "realtex_config"]
+__all__ = ["RealTextureSource", "realtex_config", "texture_pool"]

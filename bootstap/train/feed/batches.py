@@ -55,10 +55,9 @@ def build_syn_source(d: DataConf, image_size: tuple[int, int], seed: int, rank: 
         return SyntheticSource(generator_config(d, image_size, d.num_queries), seed=seed, rank=rank, world_size=world)
     if d.synthetic == "realtex":
         from bootstap.data.labeled.real_texture_source import RealTextureSource, realtex_config
-        from bootstap.data.media.video_streams import discover
 
         cfg = realtex_config(tuple(image_size), d.syn_clip_len or d.clip_len, d.num_queries, d.generator)
-        return RealTextureSource(discover(d.texture_videos), cfg, seed=seed, rank=rank, world_size=world)
+        return RealTextureSource(list(d.texture_videos), cfg, seed=seed, rank=rank, world_size=world)
     kind, _, path = d.synthetic.partition(":")
     if kind == "kubric":
         from bootstap.data.labeled.kubric import KubricSource

@@ -104,6 +104,15 @@ def runs(videos: Path) -> dict[str, list[str]]:
                          f"{{until: {20 * (i + 1)}, length: {n}, motion_scale: {m}}}"
                          for i, (n, m) in enumerate([(24, 1.0), (24, 2.0), (96, 0.5), (24, 1.0), (24, 2.0), (96, 1.0)] * 2))
                      + "]"],
+        # session 15: on a still clip (one frame repeated) ego-long's points drift (0.5 model px by frame 8, 3.8 by
+        # frame 98): every training clip moves. long_mix's kinds of clip with still and slow ones (x0, x0.25)
+        # among them, from ego-long, every 20 steps
+        "long_still": ["pretrain", "experiment=pretrain_long", "data.synthetic=realtex", f"data.texture_videos={tex}",
+                       "model.checkpoint=bundled:ego-long", "trainer.steps=240", "optim.lr=5e-5", "optim.warmup_steps=5",
+                       "data.curriculum=[" + ", ".join(
+                           f"{{until: {20 * (i + 1)}, length: {n}, motion_scale: {m}}}"
+                           for i, (n, m) in enumerate([(24, 1.0), (24, 0.0), (24, 2.0), (96, 0.5), (24, 0.25),
+                                                       (96, 1.0)] * 2)) + "]"],
         # §3: the adaptation test from ego-small
         "adapt": _adapt("ego_all.mcap"),
         "adapt_s1": _adapt("ego_all.mcap", "trainer.seed=1", "data.seed=1"),

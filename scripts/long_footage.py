@@ -4,6 +4,7 @@
     python scripts/long_footage.py modes --videos DIR/pillow.mp4 DIR/backpack.mp4 ...
     python scripts/long_footage.py growth --set outputs/camera/sets/clean_96.pkl
     python scripts/long_footage.py table --sets outputs/camera/sets/clean_96.pkl outputs/camera/sets/all.pkl ...
+    python scripts/long_footage.py still --videos DIR/apple.mp4 DIR/cat.mp4 ... --settings motion+win16
 
 * modes: the model offline on each video (an 8 x 8 grid at frame 0, frames at --max-side); of the frame-to-frame
   moves of 3 px or more, the axis-aligned ones (the smaller coordinate change under 15 % of the larger). For
@@ -14,6 +15,9 @@
   16 frames, for each tracker setting: how the error grows past the training clip length.
 * table: AJ / δavg / OA per labeled set and tracker setting (official decoding, decode="motion", windows, the
   forget-gate clip, refinement), all with `model.Tracker` offline as `bootstap eval` runs it.
+* still: each video's first frame (at --max-side) repeated --length times, so nothing moves: the median distance
+  of an 8 x 8 grid from where it started, at frames 8, 16, 32, 64 and the last (px of that frame, and model px),
+  for each tracker setting. A tracker that holds still scores 0.
 """
 
 from __future__ import annotations
@@ -155,6 +159,25 @@ def growth(set_path: str, checkpoint: str, names: list[str], block: int = 16) ->
     return out
 
 
+def still(videos: list[str], checkpoint: str, names: list[str], max_side: int, grid: int, length: int) -> dict:
+    from bootstap.data.media.video_streams import decode_frames, probe
+    from bootstap.data.core.sampling import resize_max_side
+
+    out = {}
+    for v in videos:
+        frame = resize_max_side(decode_frames(probe(v), np.array([0]))[0], max_side)
+        video = np.repeat(frame[None], length, 0)
+        queries = grid_points(video.shape[1:3], grid, margin=0.1 * min(video.shape[1:3]))
+        per_model_px = 64 / max(video.shape[1:3])
+        for name in names:
+            tracks, _ = predictor(checkpoint, name)(video, queries)
+            err = np.linalg.norm(tracks - queries[:, None, 1:], axis=-1)
+            at = {t: float(np.median(err[:, t])) for t in (8, 16, 32, 64, length - 1) if t < length}
+            out.setdefault(Path(v).name, {})[name] = {"px": at, "model_px": {t: d * per_model_px for t, d in at.items()}}
+            print(Path(v).name, name, " ".join(f"{t}:{d:.1f}" for t, d in at.items()), flush=True)
+    return out
+
+
 def table(sets: list[str], checkpoint: str, names: list[str], max_videos: int | None) -> dict:
     out = {}
     for s in sets:
@@ -170,7 +193,7 @@ def table(sets: list[str], checkpoint: str, names: list[str], max_videos: int | 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("what", choices=["modes", "growth", "table"])
+    p.add_argument("what", choices=["modes", "growth", "table", "still"])
     p.add_argument("--videos", nargs="+", default=[])
     p.add_argument("--set", default=None)
     p.add_argument("--sets", nargs="+", default=[])
@@ -180,6 +203,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-side", type=int, default=480)
     p.add_argument("--grid", type=int, default=8)
     p.add_argument("--max-videos", type=int, default=None)
+    p.add_argument("--length", type=int, default=99, help="still: frames of the still clip")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args(argv)
@@ -192,6 +216,8 @@ def main(argv: list[str] | None = None) -> int:
         res = modes(args.videos, args.checkpoint, args.max_side, args.grid)
     elif args.what == "growth":
         res = growth(args.set, args.checkpoint, names)
+    elif args.what == "still":
+        res = still(args.videos, args.checkpoint, names, args.max_side, args.grid, args.length)
     else:
         res = table(args.sets, args.checkpoint, names, args.max_videos)
     print(json.dumps(res, indent=1))

@@ -19,10 +19,9 @@ from typing import Any, Sequence
 import numpy as np
 
 from bootstap.data.core.inputs import by_kind, classify
-from bootstap.data.core.types import ClipSampling
+from bootstap.data.core.types import ClipSampling, NoUsableData, SkipLog
 from bootstap.data.labeled.real_texture import RealTextureConfig, load_frame_pool, make_real_texture_clip
 from bootstap.data.labeled.synthetic import SPLITS, SyntheticSource
-from bootstap.data.core.types import NoUsableData, SkipLog
 
 _FIELDS = {f.name for f in dataclasses.fields(RealTextureConfig)}
 MAX_FAILURES_IN_A_ROW = 50  # then the frames cannot give clips at all (too flat, too small)
@@ -34,9 +33,9 @@ def texture_pool(specs: Sequence[str], frames_per_video: int, max_side: int | No
 
     Videos and image folders decode only their evenly spaced frames (`load_frame_pool`). MCAP logs, ROS bags and
     shards are read once, clip by clip, through the real-clip source. Each camera stream (topic, or shard key)
-    holds at most ``4 * frames_per_video`` of its frames: past that, it keeps the first frame of each of half as
-    many equal spans of the time seen so far. It gives ``frames_per_video`` of those, evenly spaced, its ends left
-    out (all frames held: `load_frame_pool`'s choice)."""
+    holds at most ``4 * frames_per_video`` of its frames: past that, it keeps the frames nearest half as many
+    evenly spaced times of the span seen so far. It gives the ``frames_per_video`` frames nearest evenly spaced
+    times, its ends left out; a stream whose every frame was held gives `load_frame_pool`'s choice, by rank."""
     groups = by_kind(classify(specs, what="data.texture_videos"))
     videos = sorted(groups.pop("video", []) + groups.pop("frames", []))  # as `video_streams.discover` orders them
     frames, index = load_frame_pool(videos, frames_per_video, max_side) if videos else ([], [])

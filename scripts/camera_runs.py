@@ -164,7 +164,7 @@ def runs(videos: Path) -> dict[str, list[str]]:
         "adapt_verifier_selfwarp": _adapt("ego_all.mcap", *REFINE, "pseudo_label.verifier=bundled",
                                           "data.synthetic=realtex",
                                           f"data.texture_videos=[{SELF_FRAMES}]"),
-        # selfwarp gave +0.4 / +0.5 at 250 steps (target / clean) over adapt_refine: as long as the ceiling, 2 seeds
+        # selfwarp gave +0.4 on the target set at 250 steps over adapt_refine: as long as the ceiling, 2 seeds
         "adapt_verifier_selfwarp_long": _adapt("ego_all.mcap", *REFINE, "pseudo_label.verifier=bundled",
                                                "data.synthetic=realtex", f"data.texture_videos=[{SELF_FRAMES}]",
                                                steps=4 * STEPS, eval_every=100),

@@ -164,13 +164,15 @@ def still(videos: list[str], checkpoint: str, names: list[str], max_side: int, g
     from bootstap.data.core.sampling import resize_max_side
 
     out = {}
+    trackers = {name: predictor(checkpoint, name) for name in names}  # each model loaded once
+    model_side = max(load_model(checkpoint)[0].image_size)
     for v in videos:
         frame = resize_max_side(decode_frames(probe(v), np.array([0]))[0], max_side)
         video = np.repeat(frame[None], length, 0)
         queries = grid_points(video.shape[1:3], grid, margin=0.1 * min(video.shape[1:3]))
-        per_model_px = 64 / max(video.shape[1:3])
-        for name in names:
-            tracks, _ = predictor(checkpoint, name)(video, queries)
+        per_model_px = model_side / max(video.shape[1:3])
+        for name, predict in trackers.items():
+            tracks, _ = predict(video, queries)
             err = np.linalg.norm(tracks - queries[:, None, 1:], axis=-1)
             at = {t: float(np.median(err[:, t])) for t in (8, 16, 32, 64, length - 1) if t < length}
             out.setdefault(Path(v).name, {})[name] = {"px": at, "model_px": {t: d * per_model_px for t, d in at.items()}}

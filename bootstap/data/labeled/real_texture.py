@@ -255,6 +255,12 @@ def make_real_texture_clip(frames_pool: Sequence[np.ndarray], cfg: RealTextureCo
                        source=name or f"real_texture_{cfg.seed}_{tag}")
 
 
+def spaced_ranks(n: int, k: int, skip_ends: float = 0.05) -> np.ndarray:
+    """k evenly spaced positions (float ranks) among n frames, ``skip_ends`` of them left out at either end."""
+    lo, hi = int(skip_ends * n), max(int(skip_ends * n) + 1, n - int(skip_ends * n))
+    return np.linspace(lo, hi - 1, min(k, hi - lo))
+
+
 def load_frame_pool(paths: Sequence[str | FsPath], frames_per_video: int = 12, max_side: int | None = 960,
                     skip_ends: float = 0.05) -> tuple[list[np.ndarray], list[int]]:
     """Evenly spaced frames of each video (decoding only those): (frames, video index per frame)."""
@@ -264,9 +270,7 @@ def load_frame_pool(paths: Sequence[str | FsPath], frames_per_video: int = 12, m
     for g, p in enumerate(paths):
         try:
             info = probe(str(p))
-            n = info.num_frames
-            lo, hi = int(skip_ends * n), max(int(skip_ends * n) + 1, n - int(skip_ends * n))
-            want = np.unique(np.linspace(lo, hi - 1, min(frames_per_video, hi - lo)).round().astype(int))
+            want = np.unique(spaced_ranks(info.num_frames, frames_per_video, skip_ends).round().astype(int))
             got = decode_frames(info, want)
         except StreamError as e:
             raise ValueError(f"{p}: {e}") from None
@@ -291,5 +295,5 @@ def clip_stats(clips: Sequence[LabeledClip]) -> dict[str, float]:
 
 __all__ = [
     "RealTextureConfig", "synthetic_config", "real_crop", "build_real_scene", "render_scene", "sample_tracks",
-    "make_real_texture_clip", "load_frame_pool", "clip_stats", "local_std", "to_uint8",
+    "make_real_texture_clip", "load_frame_pool", "spaced_ranks", "clip_stats", "local_std", "to_uint8",
 ]

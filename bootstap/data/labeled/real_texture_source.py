@@ -20,12 +20,11 @@ import numpy as np
 
 from bootstap.data.core.inputs import by_kind, classify
 from bootstap.data.core.types import ClipSampling, NoUsableData, SkipLog
-from bootstap.data.labeled.real_texture import RealTextureConfig, load_frame_pool, make_real_texture_clip
+from bootstap.data.labeled.real_texture import RealTextureConfig, load_frame_pool, make_real_texture_clip, spaced_ranks
 from bootstap.data.labeled.synthetic import SPLITS, SyntheticSource
 
 _FIELDS = {f.name for f in dataclasses.fields(RealTextureConfig)}
 MAX_FAILURES_IN_A_ROW = 50  # then the frames cannot give clips at all (too flat, too small)
-SKIP_ENDS = 0.05  # the share of each stream's frames left out at either end (as `load_frame_pool`)
 
 
 def texture_pool(specs: Sequence[str], frames_per_video: int, max_side: int | None) -> tuple[list, list[int]]:
@@ -63,27 +62,24 @@ def _stream_frames(paths: list[str], frames_per_video: int, max_side: int | None
             stream[float(t)] = np.ascontiguousarray(frame)
             span[:] = min(span[0], t), max(span[1], t), span[2] + 1
         if len(stream) > cap:  # thinned: the frame nearest each of cap / 2 evenly spaced times of the span seen
-            _keep_nearest(stream, np.linspace(span[0], span[1], cap // 2))
+            keep = set(_nearest(np.array(sorted(stream)), np.linspace(span[0], span[1], cap // 2)).tolist())
+            for t in [t for t in stream if t not in keep]:
+                del stream[t]
     out = []
     for source in sorted(kept):
         times, (t0, t1, n) = np.array(sorted(kept[source])), seen[source]
-        lo, hi = int(SKIP_ENDS * n), max(int(SKIP_ENDS * n) + 1, n - int(SKIP_ENDS * n))
-        ranks = np.linspace(lo, hi - 1, min(frames_per_video, hi - lo))
+        ranks = spaced_ranks(n, frames_per_video)
         if len(times) == n:  # every frame held: load_frame_pool's choice, by rank
             pick = times[np.unique(ranks.round().astype(int))]
         else:  # the frames held nearest the times of those ranks at a steady rate
-            want = t0 + (t1 - t0) * ranks / max(n - 1, 1)
-            pick = np.unique(times[np.abs(times[None, :] - want[:, None]).argmin(1)])
+            pick = _nearest(times, t0 + (t1 - t0) * ranks / max(n - 1, 1))
         out.append([kept[source][float(t)] for t in pick])
     return out
 
 
-def _keep_nearest(stream: dict[float, np.ndarray], want: np.ndarray) -> None:
-    times = np.array(sorted(stream))
-    keep = set(times[np.abs(times[None, :] - want[:, None]).argmin(1)].tolist())
-    for t in times.tolist():
-        if t not in keep:
-            del stream[t]
+def _nearest(times: np.ndarray, want: np.ndarray) -> np.ndarray:
+    """The distinct entries of sorted ``times`` nearest each of ``want``."""
+    return np.unique(times[np.abs(times[None, :] - want[:, None]).argmin(1)])
 
 
 def realtex_config(size: tuple[int, int], length: int, num_points: int, overrides: dict[str, Any]) -> RealTextureConfig:

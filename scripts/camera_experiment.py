@@ -28,7 +28,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from camera_runs import HELD_OUT, OUT, SETS, TRAIN_SIDE, runs  # noqa: E402
+from camera_runs import HELD_OUT, OUT, SETS, TRAIN_SIDE, TUNE_SETS, runs  # noqa: E402
 
 
 def sh(args: list[str]) -> None:
@@ -45,6 +45,11 @@ def make_sets(videos: Path) -> None:
             sh([sys.executable, "scripts/make_real_texture_set.py", "--videos", *held, "--layers", "0", "0",
                 "--num", "20", "--seed", "1000", "--out", out, *args])
     train = [str(videos / v) for v in TRAIN_SIDE]
+    for name, (seed, args) in TUNE_SETS.items():
+        out = OUT / "sets" / f"{name}.pkl"
+        if not out.is_file():
+            sh([sys.executable, "scripts/make_real_texture_set.py", "--videos", *train, "--layers", "0", "0",
+                "--num", "20", "--seed", str(seed), "--out", out, *args])
     for cond in ("all", "clean"):
         log = OUT / "logs" / f"ego_{cond}.mcap"
         if not log.is_file():

@@ -26,6 +26,9 @@ SETS = {  # name: make_real_texture_set.py arguments
     "all_2x": ["--nuisance", "all", "--motion-scale", "2"],
     "clean_96": ["--nuisance", "clean", "--motion-scale", "0.5", "--length", "96"],
 }
+# sets for choosing an inference setting, made from the training side's textures (another seed), so that no choice
+# is made on the held-out sets it is scored on: name -> (seed, make_real_texture_set.py arguments)
+TUNE_SETS = {"tune_96": (7000, SETS["clean_96"])}
 STEPS = 250
 SELF_FRAMES = OUT / "logs" / "ego_all_frames" / "*"  # the target log's frames, one folder per camera topic
 
@@ -113,6 +116,14 @@ def runs(videos: Path) -> dict[str, list[str]]:
                            f"{{until: {20 * (i + 1)}, length: {n}, motion_scale: {m}}}"
                            for i, (n, m) in enumerate([(24, 1.0), (24, 0.0), (24, 2.0), (96, 0.5), (24, 0.25),
                                                        (96, 1.0)] * 2)) + "]"],
+        # session 16: is long_mix's gain on 96 frames still rising? Its alternation from ego-long (= long_mix) for
+        # twice its steps more
+        "long_mix2": ["pretrain", "experiment=pretrain_long", "data.synthetic=realtex", f"data.texture_videos={tex}",
+                      "model.checkpoint=bundled:ego-long", "trainer.steps=480", "optim.lr=5e-5", "optim.warmup_steps=5",
+                      "data.curriculum=[" + ", ".join(
+                          f"{{until: {20 * (i + 1)}, length: {n}, motion_scale: {m}}}"
+                          for i, (n, m) in enumerate([(24, 1.0), (24, 2.0), (96, 0.5), (24, 1.0), (24, 2.0), (96, 1.0)] * 4))
+                      + "]"],
         # §3: the adaptation test from ego-small
         "adapt": _adapt("ego_all.mcap"),
         "adapt_s1": _adapt("ego_all.mcap", "trainer.seed=1", "data.seed=1"),

@@ -124,6 +124,13 @@ def runs(videos: Path) -> dict[str, list[str]]:
                           f"{{until: {20 * (i + 1)}, length: {n}, motion_scale: {m}}}"
                           for i, (n, m) in enumerate([(24, 1.0), (24, 2.0), (96, 0.5), (24, 1.0), (24, 2.0), (96, 1.0)] * 4))
                       + "]"],
+        # the same at twice the learning rate
+        "long_mix2_hi": ["pretrain", "experiment=pretrain_long", "data.synthetic=realtex", f"data.texture_videos={tex}",
+                         "model.checkpoint=bundled:ego-long", "trainer.steps=480", "optim.lr=1e-4", "optim.warmup_steps=5",
+                         "data.curriculum=[" + ", ".join(
+                             f"{{until: {20 * (i + 1)}, length: {n}, motion_scale: {m}}}"
+                             for i, (n, m) in enumerate([(24, 1.0), (24, 2.0), (96, 0.5), (24, 1.0), (24, 2.0), (96, 1.0)] * 4))
+                         + "]"],
         # §3: the adaptation test from ego-small
         "adapt": _adapt("ego_all.mcap"),
         "adapt_s1": _adapt("ego_all.mcap", "trainer.seed=1", "data.seed=1"),

@@ -75,6 +75,17 @@ REFINE_FB = ("pseudo_label.refine.kind=zncc", "pseudo_label.cycle_filter=false",
              "data.audit_clips=8")
 
 
+# long_mix's kinds of clip, (frames, motion scale): the training motion, twice it, 96 frames at half it, ...
+MIX = [(24, 1.0), (24, 2.0), (96, 0.5), (24, 1.0), (24, 2.0), (96, 1.0)]
+
+
+def _alternated(tex: str, checkpoint: str, steps: int, lr: str, kinds: list[tuple[int, float]]) -> list[str]:
+    """pretrain_long from `checkpoint`, its clips switching kind every 20 steps (5 warm-up steps, cosine)."""
+    stages = ", ".join(f"{{until: {20 * (i + 1)}, length: {n}, motion_scale: {m}}}" for i, (n, m) in enumerate(kinds))
+    return ["pretrain", "experiment=pretrain_long", "data.synthetic=realtex", f"data.texture_videos={tex}", checkpoint,
+            f"trainer.steps={steps}", f"optim.lr={lr}", "optim.warmup_steps=5", f"data.curriculum=[{stages}]"]
+
+
 def _oracle(tex: str, steps: int, *extra: str, eval_every: int = 50) -> list[str]:
     return ["pretrain", "model.checkpoint=bundled:ego-small", "model.random_init=false", "data.synthetic=realtex",
             f"data.texture_videos={tex}", "data.batch_size=4", "data.num_queries=32", "data.clip_len=16",
@@ -101,36 +112,17 @@ def runs(videos: Path) -> dict[str, list[str]]:
                       "motion_scale: 1.0}]"],
         # 'long_fast' won back the fast clips but lost 1.3 AJ under all nuisances: from 'long' again, the three
         # kinds of clip alternated every 20 steps at half the rate, so no kind is forgotten between stages
-        "long_mix": ["pretrain", "experiment=pretrain_long", "data.synthetic=realtex", f"data.texture_videos={tex}",
-                     f"model.checkpoint={OUT / 'runs' / 'long' / 'export' / 'teacher.pt'}", "trainer.steps=240",
-                     "optim.lr=5e-5", "optim.warmup_steps=5", "data.curriculum=[" + ", ".join(
-                         f"{{until: {20 * (i + 1)}, length: {n}, motion_scale: {m}}}"
-                         for i, (n, m) in enumerate([(24, 1.0), (24, 2.0), (96, 0.5), (24, 1.0), (24, 2.0), (96, 1.0)] * 2))
-                     + "]"],
+        "long_mix": _alternated(tex, f"model.checkpoint={OUT / 'runs' / 'long' / 'export' / 'teacher.pt'}", 240,
+                                "5e-5", MIX * 2),
         # session 15: on a still clip (one frame repeated) ego-long's points drift (0.5 model px by frame 8, 3.8 by
         # frame 98): every training clip moves. long_mix's kinds of clip with still and slow ones (x0, x0.25)
         # among them, from ego-long, every 20 steps
-        "long_still": ["pretrain", "experiment=pretrain_long", "data.synthetic=realtex", f"data.texture_videos={tex}",
-                       "model.checkpoint=bundled:ego-long", "trainer.steps=240", "optim.lr=5e-5", "optim.warmup_steps=5",
-                       "data.curriculum=[" + ", ".join(
-                           f"{{until: {20 * (i + 1)}, length: {n}, motion_scale: {m}}}"
-                           for i, (n, m) in enumerate([(24, 1.0), (24, 0.0), (24, 2.0), (96, 0.5), (24, 0.25),
-                                                       (96, 1.0)] * 2)) + "]"],
+        "long_still": _alternated(tex, "model.checkpoint=bundled:ego-long", 240, "5e-5",
+                                  [(24, 1.0), (24, 0.0), (24, 2.0), (96, 0.5), (24, 0.25), (96, 1.0)] * 2),
         # session 16: is long_mix's gain on 96 frames still rising? Its alternation from ego-long (= long_mix) for
-        # twice its steps more
-        "long_mix2": ["pretrain", "experiment=pretrain_long", "data.synthetic=realtex", f"data.texture_videos={tex}",
-                      "model.checkpoint=bundled:ego-long", "trainer.steps=480", "optim.lr=5e-5", "optim.warmup_steps=5",
-                      "data.curriculum=[" + ", ".join(
-                          f"{{until: {20 * (i + 1)}, length: {n}, motion_scale: {m}}}"
-                          for i, (n, m) in enumerate([(24, 1.0), (24, 2.0), (96, 0.5), (24, 1.0), (24, 2.0), (96, 1.0)] * 4))
-                      + "]"],
-        # the same at twice the learning rate
-        "long_mix2_hi": ["pretrain", "experiment=pretrain_long", "data.synthetic=realtex", f"data.texture_videos={tex}",
-                         "model.checkpoint=bundled:ego-long", "trainer.steps=480", "optim.lr=1e-4", "optim.warmup_steps=5",
-                         "data.curriculum=[" + ", ".join(
-                             f"{{until: {20 * (i + 1)}, length: {n}, motion_scale: {m}}}"
-                             for i, (n, m) in enumerate([(24, 1.0), (24, 2.0), (96, 0.5), (24, 1.0), (24, 2.0), (96, 1.0)] * 4))
-                         + "]"],
+        # twice its steps more, and the same at twice the learning rate
+        "long_mix2": _alternated(tex, "model.checkpoint=bundled:ego-long", 480, "5e-5", MIX * 4),
+        "long_mix2_hi": _alternated(tex, "model.checkpoint=bundled:ego-long", 480, "1e-4", MIX * 4),
         # §3: the adaptation test from ego-small
         "adapt": _adapt("ego_all.mcap"),
         "adapt_s1": _adapt("ego_all.mcap", "trainer.seed=1", "data.seed=1"),

@@ -38,17 +38,13 @@ def sh(args: list[str]) -> None:
 
 def make_sets(videos: Path) -> None:
     (OUT / "sets").mkdir(parents=True, exist_ok=True)
-    held = [str(videos / v) for v in HELD_OUT]
-    for name, args in SETS.items():
+    held, train = [str(videos / v) for v in HELD_OUT], [str(videos / v) for v in TRAIN_SIDE]
+    sets = [(name, held, 1000, args) for name, args in SETS.items()]
+    sets += [(name, train, seed, args) for name, (seed, args) in TUNE_SETS.items()]
+    for name, sources, seed, args in sets:
         out = OUT / "sets" / f"{name}.pkl"
         if not out.is_file():
-            sh([sys.executable, "scripts/make_real_texture_set.py", "--videos", *held, "--layers", "0", "0",
-                "--num", "20", "--seed", "1000", "--out", out, *args])
-    train = [str(videos / v) for v in TRAIN_SIDE]
-    for name, (seed, args) in TUNE_SETS.items():
-        out = OUT / "sets" / f"{name}.pkl"
-        if not out.is_file():
-            sh([sys.executable, "scripts/make_real_texture_set.py", "--videos", *train, "--layers", "0", "0",
+            sh([sys.executable, "scripts/make_real_texture_set.py", "--videos", *sources, "--layers", "0", "0",
                 "--num", "20", "--seed", str(seed), "--out", out, *args])
     for cond in ("all", "clean"):
         log = OUT / "logs" / f"ego_{cond}.mcap"
